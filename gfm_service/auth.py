@@ -1,6 +1,9 @@
 """Optional bearer-token auth with two scopes: ``infer`` (inference + reads) and ``admin``.
 
 Admin tokens imply the infer scope. With no tokens configured every request is allowed.
+The decision is made from the ``Authorization`` header alone, by
+:class:`gfm_service.middleware.ServiceMiddleware` before any body byte is read (and again
+by the routes' dependencies, which also document the scopes in the OpenAPI).
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ from enum import Enum
 from gfm_service.errors import Forbidden, Unauthorized
 from gfm_service.settings import Settings
 
-__all__ = ["Scope", "authorize"]
+__all__ = ["Scope", "authorize", "has_scope"]
 
 
 class Scope(str, Enum):
@@ -37,3 +40,12 @@ def authorize(settings: Settings, authorization: str | None, scope: Scope) -> No
             return
         raise Forbidden(f"this token lacks the {scope.value!r} scope", code="insufficient_scope")
     raise Unauthorized("unknown bearer token", code="invalid_token")
+
+
+def has_scope(settings: Settings, authorization: str | None, scope: Scope) -> bool:
+    """Whether :func:`authorize` would let this header through for ``scope``."""
+    try:
+        authorize(settings, authorization, scope)
+    except (Unauthorized, Forbidden):
+        return False
+    return True

@@ -1,4 +1,8 @@
-"""``Annotated`` dependency aliases (override them in tests with ``app.dependency_overrides``)."""
+"""``Annotated`` dependency aliases (override them in tests with ``app.dependency_overrides``).
+
+All are ``async``: they only read attributes and headers, so they run on the event loop
+instead of taking a thread of the pool that inference requests use.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,7 @@ from typing import Annotated
 
 from fastapi import Depends, Header, Request
 
-from gfm_service.auth import Scope, authorize
+from gfm_service.auth import Scope, authorize, has_scope
 from gfm_service.context import AppContext
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService
@@ -18,42 +22,42 @@ from gfm_service.settings import Settings
 
 __all__ = [
     "ContextDep", "SettingsDep", "CamerasDep", "RegistryDep", "EngineDep", "ClipsDep", "JobsDep",
-    "StreamsDep", "require_infer", "require_admin",
+    "StreamsDep", "require_infer", "require_admin", "CallerIsAdminDep",
 ]
 
 
-def get_context(request: Request) -> AppContext:
+async def get_context(request: Request) -> AppContext:
     return request.app.state.ctx
 
 
 ContextDep = Annotated[AppContext, Depends(get_context)]
 
 
-def _settings(ctx: ContextDep) -> Settings:
+async def _settings(ctx: ContextDep) -> Settings:
     return ctx.settings
 
 
-def _cameras(ctx: ContextDep) -> CameraService:
+async def _cameras(ctx: ContextDep) -> CameraService:
     return ctx.cameras
 
 
-def _registry(ctx: ContextDep) -> ModelRegistry:
+async def _registry(ctx: ContextDep) -> ModelRegistry:
     return ctx.registry
 
 
-def _engine(ctx: ContextDep) -> InferenceEngine:
+async def _engine(ctx: ContextDep) -> InferenceEngine:
     return ctx.engine
 
 
-def _clips(ctx: ContextDep) -> ClipService:
+async def _clips(ctx: ContextDep) -> ClipService:
     return ctx.clips
 
 
-def _jobs(ctx: ContextDep) -> JobService:
+async def _jobs(ctx: ContextDep) -> JobService:
     return ctx.jobs
 
 
-def _streams(ctx: ContextDep) -> StreamService:
+async def _streams(ctx: ContextDep) -> StreamService:
     return ctx.streams
 
 
@@ -66,11 +70,19 @@ JobsDep = Annotated[JobService, Depends(_jobs)]
 StreamsDep = Annotated[StreamService, Depends(_streams)]
 
 
-def require_infer(settings: SettingsDep, authorization: Annotated[str | None, Header()] = None) -> None:
+async def require_infer(settings: SettingsDep, authorization: Annotated[str | None, Header()] = None) -> None:
     """Router dependency: the ``infer`` scope (inference and every read)."""
     authorize(settings, authorization, Scope.infer)
 
 
-def require_admin(settings: SettingsDep, authorization: Annotated[str | None, Header()] = None) -> None:
+async def require_admin(settings: SettingsDep, authorization: Annotated[str | None, Header()] = None) -> None:
     """Route dependency: the ``admin`` scope (writes)."""
     authorize(settings, authorization, Scope.admin)
+
+
+async def caller_is_admin(settings: SettingsDep, authorization: Annotated[str | None, Header()] = None) -> bool:
+    """True for an admin token, or for every caller when auth is off (then everyone may write)."""
+    return has_scope(settings, authorization, Scope.admin)
+
+
+CallerIsAdminDep = Annotated[bool, Depends(caller_is_admin)]

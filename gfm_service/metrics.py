@@ -32,6 +32,8 @@ class ServiceMetrics:
         self.jobs = Gauge("gfm_jobs", "Adaptation jobs by state", ["state"], registry=r)
         self.steps_per_s = Gauge("gfm_adaptation_steps_per_second", "Steps/s of running jobs", registry=r)
         self.loaded = Gauge("gfm_loaded_model_versions", "Model versions held by the inference cache", registry=r)
+        self.integrity = Gauge("gfm_weights_integrity_failures", "Weights blobs found missing or failing their sha256"
+                               " since start (those versions are not served)", ["reason"], registry=r)
 
     def render(self, job_counts: Callable[[], dict[str, int]], steps_per_s: Callable[[], float],
                loaded_versions: Callable[[], int]) -> bytes:

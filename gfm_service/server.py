@@ -3,11 +3,18 @@
 The CLI owner calls :func:`add_serve_arguments` on its ``serve`` sub-parser and then
 ``run_server(settings_from_args(args))``. Flags override ``GFM_*`` environment variables,
 which override the defaults of :class:`~gfm_service.settings.Settings`.
+
+Tokens: prefer ``--admin-token-file`` / ``--infer-token-file`` (or the environment:
+``GFM_ADMIN_TOKEN_FILE``, ``GFM_INFER_TOKEN_FILE``, or ``GFM_ADMIN_TOKENS='["..."]'``):
+a token given as ``--admin-token`` is visible to every local user in ``ps``. Token files
+hold one token per line; blank lines and lines starting with ``#`` are ignored.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
+import os
 from pathlib import Path
 
 import uvicorn
@@ -16,7 +23,9 @@ from gfm_service.app import create_app
 from gfm_service.logs import configure_logging
 from gfm_service.settings import Settings
 
-__all__ = ["add_serve_arguments", "settings_from_args", "run_server", "main"]
+__all__ = ["add_serve_arguments", "settings_from_args", "run_server", "main", "read_token_file"]
+
+log = logging.getLogger("gfm_service.server")
 
 _FLAGS: dict[str, tuple[type, str]] = {
     "data_dir": (Path, "data directory (SQLite + blobs), default ./gfm-data"),
@@ -44,18 +53,45 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     for name, (kind, help_text) in _FLAGS.items():
         parser.add_argument("--" + name.replace("_", "-"), dest=name, type=kind, default=None, help=help_text)
     parser.add_argument("--infer-token", dest="infer_tokens", action="append", default=None,
-                        help="bearer token with the infer scope (repeatable)")
+                        help="bearer token with the infer scope (repeatable; visible in ps: prefer --infer-token-file)")
     parser.add_argument("--admin-token", dest="admin_tokens", action="append", default=None,
-                        help="bearer token with the admin scope (repeatable)")
+                        help="bearer token with the admin scope (repeatable; visible in ps: prefer --admin-token-file)")
+    parser.add_argument("--infer-token-file", dest="infer_token_file", type=Path, default=None,
+                        help="file of infer-scope tokens, one per line (or GFM_INFER_TOKEN_FILE)")
+    parser.add_argument("--admin-token-file", dest="admin_token_file", type=Path, default=None,
+                        help="file of admin-scope tokens, one per line (or GFM_ADMIN_TOKEN_FILE)")
     parser.add_argument("--plain-logs", dest="log_json", action="store_false", default=None,
                         help="human-readable logs instead of JSON lines")
     return parser
 
 
+def read_token_file(path: Path) -> list[str]:
+    """Tokens in ``path``, one per line (blank lines and ``#`` comments skipped).
+
+    Raises:
+        ValueError: the file cannot be read (the message names it).
+    """
+    try:
+        text = Path(path).read_text()
+    except OSError as e:
+        raise ValueError(f"token file {path}: {e.strerror or e}") from None
+    return [line.strip() for line in text.splitlines() if line.strip() and not line.strip().startswith("#")]
+
+
 def settings_from_args(args: argparse.Namespace) -> Settings:
-    """Settings from the environment, overridden by every flag that was given."""
+    """Settings from the environment, overridden by every flag that was given; tokens
+    from the token files (flag or ``GFM_*_TOKEN_FILE``) are added to any given directly."""
     names = [*_FLAGS, "infer_tokens", "admin_tokens", "log_json"]
     overrides = {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
+    if overrides.get("admin_tokens") or overrides.get("infer_tokens"):
+        log.warning("tokens given on the command line are visible in ps; use --admin-token-file / --infer-token-file")
+    for scope in ("infer", "admin"):
+        path = getattr(args, f"{scope}_token_file", None) or os.environ.get(f"GFM_{scope.upper()}_TOKEN_FILE")
+        if path:
+            base = overrides.get(f"{scope}_tokens")
+            if base is None:
+                base = list(getattr(Settings(), f"{scope}_tokens"))  # from GFM_*_TOKENS, if any
+            overrides[f"{scope}_tokens"] = [*base, *read_token_file(Path(path))]
     return Settings(**overrides)
 
 

@@ -38,9 +38,13 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(64 * 1024 * 1024, gt=0)
     max_weights_bytes: int = Field(512 * 1024 * 1024, gt=0, description="largest imported checkpoint")
     max_image_pixels: int = Field(4096 * 4096, gt=0)
+    max_json_bytes: int = Field(1024 * 1024, gt=0, description="largest JSON (or other non-upload) request body")
+    max_clip_pixels: int = Field(2**28, gt=0, description="most decoded pixels (frames x width x height) per clip")
     max_clip_frames: int = Field(2000, ge=3)
     min_clip_frames: int = Field(3, ge=3)
     max_queue_length: int = Field(8, ge=1, description="queued + running jobs before 429")
+    job_lease_s: float = Field(30.0, ge=1.0, le=3600.0,
+                               description="a running job's lease; renewed by heartbeats, recoverable once expired")
     stream_buffer_size: int = Field(256, ge=3)
 
     # Threads.

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, File, Form, UploadFile
+from fastapi import APIRouter, Depends, File, Form, Path, UploadFile
 
 from gfm_service.deps import ClipsDep, JobsDep, SettingsDep, require_admin, require_infer
 from gfm_service.schemas.clips import ClipPublic, ClipUploadPublic
-from gfm_service.schemas.common import ERROR_RESPONSES
+from gfm_service.schemas.common import ERROR_RESPONSES, MAX_ID, MAX_STEPS
 from gfm_service.services.ingest import ingest_clip
 from gfm_service.services.uploads import read_limited
 
@@ -20,11 +20,11 @@ def post_clip(
     clips: ClipsDep,
     jobs: JobsDep,
     settings: SettingsDep,
-    camera_id: Annotated[str, Form()],
+    camera_id: Annotated[str, Form(max_length=64)],
     file: Annotated[UploadFile, File(description="zip/tar of ordered images, or mp4/avi")],
     poses: Annotated[str | None, Form(description="JSON list of camera-to-world 4x4, one per frame")] = None,
     adapt: Annotated[bool, Form(description="start an adaptation job on this clip")] = False,
-    steps: Annotated[int | None, Form(ge=1)] = None,
+    steps: Annotated[int | None, Form(ge=1, le=MAX_STEPS)] = None,
     promote: Annotated[bool, Form()] = False,
 ) -> ClipUploadPublic:
     data = read_limited(file, settings.max_upload_bytes, "file")
@@ -32,5 +32,5 @@ def post_clip(
 
 
 @router.get("/{clip_id}", response_model=ClipPublic)
-def get_clip(clip_id: int, clips: ClipsDep) -> ClipPublic:
+def get_clip(clip_id: Annotated[int, Path(ge=1, le=MAX_ID)], clips: ClipsDep) -> ClipPublic:
     return clips.get(clip_id)

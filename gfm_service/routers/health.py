@@ -1,8 +1,15 @@
-"""Operations: liveness, readiness, Prometheus metrics."""
+"""Operations: liveness, readiness, Prometheus metrics.
+
+``/healthz`` runs on the event loop (no thread, no store): it answers in milliseconds
+however busy the inference thread pool is. ``/readyz`` and ``/metrics`` touch the store,
+so they run in threads of their own small pool (:data:`OPS_THREADS`), never queued behind
+inference requests in the default pool.
+"""
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response
+import anyio
+from fastapi import APIRouter, Request, Response
 from pydantic import BaseModel
 
 from gfm_service.deps import ContextDep
@@ -10,6 +17,16 @@ from gfm_service.metrics import CONTENT_TYPE
 from gfm_service.services import jobs as job_states
 
 router = APIRouter(tags=["operations"])
+
+OPS_THREADS = 2
+
+
+def _limiter(request: Request) -> anyio.CapacityLimiter:
+    """The app's own limiter for operations threads (made inside its running event loop)."""
+    limiter = getattr(request.app.state, "ops_limiter", None)
+    if limiter is None:
+        limiter = request.app.state.ops_limiter = anyio.CapacityLimiter(OPS_THREADS)
+    return limiter
 
 
 class Health(BaseModel):
@@ -27,12 +44,16 @@ class Ready(BaseModel):
 
 
 @router.get("/healthz", response_model=Health)
-def healthz() -> Health:
+async def healthz() -> Health:
     return Health(status="ok")
 
 
 @router.get("/readyz", response_model=Ready, responses={503: {"model": Ready}})
-def readyz(ctx: ContextDep, response: Response) -> Ready:
+async def readyz(ctx: ContextDep, request: Request, response: Response) -> Ready:
+    return await anyio.to_thread.run_sync(_readyz, ctx, response, limiter=_limiter(request))
+
+
+def _readyz(ctx, response: Response) -> Ready:  # noqa: ANN001 - AppContext
     writable = ctx.store.db.writable() and ctx.store.blobs.writable()
     version, loaded, trained = None, False, None
     try:
@@ -50,7 +71,13 @@ def readyz(ctx: ContextDep, response: Response) -> Ready:
 
 
 @router.get("/metrics", response_class=Response)
-def metrics(ctx: ContextDep) -> Response:
+async def metrics(ctx: ContextDep, request: Request) -> Response:
+    return await anyio.to_thread.run_sync(_metrics, ctx, limiter=_limiter(request))
+
+
+def _metrics(ctx) -> Response:  # noqa: ANN001 - AppContext
+    for reason, n in ctx.registry.integrity_failures.items():
+        ctx.metrics.integrity.labels(reason=reason).set(n)
     body = ctx.metrics.render(
         job_counts=lambda: job_states.job_counts(ctx.store.db),
         steps_per_s=lambda: job_states.running_steps_per_s(ctx.store.db),

@@ -8,8 +8,8 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, File, Form, UploadFile
 from fastapi.responses import Response
 
-from gfm_service.deps import EngineDep, SettingsDep, require_infer
-from gfm_service.schemas.common import ERROR_RESPONSES
+from gfm_service.deps import CallerIsAdminDep, EngineDep, SettingsDep, require_infer
+from gfm_service.schemas.common import ERROR_RESPONSES, MAX_DIM, MAX_ID
 from gfm_service.schemas.inference import META_HEADER, InferencePublic, OutputSize, ResponseFormat
 from gfm_service.services.inference import npz_body, public
 from gfm_service.services.ingest import inference_request
@@ -24,24 +24,26 @@ router = APIRouter(tags=["inference"], dependencies=[Depends(require_infer)], re
 def infer(
     engine: EngineDep,
     settings: SettingsDep,
+    is_admin: CallerIsAdminDep,
     image: Annotated[UploadFile, File(description="PNG or JPEG")],
-    camera_id: Annotated[str | None, Form()] = None,
+    camera_id: Annotated[str | None, Form(max_length=64)] = None,
     fx: Annotated[float | None, Form()] = None,
     fy: Annotated[float | None, Form()] = None,
     cx: Annotated[float | None, Form()] = None,
     cy: Annotated[float | None, Form()] = None,
-    width: Annotated[int | None, Form(description="image width the inline intrinsics are stated for")] = None,
-    height: Annotated[int | None, Form(description="image height the inline intrinsics are stated for")] = None,
-    camera_height: Annotated[float | None, Form(description="metres")] = None,
-    version: Annotated[int | None, Form(ge=1)] = None,
-    outputs: Annotated[str | None, Form(description="comma list of gamma,depth,height,valid (default all)")] = None,
+    width: Annotated[int | None, Form(ge=1, le=MAX_DIM, description="image width the inline intrinsics are stated for")] = None,
+    height: Annotated[int | None, Form(ge=1, le=MAX_DIM, description="image height the inline intrinsics are stated for")] = None,
+    camera_height: Annotated[float | None, Form(description="metres, [0.05, 100]")] = None,
+    version: Annotated[int | None, Form(ge=1, le=MAX_ID, description="pin a version (infer tokens: accepted versions "
+                                        "compatible with the camera only)")] = None,
+    outputs: Annotated[str | None, Form(max_length=64, description="comma list of gamma,depth,height,valid (default all)")] = None,
     output_size: Annotated[OutputSize, Form()] = OutputSize.model,
     format: Annotated[ResponseFormat, Form()] = ResponseFormat.json,
     previews: Annotated[bool, Form()] = False,
 ) -> Response | InferencePublic:
     data = read_limited(image, settings.max_upload_bytes, "image")
     req = inference_request(data, camera_id, fx, fy, cx, cy, width, height, camera_height, version, outputs,
-                            output_size, previews)
+                            output_size, previews, may_pin_any=is_admin)
     result = engine.infer(req)
     if format is ResponseFormat.npz:
         meta = public(result, req.outputs, previews=False, include_maps=False)

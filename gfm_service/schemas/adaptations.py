@@ -7,7 +7,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field, model_validator
 
-from gfm_service.schemas.common import PositiveFloat, Strict
+from gfm_service.schemas.common import MAX_STEPS, DbId, Strict
 
 __all__ = ["JobState", "TERMINAL_STATES", "PoseMode", "DataSource", "AdaptationCreate", "JobSpec", "JobPublic", "JobEvent"]
 
@@ -46,14 +46,14 @@ class AdaptationCreate(Strict):
 
     camera_id: str | None = None
     source: DataSource = DataSource.clips
-    clip_ids: list[int] = Field(default_factory=list, max_length=256)
-    base_version: int | None = Field(None, ge=1, description="default: the camera's production version")
-    steps: int | None = Field(None, ge=1)
-    time_budget_s: PositiveFloat | None = None
+    clip_ids: list[DbId] = Field(default_factory=list, max_length=256)
+    base_version: DbId | None = Field(None, description="default: the camera's production version")
+    steps: int | None = Field(None, ge=1, le=MAX_STEPS)
+    time_budget_s: float | None = Field(None, gt=0, le=7 * 86400, allow_inf_nan=False, description="seconds, at most a week")
     poses: PoseMode = PoseMode.auto
     promote: bool = False
-    learning_rate: PositiveFloat | None = None
-    retry_of: int | None = Field(None, ge=1)
+    learning_rate: float | None = Field(None, gt=0, le=1.0, allow_inf_nan=False, description="AdamW learning rate, (0, 1]")
+    retry_of: DbId | None = None
 
     @model_validator(mode="after")
     def _shape(self) -> "AdaptationCreate":

@@ -3,37 +3,67 @@
 from __future__ import annotations
 
 import math
+from typing import Annotated
 
 import numpy as np
 from pydantic import BaseModel, Field, model_validator
 
 from adaptation.clips import scale_intrinsics
-from gfm_service.schemas.common import FiniteFloat, PositiveFloat, Strict
+from gfm_service.schemas.common import MAX_DIM, FiniteFloat, Strict
 
-__all__ = ["Intrinsics", "Mounting", "CameraCreate", "CameraPublic", "CAMERA_ID_PATTERN"]
+__all__ = ["Intrinsics", "Mounting", "CameraCreate", "CameraPublic", "CAMERA_ID_PATTERN", "LIMITS"]
 
 CAMERA_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
-"""Camera ids become parts of log lines and file names: no separators, no '%', <= 64 chars."""
+"""Camera ids become parts of log lines and file names: no separators, no '%', <= 64 chars.
+Matched with ``re.fullmatch`` (``$`` alone would let a trailing newline through)."""
+
+LIMITS = {
+    "focal_px": (0.0, 1e6),  # exclusive low: fx, fy > 0
+    "camera_height_m": (0.05, 100.0),
+    "gamma": (-100.0, 100.0),
+    "normal_component": (-1e3, 1e3),
+}
+"""Physical ranges of the numbers a camera carries (all well inside float32)."""
+
+Focal = Annotated[float, Field(gt=LIMITS["focal_px"][0], le=LIMITS["focal_px"][1], allow_inf_nan=False,
+                               description="pixels, (0, 1e6]")]
+CameraHeight = Annotated[float, Field(ge=LIMITS["camera_height_m"][0], le=LIMITS["camera_height_m"][1],
+                                      allow_inf_nan=False, description="metres above the road plane, [0.05, 100]")]
+GammaBound = Annotated[float, Field(ge=LIMITS["gamma"][0], le=LIMITS["gamma"][1], allow_inf_nan=False)]
+NormalComponent = Annotated[float, Field(ge=LIMITS["normal_component"][0], le=LIMITS["normal_component"][1],
+                                         allow_inf_nan=False)]
 
 
 class Intrinsics(Strict):
     """Pinhole intrinsics in pixels of an image of ``width`` x ``height``.
 
     Convention: pixel centres at integer coordinates, ``u`` along the width (OpenCV).
+    Bounds: ``0 < fx, fy <= 1e6``; the principal point within one image size of the image
+    (``-width <= cx <= 2 width``, the same for ``cy``).
     """
 
-    fx: PositiveFloat
-    fy: PositiveFloat
-    cx: FiniteFloat
-    cy: FiniteFloat
-    width: int = Field(gt=0, le=65536)
-    height: int = Field(gt=0, le=65536)
+    fx: Focal
+    fy: Focal
+    cx: FiniteFloat = Field(ge=-2 * MAX_DIM, le=2 * MAX_DIM)
+    cy: FiniteFloat = Field(ge=-2 * MAX_DIM, le=2 * MAX_DIM)
+    width: int = Field(gt=0, le=MAX_DIM)
+    height: int = Field(gt=0, le=MAX_DIM)
+
+    @model_validator(mode="after")
+    def _principal_point_near_the_image(self) -> "Intrinsics":
+        if not -self.width <= self.cx <= 2 * self.width:
+            raise ValueError(f"cx: {self.cx} is more than one image width ({self.width}) outside the image")
+        if not -self.height <= self.cy <= 2 * self.height:
+            raise ValueError(f"cy: {self.cy} is more than one image height ({self.height}) outside the image")
+        return self
 
     def scaled(self, width: int, height: int) -> "Intrinsics":
         """The same camera resampled to ``width`` x ``height`` (pixel-centre convention:
         ``u' = (u + 0.5) * s - 0.5``)."""
         K = scale_intrinsics(np.array(self.matrix()), (self.width, self.height), (width, height))
-        return Intrinsics(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], width=width, height=height)
+        # derived, not input: resampling may carry fx past the input bound, so no re-validation
+        return Intrinsics.model_construct(fx=float(K[0, 0]), fy=float(K[1, 1]), cx=float(K[0, 2]), cy=float(K[1, 2]),
+                                          width=width, height=height)
 
     def matrix(self) -> list[list[float]]:
         return [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
@@ -51,7 +81,7 @@ class Mounting(Strict):
 
     pitch_deg: FiniteFloat | None = Field(None, ge=-45, le=45)
     roll_deg: FiniteFloat | None = Field(None, ge=-45, le=45)
-    normal: list[FiniteFloat] | None = Field(None, min_length=3, max_length=3)
+    normal: list[NormalComponent] | None = Field(None, min_length=3, max_length=3)
 
     @model_validator(mode="after")
     def _one_form(self) -> "Mounting":
@@ -79,12 +109,12 @@ class CameraCreate(Strict):
     """Body of ``PUT /v1/cameras/{camera_id}`` (creates or replaces the camera)."""
 
     intrinsics: Intrinsics
-    camera_height: PositiveFloat = Field(description="metres above the road plane")
+    camera_height: CameraHeight
     mounting: Mounting = Field(default_factory=Mounting)
-    gamma_min: FiniteFloat | None = Field(None, description="output gamma range of versions adapted for this camera")
-    gamma_max: FiniteFloat | None = None
+    gamma_min: GammaBound | None = Field(None, description="output gamma range of versions adapted for this camera")
+    gamma_max: GammaBound | None = None
     online_adaptation_every: int = Field(
-        0, ge=0, description="start a stream adaptation job every N new frames (0: off)"
+        0, ge=0, le=1_000_000, description="start a stream adaptation job every N new frames (0: off)"
     )
 
     @model_validator(mode="after")

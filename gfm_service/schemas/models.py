@@ -6,7 +6,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field, model_validator
 
-from gfm_service.schemas.common import Strict
+from gfm_service.schemas.common import MAX_ID, Strict
 
 __all__ = [
     "VersionStatus",
@@ -42,7 +42,7 @@ class ModelVersionPublic(BaseModel):
 class ProductionUpdate(Strict):
     """Body of ``PUT /v1/cameras/{camera_id}/production``: a version, or ``rollback``."""
 
-    version: int | None = Field(None, ge=1)
+    version: int | None = Field(None, ge=1, le=MAX_ID)
     rollback: bool = False
 
     @model_validator(mode="after")

@@ -5,7 +5,9 @@ from __future__ import annotations
 import re
 import time
 
-from gfm_service.errors import BadInput, NotFound
+from pydantic import ValidationError
+
+from gfm_service.errors import BadInput, Conflict, NotFound
 from gfm_service.schemas.cameras import CAMERA_ID_PATTERN, CameraCreate, CameraPublic
 from gfm_service.store import Database, dumps, loads
 
@@ -16,7 +18,7 @@ _ID_RE = re.compile(CAMERA_ID_PATTERN)
 
 def validate_camera_id(camera_id: str) -> str:
     """Return ``camera_id`` if it is a safe name, else raise :class:`BadInput`."""
-    if not _ID_RE.match(camera_id):
+    if not _ID_RE.fullmatch(camera_id):
         raise BadInput(
             f"camera_id: {camera_id!r} must match {CAMERA_ID_PATTERN} (letters, digits, '_', '.', '-')",
             code="invalid_camera_id",
@@ -50,7 +52,7 @@ class CameraService:
         row = self.db.query_one("SELECT spec FROM cameras WHERE id = ?", (camera_id,))
         if row is None:
             raise NotFound(f"camera {camera_id!r} does not exist", code="camera_not_found")
-        return CameraCreate.model_validate(loads(row["spec"]))
+        return _stored_spec(camera_id, row["spec"])
 
     def get(self, camera_id: str) -> CameraPublic:
         row = self.db.query_one(
@@ -70,8 +72,20 @@ class CameraService:
         return [_public(r) for r in rows]
 
 
+def _stored_spec(camera_id: str, text: str) -> CameraCreate:
+    """A stored camera, re-validated: one stored before today's bounds (e.g. a camera height
+    of 1e308) is refused with 409 until it is PUT again, instead of failing later inside
+    inference."""
+    try:
+        return CameraCreate.model_validate(loads(text))
+    except ValidationError as e:
+        msg = "; ".join(f"{'.'.join(map(str, err['loc']))}: {err['msg']}" for err in e.errors())
+        raise Conflict(f"camera {camera_id!r} was stored with values outside today's bounds ({msg}); "
+                       "PUT the camera again", code="camera_invalid") from None
+
+
 def _public(row) -> CameraPublic:  # noqa: ANN001 - sqlite3.Row
-    spec = CameraCreate.model_validate(loads(row["spec"]))
+    spec = _stored_spec(row["id"], row["spec"])
     return CameraPublic(
         id=row["id"],
         intrinsics=spec.intrinsics,

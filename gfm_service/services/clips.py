@@ -1,29 +1,29 @@
 """Clips: validate an upload completely, then store its frames as blobs and one row.
 
 Validation order (nothing is written until all pass): camera exists, container readable
-and safe, frame count within limits, every frame decodes, all frames share the camera's
-stated image size, poses (if any) are well formed, and the motion gate finds moving
-triplets (``adaptation.triplets``).
+and safe (streamed with running totals), frame count within limits, every frame's header
+names the camera's stated image size and the clip's total pixels stay within
+``max_clip_pixels`` (all checked *before* any frame is decoded), every frame decodes, poses
+(if any) are well formed, and the motion gate finds moving triplets (``adaptation.triplets``).
 """
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from adaptation.triplets import MotionConfig, StaticClipError, require_motion
-from gfm_service.errors import BadInput, NotFound
+from gfm_service.errors import BadInput, NotFound, PayloadTooLarge
 from gfm_service.schemas.clips import ClipPublic
-from gfm_service.services.archives import parse_poses, read_container
+from gfm_service.services.archives import load_json, parse_poses, read_container
 from gfm_service.services.cameras import CameraService
-from gfm_service.services.imaging import decode_image
+from gfm_service.services.imaging import decode_image, image_header
 from gfm_service.settings import Settings
 from gfm_service.store import DataStore, dumps, loads, sha256_hex
 
-__all__ = ["ClipService", "DecodedFrames", "motion_config", "check_frames"]
+__all__ = ["ClipService", "DecodedFrames", "motion_config", "check_frames", "check_headers"]
 
 
 def motion_config(settings: Settings) -> MotionConfig:
@@ -36,6 +36,24 @@ class DecodedFrames:
 
     frames: list[np.ndarray]
     poses: np.ndarray | None
+
+
+def check_headers(frames: list[bytes], width: int, height: int, settings: Settings) -> None:
+    """Frame count, each frame's size (from its header) and the clip's total pixels, all
+    before any frame is decoded (a zip of small PNGs can declare gigapixels)."""
+    if len(frames) > settings.max_clip_frames:
+        raise PayloadTooLarge(f"clip: {len(frames)} frames exceed the limit of {settings.max_clip_frames}",
+                              code="too_many_frames")
+    total = 0
+    for i, data in enumerate(frames):
+        _, w, h = image_header(data, settings.max_image_pixels, name=f"frame {i}")
+        if (w, h) != (width, height):
+            raise BadInput(f"frame {i}: {w}x{h} but the camera's intrinsics are stated for {width}x{height}",
+                           code="intrinsics_size_mismatch")
+        total += w * h
+        if total > settings.max_clip_pixels:
+            raise PayloadTooLarge(f"clip: more than {settings.max_clip_pixels} pixels in total (frames x width x "
+                                  "height)", code="clip_too_large")
 
 
 def check_frames(frames: list[np.ndarray], poses: np.ndarray | None, width: int, height: int,
@@ -63,16 +81,16 @@ class ClipService:
 
     def create(self, camera_id: str, data: bytes, poses_json: str | None) -> ClipPublic:
         spec = self.cameras.spec(camera_id)
-        container = read_container(data, self.settings.max_clip_frames, 4 * self.settings.max_upload_bytes)
-        images = [decode_image(b, self.settings.max_image_pixels, name=f"frame {i}") for i, b in enumerate(container.frames)]
+        w, h = spec.intrinsics.width, spec.intrinsics.height
+        container = read_container(data, self.settings.max_clip_frames, 4 * self.settings.max_upload_bytes,
+                                   max_pixels=self.settings.max_image_pixels)
+        check_headers(container.frames, w, h, self.settings)
+        images = [decode_image(b, self.settings.max_image_pixels, name=f"frame {i}", expect_size=(w, h))
+                  for i, b in enumerate(container.frames)]
         raw_poses = container.poses
         if poses_json is not None:
-            try:
-                raw_poses = json.loads(poses_json)
-            except ValueError as e:
-                raise BadInput(f"poses: not valid JSON ({e})", code="invalid_poses") from e
+            raw_poses = load_json(poses_json, "poses")
         poses = None if raw_poses is None else parse_poses(raw_poses, len(images))
-        w, h = spec.intrinsics.width, spec.intrinsics.height
         moving = check_frames(images, poses, w, h, self.settings)
         refs = [self.store.blobs.put(b) for b in container.frames]  # validated: now store
         with self.store.db.transaction() as conn:

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from gfm_service.errors import BadInput
+from gfm_service.errors import BadInput, Forbidden
 from gfm_service.schemas.cameras import Intrinsics
 from gfm_service.schemas.inference import (
     EncodedMap,
@@ -63,6 +63,7 @@ class InferenceRequest:
     outputs: frozenset[MapName] = frozenset(MapName)
     output_size: OutputSize = OutputSize.model
     previews: bool = False
+    may_pin_any: bool = True  # False for infer-scope callers: see InferenceEngine.pinned_version
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,26 @@ class InferenceEngine:
         assert req.inline is not None
         return req.inline.intrinsics, req.inline.camera_height
 
+    def pinned_version(self, req: InferenceRequest) -> int:
+        """The version a request pins, if the caller may use it.
+
+        Admin callers may pin any version. An infer-scope caller may pin only an ``accepted``
+        version (the base, imports and gate-accepted adaptations; a production version is
+        always accepted) that belongs to no camera or to the request's camera: a rejected
+        candidate or another camera's adapted model is refused with 403.
+        """
+        assert req.version is not None
+        v = self.registry.get(req.version)  # 404 if unknown
+        if req.may_pin_any:
+            return v.id
+        if v.status != "accepted":
+            raise Forbidden(f"version: model version {v.id} is {v.status}; an infer token may pin only accepted "
+                            "versions", code="version_not_servable")
+        if v.camera_id is not None and v.camera_id != req.camera_id:
+            raise Forbidden(f"version: model version {v.id} was adapted for camera {v.camera_id!r}; an infer token may "
+                            "pin only versions of the request's camera or of no camera", code="version_camera_mismatch")
+        return v.id
+
     def infer(self, req: InferenceRequest) -> InferenceResult:
         """Run one request. Raises :class:`BadInput`/``NotFound`` before touching the model."""
         t0 = time.perf_counter()
@@ -118,7 +139,7 @@ class InferenceEngine:
                 f"intrinsics: stated for {intr.width}x{intr.height} but the image is {w}x{h}",
                 code="intrinsics_size_mismatch",
             )
-        version_id = req.version if req.version is not None else self.registry.production_version(req.camera_id)
+        version_id = self.pinned_version(req) if req.version is not None else self.registry.production_version(req.camera_id)
         loaded = self.cache.get(version_id)  # one resolve per request: hot swap never splits it
         t1 = time.perf_counter()
 

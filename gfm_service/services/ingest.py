@@ -7,7 +7,7 @@ from pydantic import ValidationError
 
 from gfm_service.errors import BadInput
 from gfm_service.schemas.adaptations import AdaptationCreate, JobPublic
-from gfm_service.schemas.cameras import Intrinsics
+from gfm_service.schemas.cameras import LIMITS, Intrinsics
 from gfm_service.schemas.clips import ClipUploadPublic
 from gfm_service.schemas.inference import MapName, OutputSize
 from gfm_service.schemas.streams import FrameAppendPublic
@@ -47,8 +47,13 @@ def parse_outputs(text: str | None) -> frozenset[MapName]:
 
 def inference_request(image: bytes, camera_id: str | None, fx: float | None, fy: float | None, cx: float | None,
                       cy: float | None, width: int | None, height: int | None, camera_height: float | None,
-                      version: int | None, outputs: str | None, output_size: OutputSize, previews: bool) -> InferenceRequest:
-    """Build an :class:`InferenceRequest` from form fields (inline intrinsics validated here)."""
+                      version: int | None, outputs: str | None, output_size: OutputSize, previews: bool,
+                      may_pin_any: bool = True) -> InferenceRequest:
+    """Build an :class:`InferenceRequest` from form fields (inline intrinsics validated here).
+
+    ``may_pin_any`` (admin callers): ``version`` may name any version; otherwise only an
+    accepted one compatible with the camera (checked by the engine).
+    """
     inline_fields = {"fx": fx, "fy": fy, "cx": cx, "cy": cy, "width": width, "height": height}
     inline = None
     if any(v is not None for v in [*inline_fields.values(), camera_height]):
@@ -63,11 +68,14 @@ def inference_request(image: bytes, camera_id: str | None, fx: float | None, fy:
             msg = "; ".join(f"{'.'.join(map(str, err['loc']))}: {err['msg']}" for err in e.errors())
             raise BadInput(f"intrinsics: {msg}", code="invalid_intrinsics") from None
         assert camera_height is not None
-        if not (camera_height > 0 and camera_height < float("inf")):
-            raise BadInput(f"camera_height: must be a finite number > 0, got {camera_height}", code="invalid_camera_height")
+        lo, hi = LIMITS["camera_height_m"]
+        if not (lo <= camera_height <= hi):
+            raise BadInput(f"camera_height: must be a number of metres in [{lo}, {hi}], got {camera_height}",
+                           code="invalid_camera_height")
         inline = InlineCamera(intrinsics=intr, camera_height=float(camera_height))
     return InferenceRequest(image=image, camera_id=camera_id, inline=inline, version=version,
-                            outputs=parse_outputs(outputs), output_size=output_size, previews=previews)
+                            outputs=parse_outputs(outputs), output_size=output_size, previews=previews,
+                            may_pin_any=may_pin_any)
 
 
 def ingest_frame(streams: StreamService, jobs: JobService, engine: InferenceEngine, camera_id: str, data: bytes,

@@ -6,10 +6,19 @@ server lost (restart, kill -9) becomes ``interrupted``; ``interrupted``, ``faile
 ``cancelled`` jobs can be re-run as a new job (``retry_of``). Worker writes are
 conditional on the job's ``run_token``, so a stale worker cannot overwrite a job that
 was since marked interrupted or re-claimed.
+
+Leases: a claimed job carries ``lease_expires_at``; the server running it renews the lease
+(:func:`heartbeat`, and every :func:`report_progress`). A ``running`` job whose lease has
+expired is one no live server runs any more: :func:`recover_expired` (called at start-up and
+periodically by every runner) marks exactly those ``interrupted``, so several servers can
+share one data dir and none interrupts another's live job. :func:`complete_job` is the
+worker's final write: register the version, set its status, promote, finish the job, in
+one transaction that only commits while the job is still this token's and running.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 import uuid
@@ -28,14 +37,18 @@ from gfm_service.schemas.adaptations import (
 )
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService
-from gfm_service.services.registry import ModelRegistry
+from gfm_service.services.registry import ModelRegistry, NewVersion, insert_version, move_pointer
 from gfm_service.services.streams import StreamService
 from gfm_service.settings import Settings
-from gfm_service.store import Database, dumps, loads
+from gfm_service.store import Database, DataStore, dumps, loads
 
 log = logging.getLogger("gfm_service.jobs")
 
-__all__ = ["JobService", "job_from_row", "claim_next", "report_progress", "finish", "cancel_requested", "job_counts"]
+__all__ = ["JobService", "job_from_row", "claim_next", "report_progress", "heartbeat", "finish", "complete_job",
+           "recover_expired", "cancel_requested", "job_counts", "DEFAULT_LEASE_S"]
+
+DEFAULT_LEASE_S = 30.0
+"""Lease of a claimed job when the claimer names none (``Settings.job_lease_s``)."""
 
 
 class JobService:
@@ -176,8 +189,9 @@ def job_from_row(row: Any) -> JobPublic:
 
 # --- state-machine writes shared by the runner (API process) and the worker ------------
 
-def claim_next(db: Database) -> tuple[int, str] | None:
-    """Move the oldest queued job to ``running`` with a fresh run token."""
+def claim_next(db: Database, lease_s: float = DEFAULT_LEASE_S) -> tuple[int, str] | None:
+    """Move the oldest queued job to ``running`` with a fresh run token and a lease of
+    ``lease_s`` seconds (renewed by :func:`heartbeat` / :func:`report_progress`)."""
     token = uuid.uuid4().hex
     now = time.time()
     with db.transaction() as conn:
@@ -185,22 +199,60 @@ def claim_next(db: Database) -> tuple[int, str] | None:
         if row is None:
             return None
         conn.execute(
-            "UPDATE jobs SET state = 'running', run_token = ?, started = ?, updated = ? WHERE id = ?",
-            (token, now, now, row["id"]),
+            "UPDATE jobs SET state = 'running', run_token = ?, started = ?, updated = ?, lease_s = ?,"
+            " lease_expires_at = ? WHERE id = ?",
+            (token, now, now, lease_s, now + lease_s, row["id"]),
         )
     return int(row["id"]), token
 
 
+_RENEW = "lease_expires_at = ? + COALESCE(lease_s, %r)" % DEFAULT_LEASE_S
+
+
 def report_progress(db: Database, job_id: int, token: str, step: int, terms: dict[str, float],
                     steps_per_s: float, eta_s: float | None) -> bool:
-    """Write progress; False when the job is no longer this worker's (stop then)."""
+    """Write progress and renew the lease; False when the job is no longer this worker's (stop then)."""
+    now = time.time()
     with db.transaction() as conn:
         cur = conn.execute(
-            "UPDATE jobs SET step = ?, terms = ?, steps_per_s = ?, eta_s = ?, updated = ?"
+            f"UPDATE jobs SET step = ?, terms = ?, steps_per_s = ?, eta_s = ?, updated = ?, {_RENEW}"
             " WHERE id = ? AND run_token = ? AND state = 'running'",
-            (step, dumps(terms), steps_per_s, eta_s, time.time(), job_id, token),
+            (step, dumps(terms), steps_per_s, eta_s, now, now, job_id, token),
         )
         return cur.rowcount == 1
+
+
+def heartbeat(db: Database, job_id: int, token: str) -> bool:
+    """Renew a running job's lease; False when the job is no longer this token's."""
+    now = time.time()
+    with db.transaction() as conn:
+        cur = conn.execute(f"UPDATE jobs SET {_RENEW} WHERE id = ? AND run_token = ? AND state = 'running'",
+                           (now, job_id, token))
+        return cur.rowcount == 1
+
+
+def recover_expired(db: Database, now: float | None = None) -> list[int]:
+    """Mark ``interrupted`` the running jobs whose lease has expired (their server is gone).
+
+    Jobs with a live lease (another server's, on the same data dir) and queued jobs are left
+    alone: any runner may still claim a queued job. Returns the ids marked.
+    """
+    now = time.time() if now is None else now
+    with db.transaction() as conn:
+        rows = conn.execute(
+            "SELECT id FROM jobs WHERE state = 'running' AND (lease_expires_at IS NULL OR lease_expires_at < ?)",
+            (now,)).fetchall()
+        ids = [int(r["id"]) for r in rows]
+        for job_id in ids:
+            conn.execute(
+                "UPDATE jobs SET state = 'interrupted', finished = ?, updated = ?, run_token = NULL,"
+                " error = COALESCE(error, 'the server running the job stopped (its lease expired)')"
+                " WHERE id = ? AND state = 'running'",
+                (now, now, job_id),
+            )
+    if ids:
+        log.warning("jobs with an expired lease marked interrupted", extra={"jobs": ids})
+    return ids
 
 
 def cancel_requested(db: Database, job_id: int, token: str) -> bool:
@@ -220,6 +272,55 @@ def finish(db: Database, job_id: int, token: str, state: JobState, *, error: str
             (state.value, error, None if gate is None else dumps(gate), version_id, now, now, job_id, token),
         )
         return cur.rowcount == 1
+
+
+def complete_job(store: DataStore, job_id: int, token: str, *, weights: bytes | None,
+                 new_version: NewVersion | None, status: str, promote: bool, state: JobState,
+                 gate: dict[str, Any] | None, error: str | None) -> int | None:
+    """The worker's final write, all or nothing.
+
+    Stores ``weights`` as a blob first (content-addressed, harmless if unused), then in ONE
+    SQLite transaction, only if job ``job_id`` is still ``running`` under ``token``:
+    registers ``new_version`` with ``status`` (``accepted`` / ``rejected`` / ``candidate``),
+    moves the camera's production pointer to it when ``promote`` (only an accepted version
+    may be promoted), and finishes the job in ``state`` with ``gate``, ``error`` and the
+    version id. If the job is no longer this token's, nothing is registered or changed.
+
+    Returns:
+        The new version id; ``None`` when no version was given (``weights`` / ``new_version``
+        None) or when the job was no longer ours (then nothing was written).
+
+    Raises:
+        ValueError: ``weights`` without ``new_version`` (or the reverse), an unknown
+            ``status``, or ``promote`` of a version that is not accepted or has no camera.
+    """
+    if (weights is None) != (new_version is None):
+        raise ValueError("complete_job: give weights and new_version together, or neither")
+    if status not in ("candidate", "accepted", "rejected"):
+        raise ValueError(f"complete_job: unknown version status {status!r}")
+    if promote and new_version is not None and (status != "accepted" or new_version.camera_id is None):
+        raise ValueError("complete_job: only an accepted version of a camera can be promoted")
+    ref = store.blobs.put(weights) if weights is not None else None
+    now = time.time()
+    with store.db.transaction() as conn:
+        row = conn.execute("SELECT 1 FROM jobs WHERE id = ? AND run_token = ? AND state = 'running'",
+                           (job_id, token)).fetchone()
+        if row is None:
+            log.warning("job no longer ours at completion; nothing registered", extra={"job": job_id})
+            return None
+        version_id = None
+        if new_version is not None and ref is not None:
+            meta = dataclasses.replace(new_version, status=status, job_id=job_id)
+            version_id = insert_version(conn, ref.sha256, ref.size, meta)
+            if promote:
+                assert meta.camera_id is not None
+                move_pointer(conn, meta.camera_id, version_id, "promote")
+        conn.execute(
+            "UPDATE jobs SET state = ?, error = ?, gate = ?, version_id = ?, finished = ?, updated = ?, eta_s = 0"
+            " WHERE id = ? AND run_token = ? AND state = 'running'",
+            (state.value, error, None if gate is None else dumps(gate), version_id, now, now, job_id, token),
+        )
+    return version_id
 
 
 def job_counts(db: Database) -> dict[str, int]:

@@ -2,6 +2,8 @@
 
 A request takes the loaded model for the version it resolved *once*; promotion only moves
 the production pointer, so a request in flight keeps its model object and finishes on it.
+Weights are checked against the version's sha256 when they are loaded: a damaged or
+missing blob is never served (503, ``ModelRegistry.verified_weights``).
 """
 
 from __future__ import annotations
@@ -47,8 +49,8 @@ class ModelCache:
                 hit = self._items.get(version_id)
             if hit is not None:
                 return hit
-            version, path = self.registry.weights_path(version_id)
-            loaded = load_weights(path)
+            version, data = self.registry.verified_weights(version_id)  # sha256 checked: 503 if not
+            loaded = load_weights(data)
             for p in loaded.model.parameters():
                 p.requires_grad_(False)
             # channels-last: 10-25 % faster on this CPU, gamma within 5e-7 of the

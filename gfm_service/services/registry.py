@@ -7,11 +7,15 @@ row, so a row always points at a complete blob. Deletes would be soft (``deleted
 
 from __future__ import annotations
 
+import collections
+import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import Any, TypeVar
 
-from gfm_service.errors import BadInput, Conflict, NotFound
+from gfm_service.errors import BadInput, Conflict, NotFound, ServiceUnavailable
 from gfm_service.schemas.models import (
     ModelVersionPublic,
     ProductionEvent,
@@ -20,9 +24,12 @@ from gfm_service.schemas.models import (
     VersionStatus,
 )
 from gfm_service.services.weights import load_weights_bytes
-from gfm_service.store import DataStore, dumps, loads
+from gfm_service.store import BlobCorrupt, BlobNotFound, DataStore, dumps, loads
 
-__all__ = ["ModelRegistry", "NewVersion"]
+T = TypeVar("T")
+log = logging.getLogger("gfm_service.registry")
+
+__all__ = ["ModelRegistry", "NewVersion", "insert_version", "move_pointer"]
 
 
 @dataclass(frozen=True)
@@ -44,31 +51,14 @@ class ModelRegistry:
     def __init__(self, store: DataStore) -> None:
         self.store = store
         self.db = store.db
+        self.integrity_failures: collections.Counter[str] = collections.Counter()  # reason -> count (metrics)
 
     # --- versions -------------------------------------------------------------------
     def register(self, weights: bytes, meta: NewVersion) -> ModelVersionPublic:
         """Store the weights blob, then allocate the next version id and insert the row."""
         ref = self.store.blobs.put(weights)
         with self.db.transaction() as conn:
-            cur = conn.execute(
-                "INSERT INTO model_versions (parent_id, camera_id, clip_ids, source, config, provenance,"
-                " gate, status, sha256, size, job_id, created) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
-                (
-                    meta.parent_id,
-                    meta.camera_id,
-                    dumps(list(meta.clip_ids)),
-                    meta.source,
-                    dumps(meta.config),
-                    dumps(meta.provenance),
-                    None if meta.gate is None else dumps(meta.gate),
-                    meta.status,
-                    ref.sha256,
-                    ref.size,
-                    meta.job_id,
-                    time.time(),
-                ),
-            )
-            version_id = int(cur.lastrowid)
+            version_id = insert_version(conn, ref.sha256, ref.size, meta)
         return self.get(version_id)
 
     def import_weights(self, data: bytes, camera_id: str | None, parent_id: int | None,
@@ -127,9 +117,43 @@ class ModelRegistry:
             raise NotFound("no base model is registered", code="no_base_model")
         return _public(row)
 
-    def weights_path(self, version_id: int) -> tuple[ModelVersionPublic, Any]:
+    def weights_path(self, version_id: int) -> tuple[ModelVersionPublic, Path]:
+        """The version and its weights file, checked against the version's sha256 (hashed
+        once per file identity, so a blob changed on disk is caught on its next use).
+
+        Raises:
+            ServiceUnavailable: ``weights_missing`` / ``weights_corrupt``; that version is out
+                of service until its blob is restored (re-import the same file).
+        """
         v = self.get(version_id)
-        return v, self.store.blobs.path(v.sha256)
+        return v, self._checked(v, lambda: self.store.blobs.verified_path(v.sha256))
+
+    def verified_weights(self, version_id: int) -> tuple[ModelVersionPublic, bytes]:
+        """The version and its weights bytes, checked against its sha256 (see :meth:`weights_path`)."""
+        v = self.get(version_id)
+        return v, self._checked(v, lambda: self.store.blobs.get_verified(v.sha256))
+
+    def blob_intact(self, sha256: str) -> bool:
+        try:
+            self.store.blobs.verified_path(sha256)
+            return True
+        except (BlobNotFound, BlobCorrupt):
+            return False
+
+    def _checked(self, v: ModelVersionPublic, read: Callable[[], T]) -> T:
+        try:
+            return read()
+        except BlobNotFound:
+            self.integrity_failures["missing"] += 1
+            log.error("weights blob missing", extra={"version": v.id, "sha256": v.sha256})
+            raise ServiceUnavailable(f"model version {v.id}: its weights blob is missing from the store; the version "
+                                     "is out of service until the blob is restored", code="weights_missing") from None
+        except BlobCorrupt as e:
+            self.integrity_failures["corrupt"] += 1
+            log.error("weights blob fails its sha256 check", extra={"version": v.id, "sha256": v.sha256,
+                                                                     "actual": e.actual})
+            raise ServiceUnavailable(f"model version {v.id}: its stored weights fail their sha256 check; the version "
+                                     "is out of service until the blob is restored", code="weights_corrupt") from None
 
     # --- production pointers --------------------------------------------------------
     def production_version(self, camera_id: str | None) -> int:
@@ -216,6 +240,23 @@ class ModelRegistry:
             "ON CONFLICT(camera_id) DO UPDATE SET version_id = excluded.version_id, updated = excluded.updated",
             (camera_id, version_id, now),
         )
+
+
+def insert_version(conn: Any, sha256: str, size: int, meta: NewVersion) -> int:
+    """Insert a version row inside the caller's transaction; returns its new id."""
+    cur = conn.execute(
+        "INSERT INTO model_versions (parent_id, camera_id, clip_ids, source, config, provenance,"
+        " gate, status, sha256, size, job_id, created) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
+        (meta.parent_id, meta.camera_id, dumps(list(meta.clip_ids)), meta.source, dumps(meta.config),
+         dumps(meta.provenance), None if meta.gate is None else dumps(meta.gate), meta.status, sha256, size,
+         meta.job_id, time.time()),
+    )
+    return int(cur.lastrowid)
+
+
+def move_pointer(conn: Any, camera_id: str, version_id: int, action: str) -> None:
+    """Move ``camera_id``'s production pointer inside the caller's transaction (and log it)."""
+    ModelRegistry._move(conn, camera_id, version_id, action)
 
 
 def _public(row: Any) -> ModelVersionPublic:

@@ -8,17 +8,16 @@ pull frames from under a running job) and then runs like any clip job.
 
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
 
-from gfm_service.errors import BadInput
+from gfm_service.errors import BadInput, NotFound
 from gfm_service.schemas.clips import ClipPublic
 from gfm_service.schemas.streams import FramePublic
-from gfm_service.services.archives import parse_poses
+from gfm_service.services.archives import load_json, parse_poses
 from gfm_service.services.cameras import CameraService
-from gfm_service.services.clips import check_frames
+from gfm_service.services.clips import check_frames, check_headers
 from gfm_service.services.imaging import decode_image
 from gfm_service.settings import Settings
 from gfm_service.store import DataStore, dumps, loads, sha256_hex
@@ -36,26 +35,21 @@ class StreamService:
     def append(self, camera_id: str, image: bytes, timestamp: float | None, pose_json: str | None) -> tuple[FramePublic, int]:
         """Validate and buffer one frame; returns it and the buffer length."""
         spec = self.cameras.spec(camera_id)
-        rgb = decode_image(image, self.settings.max_image_pixels)
-        if (rgb.shape[1], rgb.shape[0]) != (spec.intrinsics.width, spec.intrinsics.height):
-            raise BadInput(
-                f"image: {rgb.shape[1]}x{rgb.shape[0]} but the camera's intrinsics are stated for "
-                f"{spec.intrinsics.width}x{spec.intrinsics.height}", code="intrinsics_size_mismatch")
+        rgb = decode_image(image, self.settings.max_image_pixels,
+                           expect_size=(spec.intrinsics.width, spec.intrinsics.height))  # size checked before decoding
         pose = None
         if pose_json is not None:
-            try:
-                pose = parse_poses([json.loads(pose_json)], 1)[0].tolist()
-            except ValueError as e:
-                raise BadInput(f"pose: not valid JSON ({e})", code="invalid_poses") from e
+            pose = parse_poses([load_json(pose_json, "pose")], 1)[0].tolist()
         if timestamp is not None and not np.isfinite(timestamp):
             raise BadInput("timestamp: must be finite", code="invalid_timestamp")
         ref = self.store.blobs.put(image)
         evicted: list[str] = []
+        created = time.time()
         with self.db.transaction() as conn:
             cur = conn.execute(
                 "INSERT INTO stream_frames (camera_id, timestamp, pose, sha256, width, height, created)"
                 " VALUES (?,?,?,?,?,?,?)",
-                (camera_id, timestamp, None if pose is None else dumps(pose), ref.sha256, rgb.shape[1], rgb.shape[0], time.time()),
+                (camera_id, timestamp, None if pose is None else dumps(pose), ref.sha256, rgb.shape[1], rgb.shape[0], created),
             )
             frame_id = int(cur.lastrowid)
             conn.execute(
@@ -72,7 +66,11 @@ class StreamService:
                 evicted.append(r["sha256"])
             n = conn.execute("SELECT COUNT(*) FROM stream_frames WHERE camera_id = ?", (camera_id,)).fetchone()[0]
         self._drop_unreferenced(evicted)
-        return self.frame(frame_id), int(n)
+        # built from what was written, not re-read: a concurrent append may already have
+        # evicted this frame from a small buffer, and the frame was stored all the same
+        frame = FramePublic(id=frame_id, camera_id=camera_id, timestamp=timestamp, has_pose=pose is not None,
+                            sha256=ref.sha256, created=created)
+        return frame, int(n)
 
     def _drop_unreferenced(self, digests: list[str]) -> None:
         for sha in set(digests):
@@ -83,14 +81,16 @@ class StreamService:
 
     def frame(self, frame_id: int) -> FramePublic:
         r = self.db.query_one("SELECT * FROM stream_frames WHERE id = ?", (frame_id,))
-        assert r is not None
+        if r is None:
+            raise NotFound(f"frame {frame_id} is no longer in the buffer", code="frame_not_found")
         return FramePublic(id=r["id"], camera_id=r["camera_id"], timestamp=r["timestamp"], has_pose=r["pose"] is not None,
                            sha256=r["sha256"], created=r["created"])
 
     def list(self, camera_id: str) -> list[FramePublic]:
         self.cameras.spec(camera_id)
-        rows = self.db.query("SELECT id FROM stream_frames WHERE camera_id = ? ORDER BY id", (camera_id,))
-        return [self.frame(int(r["id"])) for r in rows]
+        rows = self.db.query("SELECT * FROM stream_frames WHERE camera_id = ? ORDER BY id", (camera_id,))
+        return [FramePublic(id=r["id"], camera_id=r["camera_id"], timestamp=r["timestamp"], has_pose=r["pose"] is not None,
+                            sha256=r["sha256"], created=r["created"]) for r in rows]
 
     def frames_since_snapshot(self, camera_id: str) -> int:
         row = self.db.query_one("SELECT arrived_since_snapshot FROM stream_state WHERE camera_id = ?", (camera_id,))
@@ -100,7 +100,9 @@ class StreamService:
         """Freeze the camera's buffer as a clip (validated like an upload)."""
         spec = self.cameras.spec(camera_id)
         rows = self.db.query("SELECT * FROM stream_frames WHERE camera_id = ? ORDER BY id", (camera_id,))
-        frames = [decode_image(self.store.blobs.get(r["sha256"]), self.settings.max_image_pixels) for r in rows]
+        blobs = [self.store.blobs.get(r["sha256"]) for r in rows]
+        check_headers(blobs, spec.intrinsics.width, spec.intrinsics.height, self.settings)
+        frames = [decode_image(b, self.settings.max_image_pixels) for b in blobs]
         all_posed = bool(rows) and all(r["pose"] is not None for r in rows)
         poses = np.asarray([loads(r["pose"]) for r in rows], dtype=np.float64) if all_posed else None
         w, h = spec.intrinsics.width, spec.intrinsics.height

@@ -13,21 +13,32 @@ Convention:
 from __future__ import annotations
 
 import hashlib
+import os
 import re
 import tempfile
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
 from models.checkpoint import atomic_write_bytes
 
-__all__ = ["Blobs", "BlobStore", "BlobRef", "BlobNotFound", "sha256_hex"]
+__all__ = ["Blobs", "BlobStore", "BlobRef", "BlobNotFound", "BlobCorrupt", "sha256_hex"]
 
 _SHA_RE = re.compile(r"^[0-9a-f]{64}$")
 
 
 class BlobNotFound(KeyError):
     """No blob with this digest."""
+
+
+class BlobCorrupt(ValueError):
+    """A stored blob whose bytes no longer hash to its name."""
+
+    def __init__(self, sha256: str, actual: str) -> None:
+        super().__init__(f"blob {sha256[:12]}... hashes to {actual[:12]}...")
+        self.sha256 = sha256
+        self.actual = actual
 
 
 @dataclass(frozen=True)
@@ -58,6 +69,16 @@ class Blobs(Protocol):
     def writable(self) -> bool:
         """Whether writes can succeed now (readiness)."""
 
+    def verified_path(self, sha256: str) -> Path:
+        """:meth:`path`, after checking the bytes still hash to ``sha256`` (cached per file
+        identity); raises :class:`BlobNotFound` or :class:`BlobCorrupt`."""
+
+    def get_verified(self, sha256: str) -> bytes:
+        """:meth:`get`, checked against ``sha256``; raises :class:`BlobCorrupt`."""
+
+    def restore(self, data: bytes) -> BlobRef:
+        """Store ``data`` even over a damaged blob of the same name."""
+
 
 def sha256_hex(data: bytes) -> str:
     """Hex sha256 of ``data``."""
@@ -70,6 +91,8 @@ class BlobStore:
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
+        self._verified: dict[str, tuple[int, ...]] = {}  # sha256 -> identity of the file that passed
+        self._lock = threading.Lock()
 
     def path(self, sha256: str) -> Path:
         """Path of a blob (whether or not it exists). Rejects anything but a hex digest."""
@@ -78,14 +101,69 @@ class BlobStore:
         return self.root / sha256[:2] / sha256[2:4] / sha256
 
     def put(self, data: bytes) -> BlobRef:
-        """Store ``data`` atomically and return its reference."""
+        """Store ``data`` atomically and return its reference (an existing blob of that name
+        is kept if it is intact, and replaced if it was damaged)."""
         digest = sha256_hex(data)
         final = self.path(digest)
-        if final.exists():
+        if final.exists() and self._intact(final, digest):
             return BlobRef(digest, len(data))
+        return self.restore(data)
+
+    def restore(self, data: bytes) -> BlobRef:
+        """Write ``data`` under its digest, replacing whatever file has that name."""
+        digest = sha256_hex(data)
+        final = self.path(digest)
         final.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(final, data, temp_prefix=".tmp-")
         return BlobRef(digest, len(data))
+
+    @staticmethod
+    def _identity(st: os.stat_result) -> tuple[int, ...]:
+        return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+
+    def _intact(self, p: Path, sha256: str) -> bool:
+        try:
+            self._check(p, sha256)
+            return True
+        except (BlobCorrupt, BlobNotFound):
+            return False
+
+    def _check(self, p: Path, sha256: str) -> None:
+        """Hash the file unless this exact file (same inode, size, mtime, ctime) passed before."""
+        try:
+            st = p.stat()
+        except FileNotFoundError:
+            raise BlobNotFound(sha256) from None
+        ident = self._identity(st)
+        with self._lock:
+            if self._verified.get(sha256) == ident:
+                return
+        h = hashlib.sha256()
+        try:
+            with open(p, "rb") as f:
+                while chunk := f.read(1 << 20):
+                    h.update(chunk)
+        except FileNotFoundError:
+            raise BlobNotFound(sha256) from None
+        actual = h.hexdigest()
+        if actual != sha256:
+            raise BlobCorrupt(sha256, actual)
+        with self._lock:
+            self._verified[sha256] = ident
+
+    def verified_path(self, sha256: str) -> Path:
+        """The blob's path once its bytes are checked against ``sha256`` (once per file identity)."""
+        p = self.path(sha256)
+        self._check(p, sha256)
+        return p
+
+    def get_verified(self, sha256: str) -> bytes:
+        """The blob's bytes, checked against ``sha256``."""
+        data = self.get(sha256)
+        actual = sha256_hex(data)
+        if actual != sha256:
+            raise BlobCorrupt(sha256, actual)
+        return data
 
     def get(self, sha256: str) -> bytes:
         """Bytes of a blob; raises :class:`BlobNotFound`."""
@@ -100,9 +178,13 @@ class BlobStore:
         self.path(sha256).unlink(missing_ok=True)
 
     def writable(self) -> bool:
-        """Whether a temp file can be created and removed in the store root."""
+        """Whether a write really lands: 4 KiB written and fsynced to a temp file in the
+        store root, then removed (a full disk fails here; creating an empty file would not)."""
         try:
-            with tempfile.NamedTemporaryFile(dir=self.root, prefix=".probe-"):
+            with tempfile.NamedTemporaryFile(dir=self.root, prefix=".probe-") as f:
+                f.write(os.urandom(4096))
+                f.flush()
+                os.fsync(f.fileno())
                 return True
         except OSError:
             return False

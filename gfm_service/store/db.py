@@ -13,6 +13,11 @@ Tables (all timestamps are UNIX seconds, JSON columns hold documents):
 - ``jobs``: the adaptation state machine and its progress.
 - ``stream_frames``: the bounded rolling buffer per camera; ``stream_state``: frames
   that arrived since the last stream snapshot (for the online cadence).
+- ``probe``: one row the readiness probe rewrites (so ``/readyz`` really writes).
+
+Jobs carry a lease (``lease_s``, ``lease_expires_at``): the server running a job renews it
+with heartbeats; a ``running`` job whose lease expired is one nobody is running any more.
+Columns added after a data dir was created are added by :data:`MIGRATIONS` on open.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from __future__ import annotations
 import json
 import sqlite3
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -94,6 +100,8 @@ CREATE TABLE IF NOT EXISTS jobs (
     retry_of INTEGER,
     cancel_requested INTEGER NOT NULL DEFAULT 0,
     run_token TEXT,
+    lease_s REAL,
+    lease_expires_at REAL,
     created REAL NOT NULL,
     started REAL,
     finished REAL,
@@ -113,10 +121,22 @@ CREATE TABLE IF NOT EXISTS stream_state (
     camera_id TEXT PRIMARY KEY REFERENCES cameras(id),
     arrived_since_snapshot INTEGER NOT NULL
 );
+CREATE TABLE IF NOT EXISTS probe (
+    id INTEGER PRIMARY KEY CHECK (id = 1),
+    at REAL NOT NULL,
+    pad BLOB
+);
 CREATE INDEX IF NOT EXISTS jobs_state ON jobs(state);
 CREATE INDEX IF NOT EXISTS frames_camera ON stream_frames(camera_id, id);
 CREATE INDEX IF NOT EXISTS versions_camera ON model_versions(camera_id);
 """
+
+
+MIGRATIONS: tuple[tuple[str, str, str], ...] = (
+    ("jobs", "lease_s", "ALTER TABLE jobs ADD COLUMN lease_s REAL"),
+    ("jobs", "lease_expires_at", "ALTER TABLE jobs ADD COLUMN lease_expires_at REAL"),
+)
+"""(table, column, DDL) applied when the column is missing (data dirs of older versions)."""
 
 
 def dumps(obj: Any) -> str:
@@ -141,7 +161,20 @@ class Database:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._local = threading.local()
-        self._conn().executescript(SCHEMA)  # idempotent; executescript manages its own commit
+        conn = self._conn()
+        conn.executescript(SCHEMA)  # idempotent; executescript manages its own commit
+        self._migrate(conn)
+
+    @staticmethod
+    def _migrate(conn: sqlite3.Connection) -> None:
+        for table, column, ddl in MIGRATIONS:
+            columns = {r["name"] for r in conn.execute(f"PRAGMA table_info({table})")}
+            if column not in columns:
+                try:
+                    conn.execute(ddl)
+                except sqlite3.OperationalError as e:  # another process added it first
+                    if "duplicate column" not in str(e):
+                        raise
 
     def _conn(self) -> sqlite3.Connection:
         conn = getattr(self._local, "conn", None)
@@ -175,9 +208,12 @@ class Database:
         return self._conn().execute(sql, params).fetchone()
 
     def writable(self) -> bool:
+        """Whether a write commits now: rewrites the ``probe`` row (4 KiB, so a full disk
+        shows; SQLite reports it as ``SQLITE_FULL``)."""
         try:
             with self.transaction() as conn:
-                conn.execute("SELECT 1")
+                conn.execute("INSERT INTO probe (id, at, pad) VALUES (1, ?, randomblob(4096)) ON CONFLICT(id)"
+                             " DO UPDATE SET at = excluded.at, pad = excluded.pad", (time.time(),))
             return True
         except sqlite3.Error:
             return False

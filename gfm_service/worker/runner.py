@@ -5,6 +5,12 @@ competes with inference for the interpreter.
 The worker's output goes to ``<data_dir>/logs/job-<id>.log``. If a worker exits without
 writing a final state, the runner marks the job ``failed`` with its exit code. On stop,
 a running worker is terminated and its job marked ``interrupted`` (re-runnable).
+
+Leases: the runner claims a job with a lease of ``Settings.job_lease_s`` and renews it
+(:func:`jobs.heartbeat`) every quarter lease while its worker lives; if a renewal finds the
+job no longer ours, the worker is stopped. Every runner also recovers, every half lease,
+the running jobs whose lease expired (their server died), so several servers can share a
+data dir: none touches a job another live server runs.
 """
 
 from __future__ import annotations
@@ -43,6 +49,8 @@ class JobRunner:
         self.db = db
         self.settings = settings
         self.poll_s = poll_s
+        self.lease_s = settings.job_lease_s
+        self._last_recovery = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._proc: subprocess.Popen[bytes] | None = None
@@ -69,10 +77,16 @@ class JobRunner:
         if self._thread is not None:
             self._thread.join(timeout=timeout)
 
+    def _maybe_recover(self) -> None:
+        if time.monotonic() - self._last_recovery >= self.lease_s / 2:
+            self._last_recovery = time.monotonic()
+            job_states.recover_expired(self.db)
+
     def _loop(self) -> None:
         while not self._stop.is_set():
             try:
-                claimed = job_states.claim_next(self.db)
+                self._maybe_recover()
+                claimed = job_states.claim_next(self.db, self.lease_s)
                 if claimed is None:
                     self._stop.wait(self.poll_s)
                     continue
@@ -101,8 +115,20 @@ class JobRunner:
             with self._lock:
                 self._proc, self._current = proc, (job_id, token)
             log.info("worker started", extra={"job": job_id, "pid": proc.pid})
+            last_beat = time.monotonic()
             while proc.poll() is None and not self._stop.is_set():
                 time.sleep(self.poll_s)
+                if time.monotonic() - last_beat >= self.lease_s / 4:
+                    last_beat = time.monotonic()
+                    try:
+                        ours = job_states.heartbeat(self.db, job_id, token)
+                    except Exception:  # noqa: BLE001 - a failed renewal is retried; the lease has slack
+                        log.exception("heartbeat failed", extra={"job": job_id})
+                        ours = True
+                    if not ours and proc.poll() is None:
+                        log.warning("job no longer ours; stopping its worker", extra={"job": job_id})
+                        proc.terminate()
+                    self._maybe_recover()
         with self._lock:
             self._proc, self._current = None, None
         if self._stop.is_set():

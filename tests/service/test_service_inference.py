@@ -77,7 +77,7 @@ def test_too_many_pixels_and_oversize_upload(app_client, camera):
     big = png(np.zeros((600, 600, 3), np.uint8))  # 360k pixels > the 300k limit of the fixture
     assert_error(_post(app_client, big, camera_id=camera), 422, "image_too_large")
     noise = np.random.default_rng(0).integers(0, 255, (1000, 1000, 3), dtype=np.uint8)
-    assert_error(_post(app_client, png(noise), camera_id=camera), 413, "upload_too_large")
+    assert_error(_post(app_client, png(noise), camera_id=camera), 413, "body_too_large")
 
 
 def test_intrinsics_for_another_size(app_client, camera):

@@ -30,7 +30,7 @@ def test_submit_validation(app_client, camera, clip_id):
     assert_error(app_client.post("/v1/adaptations", json={"camera_id": camera, "clip_ids": [clip_id],
                                                           "base_version": 999}), 404, "version_not_found")
     assert_error(app_client.post("/v1/adaptations", json={"camera_id": camera, "clip_ids": [clip_id],
-                                                          "steps": 10 ** 9}), 422, "too_many_steps")
+                                                          "steps": 10 ** 6}), 422, "too_many_steps")
     assert_error(app_client.get("/v1/adaptations/999"), 404, "job_not_found")
     assert_error(app_client.get("/v1/adaptations/999/events"), 404, "job_not_found")
 
