@@ -1,0 +1,168 @@
+"""adaptation.pose_estimation against the synthetic world's exact poses (METHOD.md conventions)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from adaptation.pose_estimation import (
+    EstimatedPoses,
+    PairEstimate,
+    PoseEstimationConfig,
+    estimate_pair,
+    estimate_poses,
+    road_plane_from_pose,
+)
+from adaptation.synthetic import get_domain, render_clip
+from models.geometry import normal_from_pitch_roll
+
+DOMAIN = "high-wide-potholes"  # textured road; 640x192 keeps the metric scale well observed
+W, H = 640, 192
+N = 5
+
+
+@pytest.fixture(scope="module")
+def clip():
+    frames = render_clip(DOMAIN, N, seed=1, width=W, height=H)
+    cam = get_domain(DOMAIN).camera
+    n_ref = normal_from_pitch_roll(cam.pitch_deg, cam.roll_deg, dtype=torch.float64)[0].numpy()
+    return frames, n_ref
+
+
+def _gt_rel(frames, k: int) -> np.ndarray:
+    # METHOD.md: P_{k+1} = R P_k + t  <=>  T = inv(T_w_{k+1}) @ T_w_k
+    return np.linalg.inv(frames[k + 1].pose) @ frames[k].pose
+
+
+def _rot_err_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    return math.degrees(math.acos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1)))
+
+
+def _dir_err_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return math.degrees(math.acos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+
+
+class TestEstimatePair:
+    def test_accuracy_and_sign_convention(self, clip):
+        frames, n_ref = clip
+        for k in range(N - 1):
+            est = estimate_pair(frames[k].image, frames[k + 1].image, frames[k].K, frames[k].camera_height, n_ref)
+            assert isinstance(est, PairEstimate)
+            assert est.ok, est.reason
+            T_gt = _gt_rel(frames, k)
+            assert est.T.shape == (4, 4)
+            assert _rot_err_deg(est.T[:3, :3], T_gt[:3, :3]) < 0.5
+            assert _dir_err_deg(est.T[:3, 3], T_gt[:3, 3]) < 4.0
+            # forward driving: scene points come closer, so t_z < 0 in P_{k+1} = R P_k + t
+            assert est.T[2, 3] < 0 and T_gt[2, 3] < 0
+            scale_err = abs(np.linalg.norm(est.T[:3, 3]) - np.linalg.norm(T_gt[:3, 3])) / np.linalg.norm(T_gt[:3, 3])
+            assert scale_err < 0.08
+            assert est.scale == pytest.approx(np.linalg.norm(est.T[:3, 3]))
+            assert _dir_err_deg(est.road_normal, frames[k].normal) < 2.5
+            assert est.normal_angle_deg <= PoseEstimationConfig().max_normal_angle_deg
+            assert est.inliers >= PoseEstimationConfig().min_inliers and est.parallax_px > 1.0
+            json.dumps(est.as_dict())
+
+    def test_static_pair_fails(self, clip):
+        frames, n_ref = clip
+        img = frames[0].image
+        est = estimate_pair(img, img.copy(), frames[0].K, frames[0].camera_height, n_ref)
+        assert not est.ok and est.reason == "static"
+        assert np.allclose(est.T, np.eye(4))
+        json.dumps(est.as_dict())
+
+    @pytest.mark.parametrize(
+        "make, reason",
+        [
+            (lambda: (np.zeros((96, 320, 3), np.uint8),) * 2, "textureless"),
+            (lambda: (np.full((16, 16, 3), 128, np.uint8),) * 2, "image_too_small"),
+        ],
+    )
+    def test_degenerate_inputs(self, make, reason):
+        a, b = make()
+        K = np.array([[200.0, 0, a.shape[1] / 2], [0, 200.0, a.shape[0] / 2], [0, 0, 1]])
+        est = estimate_pair(a, b, K, 1.65, np.array([0.0, -1.0, 0.0]))
+        assert not est.ok and est.reason == reason
+
+    def test_unrelated_noise_does_not_crash(self):
+        rng = np.random.default_rng(0)
+        a = rng.integers(0, 255, (96, 320, 3), dtype=np.uint8)
+        b = rng.integers(0, 255, (96, 320, 3), dtype=np.uint8)
+        K = np.array([[200.0, 0, 160], [0, 200.0, 48], [0, 0, 1]])
+        est = estimate_pair(a, b, K, 1.65, np.array([0.0, -1.0, 0.0]))
+        assert not est.ok and est.reason
+
+    def test_bad_arguments_raise(self, clip):
+        frames, n_ref = clip
+        with pytest.raises(ValueError):
+            estimate_pair(frames[0].image, frames[1].image[:10], frames[0].K, 1.0, n_ref)
+        with pytest.raises(ValueError):
+            estimate_pair(frames[0].image, frames[1].image, frames[0].K, -1.0, n_ref)
+
+
+class TestRoadPlaneFromPose:
+    def test_gt_pose_gives_camera_height_and_normal(self, clip):
+        frames, n_ref = clip
+        T_gt = _gt_rel(frames, 1)
+        res = road_plane_from_pose(frames[1].image, frames[2].image, frames[1].K, T_gt, n_ref, PoseEstimationConfig())
+        assert res is not None
+        normal, h = res
+        assert _dir_err_deg(normal, frames[1].normal) < 1.5
+        assert h == pytest.approx(frames[1].camera_height, rel=0.04)
+        # the height is in the metric of the pose: doubling t doubles it
+        T2 = T_gt.copy()
+        T2[:3, 3] *= 2
+        res2 = road_plane_from_pose(frames[1].image, frames[2].image, frames[1].K, T2, n_ref, PoseEstimationConfig())
+        assert res2 is not None and res2[1] == pytest.approx(2 * h, rel=0.02)
+
+    def test_zero_translation_is_none(self, clip):
+        frames, n_ref = clip
+        assert road_plane_from_pose(frames[0].image, frames[1].image, frames[0].K, np.eye(4), n_ref) is None
+
+
+class TestEstimatePoses:
+    def test_chain_reproduces_gt_step_lengths(self, clip):
+        frames, n_ref = clip
+        calls = []
+        est = estimate_poses([f.image for f in frames], frames[0].K, frames[0].camera_height, n_ref,
+                             progress=lambda d, t: calls.append((d, t)))
+        assert isinstance(est, EstimatedPoses)
+        assert calls[-1] == (N - 1, N - 1)
+        assert est.poses.shape == (N, 4, 4) and np.allclose(est.poses[0], np.eye(4))
+        assert est.pair_ok.all() and est.usable_targets() == list(range(1, N - 1))
+        gt = np.stack([f.pose for f in frames])
+        step_est = np.linalg.norm(np.diff(est.poses[:, :3, 3], axis=0), axis=1)
+        step_gt = np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1)
+        np.testing.assert_allclose(step_est, step_gt, rtol=0.08)
+        # relative poses from the chained camera-to-world poses equal the pair estimates
+        for k in range(N - 1):
+            np.testing.assert_allclose(np.linalg.inv(est.poses[k + 1]) @ est.poses[k], est.pairs[k].T, atol=1e-9)
+        # trajectory in frame 0: heading matches GT (camera centres move along +z)
+        c_gt = (np.linalg.inv(gt[0]) @ gt[-1])[:3, 3]
+        assert _dir_err_deg(est.poses[-1, :3, 3], c_gt) < 3.0
+        assert np.isfinite(est.road_normals).all()
+        for i in range(N):
+            assert _dir_err_deg(est.road_normals[i], frames[i].normal) < 2.5
+        summ = est.summary()
+        assert summ["pairs_ok"] == N - 1 and summ["pairs_dropped"] == 0
+        json.dumps(summ)
+
+    def test_failed_pair_is_bridged_and_flagged(self, clip):
+        frames, n_ref = clip
+        imgs = [frames[0].image, frames[1].image, frames[1].image, frames[2].image]  # pair 1 is static
+        est = estimate_poses(imgs, frames[0].K, frames[0].camera_height, n_ref)
+        assert est.pair_ok.tolist() == [True, False, True]
+        assert est.pairs[1].reason == "static"
+        np.testing.assert_allclose(np.linalg.inv(est.poses[2]) @ est.poses[1], est.pairs[0].T, atol=1e-9)
+        assert est.usable_targets() == []
+        assert est.summary()["dropped_reasons"] == {"static": 1}
+        assert np.isfinite(est.road_normals).all()  # every frame touches an ok pair
+
+    def test_needs_two_frames(self, clip):
+        frames, n_ref = clip
+        with pytest.raises(ValueError):
+            estimate_poses([frames[0].image], frames[0].K, 2.5, n_ref)
