@@ -1,5 +1,5 @@
 """Adaptation jobs without the runner: submission checks, the queue limit (429), cancel,
-re-run rules, restart marking jobs interrupted, and SSE on a finished job."""
+re-run rules and SSE on a finished job (restart recovery: test_service_leases.py)."""
 
 from __future__ import annotations
 
@@ -55,22 +55,6 @@ def test_queue_limit_cancel_and_retry(app_client, camera, clip_id):
     assert "event: end" in events.text and '"state":"cancelled"' in events.text
     for job in (second.json()["id"], rerun.json()["id"]):
         app_client.post(f"/v1/adaptations/{job}/cancel")
-
-
-def test_restart_marks_jobs_interrupted_and_they_can_be_rerun(tmp_path, synthetic_clip):
-    settings = make_settings(tmp_path)
-    with TestClient(create_app(settings, start_runner=False)) as c:
-        assert c.put("/v1/cameras/cam", json=synthetic_clip.camera_body()).status_code == 201
-        clip = c.post("/v1/clips", files={"file": ("c", zip_bytes(synthetic_clip.images))},
-                      data={"camera_id": "cam"}).json()["clip"]["id"]
-        job = c.post("/v1/adaptations", json={"camera_id": "cam", "clip_ids": [clip], "steps": 2}).json()
-        assert job["spec"]["poses_given"] is False
-    with TestClient(create_app(settings, start_runner=False)) as c:
-        again = c.get(f"/v1/adaptations/{job['id']}").json()
-        assert again["state"] == "interrupted" and "server stopped" in again["error"]
-        assert c.get("/v1/clips/%d" % clip).status_code == 200 and c.get("/v1/cameras/cam").status_code == 200
-        rerun = c.post(f"/v1/adaptations/{job['id']}/retry")
-        assert rerun.status_code == 202 and rerun.json()["state"] == "queued"
 
 
 def test_rerun_by_posting_a_job_that_references_it(app_client, camera, clip_id):
