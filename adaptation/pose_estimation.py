@@ -12,11 +12,13 @@ For clips that come without poses. Per consecutive pair of frames ``(k, k+1)``:
    project's relative pose target -> source with target ``k`` and source ``k+1``.
 3. **Metric scale from the road**: essential-matrix inliers in the road trapezoid are
    triangulated with ``|t| = 1``; a vectorised three-point RANSAC keeps only plane
-   hypotheses whose up normal lies within ``max_normal_angle_deg`` of the mounting normal;
-   the winner is refined by minimising the road homography's transfer error in pixels
-   (``H = K (R - t n^T / h) K^-1``, Gauss-Newton on ``m = n / h``, Huber weights), which
-   weighs near and far road points by what the pixels actually measure. The fitted height
-   ``h`` is in units of ``|t|``; ``scale = camera_height / h`` metres per unit.
+   hypotheses whose up normal lies within ``max_normal_angle_deg`` of the mounting normal.
+   That sparse plane (and a log grid of heights with the mounting normal, for roads with
+   too few corners) seeds a dense refinement: the road trapezoid of frame k is aligned to
+   frame k+1 through the plane homography ``H = K (R - t m^T) K^-1``, ``m = n / h``
+   (Gauss-Newton on m plus gain/bias, Tukey weights, coarse to fine), which uses every
+   textured road pixel instead of ~100 corners. The fitted height ``h`` is in units of
+   ``|t|``; ``scale = camera_height / h`` metres per unit.
 4. **Quality test**: enough tracks, enough parallax (a static pair fails with reason
    ``"static"``), enough inliers and inlier ratio, enough road points, road normal within
    tolerance of the mounting normal, plausible rotation and speed. A pair that fails is
