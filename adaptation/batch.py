@@ -33,7 +33,12 @@ class TripletBatch:
         normal_ref: ``(B, 3)`` unit reference road normal (camera frame, up), e.g. from
             :func:`models.geometry.normal_from_pitch_roll`.
         poses: ``(B, 2, 4, 4)`` rigid transforms target -> source for the sources
-            ``[t-1, t+1]`` (``P_s = poses[:, i] @ P_t``), or None when a PoseNet estimates them.
+            ``[t-1, t+1]`` (``P_s = poses[:, i] @ P_t``), metres: given with the clip or
+            estimated from it (``adaptation.pose_estimation``). None only for a batch whose
+            poses a PoseNet alone provides. With a PoseNet they are its translation anchor.
+        road_normal: ``(B, 3)`` unit up normal of the road plane of each target frame measured
+            from two views (triangulated road points, ``adaptation.pose_estimation``), NaN rows
+            where no measurement passed its quality test; None when not measured.
 
     Raises:
         GeometryInputError: on wrong shapes, dtypes, or values (non-unit normal, height <= 0,
@@ -45,6 +50,7 @@ class TripletBatch:
     camera_height: torch.Tensor
     normal_ref: torch.Tensor
     poses: torch.Tensor | None = None
+    road_normal: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         check_shape(self.frames, ["B", "3", "3", "H", "W"], "frames")
@@ -64,6 +70,13 @@ class TripletBatch:
             if not bool(torch.isfinite(self.poses).all()) or not bool((self.poses[..., 3, :] == bottom).all()):
                 raise GeometryInputError("poses: must be finite rigid transforms with bottom row [0, 0, 0, 1]")
             named.append(("poses", self.poses))
+        if self.road_normal is not None:
+            check_shape(self.road_normal, ["B", "3"], "road_normal")
+            check_float(self.road_normal, "road_normal")
+            measured = torch.isfinite(self.road_normal).all(dim=1)
+            if measured.any():
+                check_unit_normal(self.road_normal[measured], "road_normal")
+            named.append(("road_normal", self.road_normal))
         check_same_batch(*named)
 
     @property
@@ -91,4 +104,24 @@ class TripletBatch:
             camera_height=self.camera_height.to(device),
             normal_ref=self.normal_ref.to(device),
             poses=None if self.poses is None else self.poses.to(device),
+            road_normal=None if self.road_normal is None else self.road_normal.to(device),
+        )
+
+    @staticmethod
+    def cat(batches: "list[TripletBatch]") -> "TripletBatch":
+        """One batch from several (poses and road normals kept only when every part has them)."""
+        if len(batches) == 1:
+            return batches[0]
+
+        def joined(name: str) -> torch.Tensor | None:
+            parts = [getattr(b, name) for b in batches]
+            return None if any(p is None for p in parts) else torch.cat(parts)
+
+        return TripletBatch(
+            frames=torch.cat([b.frames for b in batches]),
+            K=torch.cat([b.K for b in batches]),
+            camera_height=torch.cat([b.camera_height for b in batches]),
+            normal_ref=torch.cat([b.normal_ref for b in batches]),
+            poses=joined("poses"),
+            road_normal=joined("road_normal"),
         )

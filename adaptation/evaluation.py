@@ -37,7 +37,7 @@ import torch
 import torch.nn.functional as F
 
 from adaptation.clips import Clip, load_resized, scale_intrinsics
-from adaptation.dataset import reference_normal
+from adaptation.triplets import reference_normal
 from adaptation.metrics import (
     DEPTH_CAP,
     RANGE_BINS,
@@ -274,6 +274,7 @@ class EvaluationReport:
             ground-truth one, over frames whose GT has a normal; None if none has.
         resolution: how predictions and ground truth were brought to one size.
         seconds: wall time of the run.
+        frame_normal_errors_deg: that angle per frame (same frames, in order).
     """
 
     model: str
@@ -286,6 +287,7 @@ class EvaluationReport:
     normal_error_deg: float | None
     resolution: str
     seconds: float
+    frame_normal_errors_deg: tuple[float, ...] = ()
 
     @property
     def overall(self) -> BinReport:
@@ -453,6 +455,7 @@ def evaluate_model(
         normal_error_deg=float(np.mean(normals)) if normals else None,
         resolution=f"predictions at {size[1]}x{size[0]} resized to the ground-truth resolution",
         seconds=time.perf_counter() - t0,
+        frame_normal_errors_deg=tuple(normals),
     )
 
 

@@ -1,9 +1,21 @@
 """Self-supervised losses of Gamma-from-Mono (METHOD.md "Losses").
 
-``L = L_photo + w_homo L_homo + w_norm L_norm + w_smooth L_smooth`` with
-``L_photo = min_s pe(Ihat_d_s, I_t) + min_s pe(Ihat_f_s, I_t)`` (auto-masked, averaged over
-valid pixels and over the scales, Monodepth2 style: every scale's gamma is upsampled to the
-full resolution before warping).
+``L = L_photo + w_homo L_homo + w_norm L_norm + w_road L_road + w_smooth L_smooth
+(+ w_anchor L_anchor with a PoseNet)`` with ``L_photo = min_s pe(Ihat_d_s, I_t)``
+(auto-masked, averaged over valid pixels and over the scales, Monodepth2 style: every
+scale's gamma is upsampled to the full resolution before warping).
+
+Two departures from the paper, both from METHOD.md's checked identities:
+
+- The homography + residual-flow view ``Ihat_f`` is the depth-path view ``Ihat_d``
+  resampled at the same point (identity 3), so its photometric term equals the depth
+  term to float precision (measured: photo_flow == photo_depth to 4 digits on real video)
+  and doubles the cost. Its weight ``w_flow`` is 0 by default; the term is still there for
+  experiments.
+- ``L_road``: depth cannot see a tilt of the plane with re-expressed gamma (identity 5), so
+  with metric poses the plane is pinned by ``L_homo`` and by the road normal each frame's
+  own two-view geometry measures (``TripletBatch.road_normal``); ``L_norm`` keeps the
+  paper's hinge to the mounting normal as the prior.
 """
 
 from __future__ import annotations
@@ -30,6 +42,7 @@ __all__ = [
     "compute_losses",
     "masked_mean",
     "normal_loss",
+    "road_normal_loss",
     "smoothness_loss",
 ]
 
@@ -42,10 +55,16 @@ class LossConfig:
         w_homo: weight of the road-homography loss ``L_homo``.
         w_norm: weight of the normal-consistency loss ``L_norm``.
         w_smooth: weight of the edge-aware smoothness ``L_smooth``.
+        w_flow: weight of the homography + residual-flow photometric term (0: not computed;
+            see the module docstring).
+        w_road_normal: weight of ``L_road = 1 - cos(n_pred, n_road)``, the angle to the
+            two-view road normal of the frame (where the batch measured one).
+        w_pose_anchor: weight of ``L_anchor``, the mean L1 distance (m) between a PoseNet's
+            translation and the batch's fixed metric poses (learned-pose mode only).
         theta_thres_deg: hinge angle of ``L_norm`` (degrees).
         ssim_alpha: SSIM weight inside ``pe`` (the L1 weight is ``1 - ssim_alpha``).
-        use_homography_loss: include ``L_homo`` (KITTI-like, learned poses); drop it when
-            poses are given (RSRD setting).
+        use_homography_loss: include ``L_homo``. On by default in every pose mode: it is
+            one of the two terms that see the road plane's tilt (METHOD.md identity 5).
         automask: Monodepth2 auto-masking of the photometric terms.
         scales: decoder scales used by the photometric and smoothness terms.
         road_tol_deg: tolerance angle of the road mask (degrees).
@@ -55,6 +74,9 @@ class LossConfig:
     w_homo: float = 1.0
     w_norm: float = 0.1
     w_smooth: float = 0.01
+    w_flow: float = 0.0
+    w_road_normal: float = 1.0
+    w_pose_anchor: float = 0.1
     theta_thres_deg: float = 5.0
     ssim_alpha: float = 0.85
     use_homography_loss: bool = True
@@ -64,7 +86,7 @@ class LossConfig:
     max_depth: float = geometry.DEFAULT_MAX_DEPTH
 
     def __post_init__(self) -> None:
-        for name in ("w_homo", "w_norm", "w_smooth"):
+        for name in ("w_homo", "w_norm", "w_smooth", "w_flow", "w_road_normal", "w_pose_anchor"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"LossConfig.{name}: must be a finite number >= 0, got {value}")
@@ -103,6 +125,8 @@ class LossTerms:
         photo_flow: homography + residual-flow photometric term (mean over scales).
         homography: ``L_homo`` (0 when disabled).
         normal: ``L_norm`` (batch mean).
+        road_normal: ``L_road`` (mean over frames with a measured road normal; 0 if none).
+        pose_anchor: ``L_anchor`` (0 without a PoseNet).
         smooth: ``L_smooth`` (Monodepth2 scale weighting, mean over scales).
         valid_fraction: fraction of pixels used by the first scale's depth-path
             photometric term (in-image and not auto-masked).
@@ -115,6 +139,8 @@ class LossTerms:
     normal: float
     smooth: float
     valid_fraction: float
+    road_normal: float = 0.0
+    pose_anchor: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         """All terms as floats, for logging."""
@@ -124,6 +150,8 @@ class LossTerms:
             "photo_flow": self.photo_flow,
             "homography": self.homography,
             "normal": self.normal,
+            "road_normal": self.road_normal,
+            "pose_anchor": self.pose_anchor,
             "smooth": self.smooth,
             "valid_fraction": self.valid_fraction,
         }
@@ -223,8 +251,9 @@ def _photometric_at_scale(
     camera_height: torch.Tensor,
     identity: Sequence[torch.Tensor] | None,
     cfg: LossConfig,
-) -> tuple[_PathError, _PathError]:
-    """Depth-path and flow-path errors for one decoder scale, gamma upsampled to full size.
+) -> tuple[_PathError, _PathError | None]:
+    """Depth-path and (when ``cfg.w_flow > 0``) flow-path errors for one decoder scale,
+    gamma upsampled to full size.
 
     Pixels whose depth is clamped (sky, horizon) stay in the loss with the clamped, far
     depth, so a network cannot escape the loss by predicting invalid depths.
@@ -232,13 +261,39 @@ def _photometric_at_scale(
     gamma = _upsample(gamma, target)
     depth = geometry.depth_from_gamma(gamma, K, normal, camera_height, max_depth=cfg.max_depth).depth
     depth_warps = [warp_depth_path(src.image, depth, K, K, src.R, src.t) for src in sources]
+    depth_path = _path_error(depth_warps, target, cfg.ssim_alpha, identity)
+    if cfg.w_flow == 0:
+        return depth_path, None
     flow_warps = [
         warp_homography_path(src.image, gamma, K, K, src.R, src.t, normal, camera_height) for src in sources
     ]
-    return (
-        _path_error(depth_warps, target, cfg.ssim_alpha, identity),
-        _path_error(flow_warps, target, cfg.ssim_alpha, identity),
-    )
+    return depth_path, _path_error(flow_warps, target, cfg.ssim_alpha, identity)
+
+
+def road_normal_loss(n_pred: torch.Tensor, n_road: torch.Tensor | None) -> torch.Tensor:
+    """``1 - cos`` between predicted and measured road normals, mean over measured frames.
+
+    Args:
+        n_pred: ``(B, 3)`` predicted unit normals.
+        n_road: ``(B, 3)`` measured unit normals, NaN rows where not measured; or None.
+
+    Returns:
+        scalar; 0 when nothing was measured.
+
+    Example:
+        >>> n = torch.tensor([[0.0, -1.0, 0.0], [0.0, -1.0, 0.0]])
+        >>> road_normal_loss(n, torch.tensor([[0.0, -1.0, 0.0], [float("nan")] * 3])).item()
+        0.0
+    """
+    check_shape(n_pred, ["B", "3"], "n_pred")
+    if n_road is None:
+        return n_pred.sum() * 0.0
+    check_shape(n_road, ["B", "3"], "n_road")
+    measured = torch.isfinite(n_road).all(dim=1)
+    if not bool(measured.any()):
+        return n_pred.sum() * 0.0
+    cos = F.cosine_similarity(n_pred[measured], n_road[measured].to(n_pred), dim=1)
+    return (1.0 - cos).mean()
 
 
 def _homography_loss(
@@ -289,6 +344,7 @@ def compute_losses(
     camera_height: torch.Tensor,
     normal_ref: torch.Tensor,
     cfg: LossConfig,
+    road_normal: torch.Tensor | None = None,
 ) -> LossTerms:
     """The full self-supervised objective for one batch.
 
@@ -302,9 +358,10 @@ def compute_losses(
         camera_height: ``(B,)`` camera height (m).
         normal_ref: ``(B, 3)`` reference normal for ``L_norm``.
         cfg: weights and switches.
+        road_normal: ``(B, 3)`` two-view road normals for ``L_road`` (NaN rows: not measured).
 
     Returns:
-        :class:`LossTerms`.
+        :class:`LossTerms` (``pose_anchor`` is added by the caller that owns the PoseNet).
     """
     check_shape(target, ["B", "3", "H", "W"], "target")
     if not sources:
@@ -317,10 +374,15 @@ def compute_losses(
         for s in cfg.scales
     ]
     photo_depth = torch.stack([masked_mean(d.error, d.valid) for d, _ in photo]).mean()
-    photo_flow = torch.stack([masked_mean(f.error, f.valid) for _, f in photo]).mean()
+    total = photo_depth
+    photo_flow = torch.zeros_like(photo_depth)
+    if cfg.w_flow > 0:
+        photo_flow = torch.stack([masked_mean(f.error, f.valid) for _, f in photo if f is not None]).mean()
+        total = total + cfg.w_flow * photo_flow
     smooth = _multiscale_smoothness(sigmoid, target, cfg.scales)
     norm = normal_loss(normal_pred, normal_ref, cfg.theta_thres_deg).mean()
-    total = photo_depth + photo_flow + cfg.w_norm * norm + cfg.w_smooth * smooth
+    road = road_normal_loss(normal_pred, road_normal)
+    total = total + cfg.w_norm * norm + cfg.w_road_normal * road + cfg.w_smooth * smooth
     homo = torch.zeros((), dtype=total.dtype, device=total.device)
     if cfg.use_homography_loss:
         homo = _homography_loss(target, sources, K, normal_pred, camera_height, _upsample(gamma[0], target), cfg)
@@ -333,6 +395,7 @@ def compute_losses(
         normal=float(norm.detach()),
         smooth=float(smooth.detach()),
         valid_fraction=float(photo[0][0].valid.float().mean()),
+        road_normal=float(road.detach()),
     )
 
 

@@ -1,15 +1,16 @@
 """One self-supervised adaptation update, shared by the CLI, the training loop and the service.
 
     output  = model(I_t)                                  # GfMOutput: gamma, sigmoid, normal
-    sources = [(I_s, R, t) for s in (t-1, t+1)]           # poses from the batch or a PoseNet
+    sources = [(I_s, R, t) for s in (t-1, t+1)]           # the batch's fixed poses, or a PoseNet's
     terms   = compute_losses(I_t, sources, output, ...)   # adaptation.losses
+    terms  += w_anchor * |t_posenet - t_fixed|            # PoseNet only: metric anchor
     terms.total.backward(); optimizer.step()              # skipped if anything is non-finite
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import torch
@@ -20,7 +21,7 @@ from models.depth_net import DepthNetOutput
 from models.checks import GeometryInputError
 from models.geometry import pose_vec_to_matrix
 
-__all__ = ["StepResult", "adaptation_step", "compute_step_losses", "source_views"]
+__all__ = ["StepResult", "adaptation_step", "compute_step_losses", "pose_anchor_loss", "source_views", "train_mode"]
 
 
 class _PoseOutput(Protocol):
@@ -48,23 +49,33 @@ class StepResult:
 def source_views(batch: TripletBatch, posenet: torch.nn.Module | None = None) -> list[SourceView]:
     """The two source frames with their target -> source poses.
 
-    Poses come from ``batch.poses`` when present (the PoseNet is then ignored), else from
-    ``posenet(target, source)`` (an object with ``axisangle`` and ``translation``, ``(B, 3)``).
+    Poses come from ``posenet(target, source)`` (an object with ``axisangle`` and
+    ``translation``, ``(B, 3)``) when one is given (learned-pose mode), else from the
+    batch's fixed ``poses`` (given or estimated).
 
     Raises:
         GeometryInputError: if the batch has no poses and no PoseNet is given.
     """
     views = []
     for index, image in enumerate(batch.sources):
-        if batch.poses is not None:
-            R, t = batch.source_pose(index)
-        elif posenet is not None:
+        if posenet is not None:
             pose: _PoseOutput = posenet(batch.target, image)
             R, t = pose_vec_to_matrix(pose.axisangle, pose.translation)
+        elif batch.poses is not None:
+            R, t = batch.source_pose(index)
         else:
             raise GeometryInputError("poses: the batch carries no poses and no posenet was given")
         views.append(SourceView(image=image, R=R, t=t))
     return views
+
+
+def pose_anchor_loss(views: list[SourceView], batch: TripletBatch) -> torch.Tensor | None:
+    """Mean L1 distance (m) between the views' translations and the batch's fixed metric
+    poses: keeps a PoseNet's scale metric. None when the batch has no poses."""
+    if batch.poses is None:
+        return None
+    errors = [(view.t - batch.source_pose(i)[1]).abs().mean() for i, view in enumerate(views)]
+    return torch.stack(errors).mean()
 
 
 def compute_step_losses(
@@ -75,31 +86,40 @@ def compute_step_losses(
     Keeps the autograd graph (``adaptation_step`` back-propagates it); wrap the call in
     ``torch.no_grad()`` to score held-out frames. Leaves the modules' train/eval mode alone.
     A depth-only baseline (output :class:`DepthNetOutput`) gets Monodepth2's objective.
+    With a PoseNet, ``cfg.w_pose_anchor`` times :func:`pose_anchor_loss` is added.
     """
     output = model(batch.target)
+    views = source_views(batch, posenet)
     if isinstance(output, DepthNetOutput):
-        return compute_depth_losses(
+        terms = compute_depth_losses(
             target=batch.target,
-            sources=source_views(batch, posenet),
+            sources=views,
             depth=output.depth,
             disparity=output.disparity,
             K=batch.K,
             cfg=cfg,
         )
-    return compute_losses(
-        target=batch.target,
-        sources=source_views(batch, posenet),
-        gamma=output.gamma,
-        sigmoid=output.sigmoid,
-        normal_pred=output.normal,
-        K=batch.K,
-        camera_height=batch.camera_height,
-        normal_ref=batch.normal_ref,
-        cfg=cfg,
-    )
+    else:
+        terms = compute_losses(
+            target=batch.target,
+            sources=views,
+            gamma=output.gamma,
+            sigmoid=output.sigmoid,
+            normal_pred=output.normal,
+            K=batch.K,
+            camera_height=batch.camera_height,
+            normal_ref=batch.normal_ref,
+            cfg=cfg,
+            road_normal=batch.road_normal,
+        )
+    anchor = pose_anchor_loss(views, batch) if posenet is not None else None
+    if anchor is None:
+        return terms
+    return replace(terms, total=terms.total + cfg.w_pose_anchor * anchor, pose_anchor=float(anchor.detach()))
 
 
-def _train_mode(module: torch.nn.Module, freeze_batchnorm: bool) -> None:
+def train_mode(module: torch.nn.Module, freeze_batchnorm: bool) -> None:
+    """``module.train()``, with BatchNorm layers kept in eval mode when ``freeze_batchnorm``."""
     module.train()
     if freeze_batchnorm:
         for m in module.modules():
@@ -126,17 +146,19 @@ def adaptation_step(
         batch: the triplets, on the model's device.
         optimizer: optimiser over the parameters to adapt.
         cfg: loss weights and switches.
-        posenet: used only when ``batch.poses`` is None.
+        posenet: learned-pose mode: its poses warp the sources, the batch's poses anchor it.
         max_grad_norm: clip the total gradient norm to this value (None: no clipping).
-        freeze_batchnorm: keep BatchNorm running statistics fixed (eval mode): adaptation
-            batches are a few triplets of one camera, too few to re-estimate them.
+        freeze_batchnorm: keep the model's BatchNorm running statistics fixed (eval mode):
+            right for a model from a trained checkpoint (adaptation batches are a few
+            triplets of one camera, too few to re-estimate them), wrong for a freshly
+            initialised one. A PoseNet's BatchNorm always trains: it is trained in this run.
 
     Returns:
         :class:`StepResult`.
     """
-    for module in (model, posenet):
-        if module is not None:
-            _train_mode(module, freeze_batchnorm)
+    train_mode(model, freeze_batchnorm)
+    if posenet is not None:
+        train_mode(posenet, freeze_batchnorm=False)  # trained in this run: its statistics too
     optimizer.zero_grad(set_to_none=True)
     terms = compute_step_losses(model, batch, cfg, posenet)
     logged = terms.as_dict()

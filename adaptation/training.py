@@ -1,8 +1,10 @@
-"""The offline training loop behind `gfm train` and `gfm adapt`.
+"""The one training loop: `gfm train`, `gfm adapt`, the service worker and the benchmarks.
 
-A thin loop: sample triplets, call one step function (the shared self-supervised
-`adaptation_step`, or the supervised step for base-weight pretraining), report through
-callbacks, checkpoint. Resuming reads the last training state (safetensors, never pickle).
+A thin loop: sample triplets from the one :class:`adaptation.triplets.TripletSource`, call
+one step function (the shared self-supervised `adaptation_step`, or the supervised step
+for base-weight pretraining), report through callbacks (progress, cancellation),
+checkpoint. One optimiser and schedule (:class:`TrainConfig`: AdamW, cosine LR, gradient
+clipping) for every caller. Resuming reads the last training state (safetensors, never pickle).
 """
 
 from __future__ import annotations
@@ -18,9 +20,9 @@ import torch
 import torch.nn.functional as F
 from safetensors.torch import load_file, save
 
-from adaptation.dataset import SupervisedTargets, TripletDataset
 from adaptation.losses import LossConfig
-from adaptation.step import adaptation_step
+from adaptation.step import StepResult, adaptation_step, train_mode
+from adaptation.triplets import SupervisedTargets, TripletSource
 from models.checkpoint import atomic_write_bytes, save_checkpoint
 from models.gamma_map import GammaRange, sigmoid_from_gamma
 
@@ -37,7 +39,17 @@ class TrainConfig:
         checkpoint_every: steps between checkpoints (and training-state saves).
         seed: seed of the triplet sampler.
         time_budget_s: stop early after this many seconds (None: no limit).
-        min_lr_ratio: the cosine schedule ends at ``lr * min_lr_ratio``.
+        min_lr_ratio: the cosine schedule ends at ``lr * min_lr_ratio`` (1.0: constant LR).
+        max_grad_norm: the total gradient norm is clipped to this.
+        warmup_steps: linear LR warm-up from 0 over this many steps (None: a tenth of
+            ``steps``, at most 50). Adam's first updates move every weight by about the LR
+            whatever its gradient; without warm-up they undo a trained model's fit.
+        normal_head_lr_scale: LR multiplier of a GfM's normal head. The photometric loss is
+            flat along the gauge (METHOD.md identity 5), so under Adam's per-weight scaling
+            the head drifts with gradient noise at the full LR (measured: 5 deg in 3 steps
+            at 1e-4 on a synthetic clip).
+        freeze_batchnorm: keep the model's BatchNorm statistics fixed: True for a model
+            from a trained checkpoint (adaptation), False for a fresh one (training).
     """
 
     steps: int
@@ -48,12 +60,29 @@ class TrainConfig:
     seed: int = 0
     time_budget_s: float | None = None
     min_lr_ratio: float = 0.05
+    max_grad_norm: float = 5.0
+    freeze_batchnorm: bool = True
+    warmup_steps: int | None = None
+    normal_head_lr_scale: float = 0.1
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError("steps and batch_size must be >= 1")
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise ValueError(f"lr must be a positive number, got {self.lr}")
+        if not (0 < self.min_lr_ratio <= 1):
+            raise ValueError(f"min_lr_ratio must be in (0, 1], got {self.min_lr_ratio}")
+        if not (self.max_grad_norm > 0):
+            raise ValueError(f"max_grad_norm must be > 0, got {self.max_grad_norm}")
+        if self.warmup_steps is not None and self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
+        if not (0 <= self.normal_head_lr_scale <= 1):
+            raise ValueError(f"normal_head_lr_scale must be in [0, 1], got {self.normal_head_lr_scale}")
+
+    @property
+    def warmup(self) -> int:
+        """Warm-up steps in effect."""
+        return self.warmup_steps if self.warmup_steps is not None else min(50, self.steps // 10)
 
 
 @dataclass
@@ -65,18 +94,28 @@ class StepLog:
     terms: dict[str, float]
     lr: float
     elapsed_s: float
+    updated: bool = True
 
 
 @dataclass
 class TrainSummary:
+    """What a run did. ``applied_steps`` counts updates that changed the weights (a
+    non-finite loss or gradient skips one); ``stopped_early``: a callback or the time
+    budget ended the run before ``cfg.steps``."""
+
     steps_done: int
     elapsed_s: float
     history: list[dict[str, float]] = field(default_factory=list)
     stopped_early: bool = False
+    applied_steps: int = 0
+    skipped_steps: int = 0
 
 
 Callback = Callable[[StepLog], bool | None]
 """Called after every step; returning True stops the run (cancellation)."""
+
+ShouldStop = Callable[[], bool]
+"""Asked before every step; True stops the run before it (cancellation)."""
 
 
 def supervised_loss(
@@ -132,31 +171,38 @@ def colour_jitter(images: torch.Tensor, generator: torch.Generator) -> torch.Ten
     return out.clamp(0.0, 1.0)
 
 
-StepFn = Callable[[TripletDataset, list[int], torch.optim.Optimizer, torch.Generator], dict[str, float]]
-"""One update on the triplets ``indices`` of a dataset; returns the loss terms."""
+StepFn = Callable[[TripletSource, list[int], torch.optim.Optimizer, torch.Generator, TrainConfig], StepResult]
+"""One update on the training triplets ``indices`` of a source."""
 
 
-def _update(model: torch.nn.Module, total: torch.Tensor, optimizer: torch.optim.Optimizer) -> None:
+def _update(total: torch.Tensor, optimizer: torch.optim.Optimizer, cfg: TrainConfig,
+            terms: dict[str, float]) -> StepResult:
+    """Back-propagate ``total`` and step, skipping non-finite losses and gradients."""
     optimizer.zero_grad(set_to_none=True)
-    if torch.isfinite(total):
-        total.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
-        optimizer.step()
+    if not torch.isfinite(total):
+        return StepResult(terms=terms, updated=False, grad_norm=math.nan, skipped_reason="non-finite loss")
+    total.backward()
+    params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
+    grad_norm = float(torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)) if params else 0.0
+    if not math.isfinite(grad_norm):
+        optimizer.zero_grad(set_to_none=True)
+        return StepResult(terms=terms, updated=False, grad_norm=grad_norm, skipped_reason="non-finite gradient")
+    optimizer.step()
+    return StepResult(terms=terms, updated=True, grad_norm=grad_norm)
 
 
 def supervised_gfm_step(model: torch.nn.Module) -> StepFn:
     """Supervised updates of a GfM model on synthetic gamma and normal ground truth."""
-    cfg = model.config
-    gamma_range = GammaRange(cfg.gamma_min, cfg.gamma_max)
+    mcfg = model.config
+    gamma_range = GammaRange(mcfg.gamma_min, mcfg.gamma_max)
 
-    def step(data: TripletDataset, indices: list[int], optimizer: torch.optim.Optimizer,
-             generator: torch.Generator) -> dict[str, float]:
-        model.train()
+    def step(data: TripletSource, indices: list[int], optimizer: torch.optim.Optimizer,
+             generator: torch.Generator, cfg: TrainConfig) -> StepResult:
+        train_mode(model, cfg.freeze_batchnorm)
         images = colour_jitter(data.target_images(indices), generator)
         out = model(images)
-        terms = supervised_loss(out.logits, out.normal, data.targets(indices), gamma_range, cfg.alpha)
-        _update(model, terms["total"], optimizer)
-        return {k: float(v.detach()) for k, v in terms.items()}
+        terms = supervised_loss(out.logits, out.normal, data.targets(indices), gamma_range, mcfg.alpha)
+        return _update(terms["total"], optimizer, cfg, {k: float(v.detach()) for k, v in terms.items()})
 
     return step
 
@@ -164,9 +210,9 @@ def supervised_gfm_step(model: torch.nn.Module) -> StepFn:
 def supervised_depth_step(model: torch.nn.Module) -> StepFn:
     """Supervised updates of the depth-only baseline: L1 on log depth at every scale."""
 
-    def step(data: TripletDataset, indices: list[int], optimizer: torch.optim.Optimizer,
-             generator: torch.Generator) -> dict[str, float]:
-        model.train()
+    def step(data: TripletSource, indices: list[int], optimizer: torch.optim.Optimizer,
+             generator: torch.Generator, cfg: TrainConfig) -> StepResult:
+        train_mode(model, cfg.freeze_batchnorm)
         images = colour_jitter(data.target_images(indices), generator)
         targets = data.targets(indices)
         out = model(images)
@@ -177,28 +223,43 @@ def supervised_depth_step(model: torch.nn.Module) -> StepFn:
             full = F.interpolate(depth, size=log_gt.shape[-2:], mode="bilinear", align_corners=False)
             terms.append((full.log() - log_gt).abs()[valid].mean())
         total = torch.stack(terms).mean()
-        _update(model, total, optimizer)
-        return {"total": float(total.detach()), "log_depth_l1": float(total.detach())}
+        return _update(total, optimizer, cfg, {"total": float(total.detach()), "log_depth_l1": float(total.detach())})
 
     return step
 
 
 def self_supervised_step(model: torch.nn.Module, loss_cfg: LossConfig,
                          posenet: torch.nn.Module | None = None) -> StepFn:
-    """The service's self-supervised `adaptation_step`, on dataset triplets."""
+    """The shared self-supervised `adaptation_step`, on the source's triplets."""
 
-    def step(data: TripletDataset, indices: list[int], optimizer: torch.optim.Optimizer,
-             generator: torch.Generator) -> dict[str, float]:
+    def step(data: TripletSource, indices: list[int], optimizer: torch.optim.Optimizer,
+             generator: torch.Generator, cfg: TrainConfig) -> StepResult:
         return adaptation_step(model, data.batch(indices), optimizer, loss_cfg, posenet=posenet,
-                               max_grad_norm=5.0).terms
+                               max_grad_norm=cfg.max_grad_norm, freeze_batchnorm=cfg.freeze_batchnorm)
 
     return step
 
 
 def _lr_at(step: int, cfg: TrainConfig) -> float:
-    progress = min(step / max(cfg.steps, 1), 1.0)
+    """Linear warm-up to ``cfg.lr``, then cosine decay to ``cfg.lr * cfg.min_lr_ratio``."""
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / (cfg.warmup + 1)
+    progress = min((step - cfg.warmup) / max(cfg.steps - cfg.warmup, 1), 1.0)
     low = cfg.lr * cfg.min_lr_ratio
     return low + 0.5 * (cfg.lr - low) * (1.0 + math.cos(math.pi * progress))
+
+
+def _param_groups(model: torch.nn.Module, extra: list[torch.nn.Parameter], cfg: TrainConfig) -> list[dict]:
+    """AdamW groups: the model (its normal head at ``normal_head_lr_scale``), then ``extra``."""
+    head = getattr(model, "normal_head", None)
+    head_ids = {id(p) for p in head.parameters()} if isinstance(head, torch.nn.Module) else set()
+    groups = [{"params": [p for p in model.parameters() if id(p) not in head_ids], "lr_scale": 1.0}]
+    if head_ids:
+        groups.append({"params": [p for p in model.parameters() if id(p) in head_ids],
+                       "lr_scale": cfg.normal_head_lr_scale})
+    if extra:
+        groups.append({"params": list(extra), "lr_scale": 1.0})
+    return groups
 
 
 def _state_path(out_path: Path) -> Path:
@@ -239,9 +300,23 @@ def load_training_state(path: Path, optimizer: torch.optim.Optimizer) -> int:
     return int(meta["step"])
 
 
+def make_optimizer(model: torch.nn.Module, cfg: TrainConfig,
+                   extra_params: list[torch.nn.Parameter] | None = None) -> torch.optim.AdamW:
+    """The run's AdamW over :func:`_param_groups` (what :func:`train` builds and resumes)."""
+    return torch.optim.AdamW(_param_groups(model, list(extra_params or []), cfg), lr=cfg.lr,
+                             weight_decay=cfg.weight_decay)
+
+
+def _sample(n: int, batch_size: int, generator: torch.Generator) -> list[int]:
+    """``batch_size`` distinct indices of ``range(n)`` (with repeats only when ``n`` is smaller)."""
+    if batch_size <= n:
+        return torch.randperm(n, generator=generator)[:batch_size].tolist()
+    return torch.randint(n, (batch_size,), generator=generator).tolist()
+
+
 def train(
     model: torch.nn.Module,
-    dataset: TripletDataset,
+    dataset: TripletSource,
     cfg: TrainConfig,
     step_fn: StepFn,
     out_path: Path | None = None,
@@ -250,15 +325,16 @@ def train(
     provenance: dict[str, str] | None = None,
     resume: bool = False,
     callbacks: list[Callback] | None = None,
+    should_stop: ShouldStop | None = None,
 ) -> TrainSummary:
     """Train ``model`` in place for ``cfg.steps`` updates of ``step_fn`` on ``dataset``.
 
     ``extra_params`` (a PoseNet's, say) are optimised alongside the model's. Writes a
     checkpoint of ``model`` (and a training state for ``resume``) to ``out_path`` every
-    ``cfg.checkpoint_every`` steps and at the end.
+    ``cfg.checkpoint_every`` steps and at the end (nothing when ``out_path`` is None).
+    ``should_stop`` is asked before each step, ``callbacks`` after it; either stops the run.
     """
-    params = list(model.parameters()) + list(extra_params or [])
-    optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    optimizer = make_optimizer(model, cfg, extra_params)
     start = 0
     if resume and out_path is not None and _state_path(out_path).exists():
         from models.checkpoint import load_checkpoint
@@ -276,16 +352,20 @@ def train(
         save_training_state(_state_path(out_path), optimizer, step)
 
     for step in range(start, cfg.steps):
+        if should_stop is not None and should_stop():
+            summary.stopped_early = True
+            break
         lr = _lr_at(step, cfg)
         for group in optimizer.param_groups:
-            group["lr"] = lr
-        idx = torch.randint(len(dataset), (cfg.batch_size,), generator=generator).tolist()
-        terms = step_fn(dataset, idx, optimizer, generator)
+            group["lr"] = lr * group["lr_scale"]
+        result = step_fn(dataset, _sample(len(dataset), cfg.batch_size, generator), optimizer, generator, cfg)
         elapsed = time.perf_counter() - t0
-        summary.history.append({"step": float(step + 1), **terms})
+        summary.history.append({"step": float(step + 1), **result.terms})
         summary.steps_done = step + 1
-        log = StepLog(step + 1, cfg.steps, terms, lr, elapsed)
-        stop = any(cb(log) for cb in callbacks or [])
+        summary.applied_steps += int(result.updated)
+        summary.skipped_steps += int(not result.updated)
+        log = StepLog(step + 1, cfg.steps, result.terms, lr, elapsed, result.updated)
+        stop = any([bool(cb(log)) for cb in callbacks or []])
         if (step + 1) % cfg.checkpoint_every == 0:
             checkpoint(step + 1)
         if stop or (cfg.time_budget_s is not None and elapsed > cfg.time_budget_s):

@@ -1,49 +1,81 @@
-"""Triplet selection with motion gating, held-out split, and batch assembly.
+"""The one triplet source: clips -> motion-gated, pose-checked triplets -> batches.
 
-A triplet is three consecutive frames ``(t-1, t, t+1)`` of one camera; ``t`` is the target.
-Self-supervision needs the camera to move: a static clip gives a trivial identity warp
-and teaches nothing (or worse, collapses the scale). A frame step counts as moving when
-the frames differ (mean absolute difference of downsampled grey images, intensities in
-[0, 1]) and, when poses are given, when the camera centre moved at least
-``min_translation_m``. A triplet is usable when both of its steps move.
+Every consumer of frame triplets (``gfm train``, ``gfm adapt``, the service worker, the
+benchmarks, the gate) builds its batches here. A triplet is three consecutive frames
+``(t-1, t, t+1)`` of one camera; ``t`` is the target.
+
+What a clip goes through, in order:
+
+1. **Poses** by :class:`PoseMode`: ``given`` (the clip's own camera-to-world poses),
+   ``estimated`` (two-view geometry with the metric scale from the road plane and the
+   camera height, :mod:`adaptation.pose_estimation`; pairs failing its quality test are
+   dropped and counted), or ``learned`` (a PoseNet predicts the poses during training; the
+   estimated poses anchor its translation and are the fixed poses the gate scores with).
+2. **Motion gate**: both steps of a triplet must move, in the image (mean absolute
+   difference of downsampled grey frames) and in the poses (camera-centre step). A static
+   clip teaches nothing, or worse collapses the scale.
+3. **Held-out split** per clip: the last ``heldout_fraction`` of the usable targets go to
+   the gate, and only targets whose frames all precede the first held-out frame train.
+4. **Road normals** (optional): each target frame's road plane measured from two views
+   with the triplet's metric pose, a per-frame normal reference that does not come from the
+   network (METHOD.md identity 5: the photometric loss cannot see the plane's tilt).
 
 Convention:
-    Frames are ``(H, W, 3)`` uint8 RGB. Poses are camera-to-world ``(4, 4)``; the batch
-    stores target->source transforms ``T = inv(T_w_src) @ T_w_tgt`` (``P_s = R P_t + t``)
-    for the sources ``[t-1, t+1]`` (``adaptation.batch.TripletBatch``).
+    Frames are ``(H, W, 3)`` uint8 RGB at native resolution, ``K`` in pixels of those frames.
+    Poses are camera-to-world ``(4, 4)``; batches store target->source transforms
+    ``T = inv(T_w_src) @ T_w_tgt`` (``P_s = R P_t + t``) for the sources ``[t-1, t+1]``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+import enum
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 import torch
 
 from adaptation.batch import TripletBatch
-from adaptation.clips import scale_intrinsics
+from adaptation.clips import Clip, GroundTruth, resize_rgb, scale_intrinsics
 from models.checks import GeometryInputError
+from models.geometry import normal_from_pitch_roll
 
 __all__ = [
+    "LEVEL_NORMAL",
+    "ClipFrames",
     "MotionConfig",
+    "PoseMode",
+    "SourceConfig",
     "StaticClipError",
+    "SupervisedTargets",
+    "TripletRef",
+    "TripletSource",
     "TripletSplit",
     "frame_motion",
-    "pose_steps",
+    "mounting_normal",
     "moving_targets",
-    "split_heldout",
+    "pose_steps",
+    "reference_normal",
     "require_motion",
-    "make_batch",
+    "split_heldout",
 ]
 
+LEVEL_NORMAL = (0.0, -1.0, 0.0)
 _MOTION_SIZE = (64, 32)
 """Frames are compared at this (width, height): cheap, and insensitive to sensor noise."""
 
 
 class StaticClipError(GeometryInputError):
-    """The frames do not move enough to form the triplets adaptation needs."""
+    """The frames do not move enough (or give no usable poses) to form the triplets adaptation needs."""
+
+
+class PoseMode(str, enum.Enum):
+    """Where the relative poses of the triplets come from."""
+
+    given = "given"
+    estimated = "estimated"
+    learned = "learned"
 
 
 @dataclass(frozen=True)
@@ -52,8 +84,7 @@ class MotionConfig:
 
     Args:
         min_motion: minimum mean |I_t - I_t+1| (intensities in [0, 1]) of a moving step.
-        min_translation_m: minimum camera-centre displacement (m) of a moving step when
-            poses are given.
+        min_translation_m: minimum camera-centre displacement (m) of a moving step.
     """
 
     min_motion: float = 0.01
@@ -72,6 +103,24 @@ class TripletSplit:
     heldout: list[int]
 
 
+@dataclass(frozen=True)
+class SupervisedTargets:
+    """Ground truth of the target frames of a batch (synthetic clips).
+
+    Attributes:
+        gamma: ``(B, 1, H, W)`` ground-truth gamma.
+        depth: ``(B, 1, H, W)`` z-depth (m), 0 where invalid.
+        valid: ``(B, 1, H, W)`` bool.
+        normal: ``(B, 3)`` unit road normal, camera frame, up.
+    """
+
+    gamma: torch.Tensor
+    depth: torch.Tensor
+    valid: torch.Tensor
+    normal: torch.Tensor
+
+
+# ----------------------------------------------------------------------------- motion gate
 def _grey_small(frame: np.ndarray) -> np.ndarray:
     grey = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
     return cv2.resize(grey, _MOTION_SIZE, interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
@@ -131,49 +180,292 @@ def split_heldout(targets: Sequence[int], fraction: float) -> TripletSplit:
         if train:
             return TripletSplit(train=train, heldout=heldout)
     raise StaticClipError(
-        f"frames: {len(targets)} moving triplets are too few for a training set and a disjoint "
+        f"frames: {len(targets)} usable triplets are too few for a training set and a disjoint "
         "held-out set (need frames for at least 2 non-overlapping triplets)"
     )
 
 
-def make_batch(frames: Sequence[np.ndarray], targets: Sequence[int], K: np.ndarray, size: tuple[int, int],
-               camera_height: float, normal_ref: Sequence[float], poses: np.ndarray | None = None) -> TripletBatch:
-    """Assemble a :class:`TripletBatch` at model ``size`` (w, h) for the given targets.
+# ----------------------------------------------------------------------------- clips in memory
+def reference_normal(clip: Clip) -> np.ndarray:
+    """A clip's mounting normal ``(3,)``: stated, else from pitch/roll, else a level camera."""
+    if clip.normal_ref is not None:
+        return np.asarray(clip.normal_ref, dtype=np.float64)
+    if clip.pitch_deg is not None or clip.roll_deg is not None:
+        return mounting_normal(clip.pitch_deg or 0.0, clip.roll_deg or 0.0)
+    return np.asarray(LEVEL_NORMAL)
+
+
+def mounting_normal(pitch_deg: float, roll_deg: float) -> np.ndarray:
+    """``(3,)`` float64 up normal of a camera mounted at ``pitch_deg`` / ``roll_deg``
+    (:func:`models.geometry.normal_from_pitch_roll`; the service and the CLI both use this)."""
+    n = normal_from_pitch_roll(torch.tensor([float(pitch_deg)], dtype=torch.float64),
+                               torch.tensor([float(roll_deg)], dtype=torch.float64))
+    return n[0].numpy()
+
+
+@dataclass(frozen=True)
+class ClipFrames:
+    """One camera's clip in memory, at native resolution.
+
+    Attributes:
+        frames: ``N`` frames ``(H, W, 3)`` uint8 RGB, all the same size.
+        K: ``(3, 3)`` intrinsics of those frames (px).
+        camera_height: camera height above the road (m).
+        normal_ref: ``(3,)`` mounting normal (camera frame, up).
+        poses: ``(N, 4, 4)`` camera-to-world poses (m), or None.
+        ground_truth: per-frame ground truth loader (synthetic clips), or None.
+        name: for messages.
+    """
+
+    frames: Sequence[np.ndarray]
+    K: np.ndarray
+    camera_height: float
+    normal_ref: np.ndarray
+    poses: np.ndarray | None = None
+    ground_truth: Callable[[int], GroundTruth | None] | None = None
+    name: str = "clip"
+
+    @classmethod
+    def from_clip(cls, clip: Clip) -> ClipFrames:
+        """Load every frame of a clip on disk."""
+        return cls(
+            frames=[clip.load_image(i) for i in range(len(clip))], K=np.asarray(clip.K, dtype=np.float64),
+            camera_height=float(clip.camera_height), normal_ref=reference_normal(clip), poses=clip.poses,
+            ground_truth=clip.load_ground_truth if clip.has_ground_truth else None, name=str(clip.root),
+        )
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the frames."""
+        return int(self.frames[0].shape[1]), int(self.frames[0].shape[0])
+
+
+@dataclass(frozen=True)
+class SourceConfig:
+    """How a :class:`TripletSource` turns clips into triplets.
 
     Args:
-        frames: ``N`` frames ``(H, W, 3)`` uint8 RGB, all the same size.
-        targets: centre indices, each in ``1..N-2``.
-        K: ``(3, 3)`` intrinsics at the frames' native size (px).
-        size: model input (width, height).
-        camera_height: metres.
-        normal_ref: mounting normal (3,), camera frame, up.
-        poses: optional ``(N, 4, 4)`` camera-to-world poses.
-
-    Returns:
-        TripletBatch with ``frames (B, 3, 3, h, w)`` in [0, 1], order ``[t-1, t, t+1]``.
+        pose_mode: where poses come from (:class:`PoseMode`).
+        motion: motion-gate thresholds.
+        heldout_fraction: share of each clip's usable targets held out for the gate (the
+            last ones); 0 keeps every target for training (base-weight training, no gate).
+        max_heldout: cap on held-out triplets (the gate's cost).
+        road_normals: measure each target's road plane from two views.
+        pose_estimation: options of :mod:`adaptation.pose_estimation` (None: its defaults).
     """
-    h0, w0 = frames[0].shape[:2]
-    w, h = size
-    Km = scale_intrinsics(K, (w0, h0), (w, h))
-    resized: dict[int, np.ndarray] = {}
 
-    def frame(i: int) -> np.ndarray:
-        if i not in resized:
-            img = cv2.resize(frames[i], (w, h), interpolation=cv2.INTER_AREA)
-            resized[i] = img.astype(np.float32).transpose(2, 0, 1) / 255.0
-        return resized[i]
+    pose_mode: PoseMode = PoseMode.estimated
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    heldout_fraction: float = 0.25
+    max_heldout: int = 8
+    road_normals: bool = True
+    pose_estimation: object | None = None
 
-    batch_frames = np.stack([np.stack([frame(t - 1), frame(t), frame(t + 1)]) for t in targets])
-    rel = None
-    if poses is not None:
-        rel = np.stack([
-            np.stack([np.linalg.inv(poses[t + o]) @ poses[t] for o in (-1, 1)]) for t in targets
-        ])
-    B = len(targets)
-    return TripletBatch(
-        frames=torch.from_numpy(batch_frames).float(),
-        K=torch.from_numpy(np.repeat(Km[None], B, axis=0)).float(),
-        camera_height=torch.full((B,), float(camera_height)),
-        normal_ref=torch.tensor([list(normal_ref)] * B, dtype=torch.float32),
-        poses=None if rel is None else torch.from_numpy(rel).float(),
-    )
+    def __post_init__(self) -> None:
+        if not 0 <= self.heldout_fraction < 1:
+            raise ValueError(f"SourceConfig.heldout_fraction: must be in [0, 1), got {self.heldout_fraction}")
+        if self.max_heldout < 1:
+            raise ValueError("SourceConfig.max_heldout: must be >= 1")
+
+
+@dataclass(frozen=True)
+class TripletRef:
+    """One triplet: a clip and the index of its centre (target) frame."""
+
+    clip: int
+    target: int
+
+
+@dataclass
+class _PreparedClip:
+    frames: ClipFrames
+    poses: np.ndarray | None  # (N, 4, 4) camera-to-world used by batches
+    road_normals: np.ndarray | None  # (N, 3), NaN where not measured
+    targets: list[int]  # usable targets: moving, with poses that passed
+    report: dict[str, object]
+
+
+def _pose_estimation_config(cfg: SourceConfig) -> object:
+    from adaptation.pose_estimation import PoseEstimationConfig
+
+    return cfg.pose_estimation if cfg.pose_estimation is not None else PoseEstimationConfig()
+
+
+def _given_road_normals(clip: ClipFrames, targets: Sequence[int], cfg: SourceConfig) -> np.ndarray:
+    """Road normal of each target from its pair ``(t, t+1)`` and the given metric pose."""
+    from adaptation.pose_estimation import road_plane_from_pose
+
+    assert clip.poses is not None
+    normals = np.full((len(clip.frames), 3), np.nan)
+    est_cfg = _pose_estimation_config(cfg)
+    for t in targets:
+        T_ab = np.linalg.inv(clip.poses[t + 1]) @ clip.poses[t]
+        plane = road_plane_from_pose(clip.frames[t], clip.frames[t + 1], clip.K, T_ab, clip.normal_ref, est_cfg)
+        if plane is not None:
+            normals[t] = plane[0]
+    return normals
+
+
+def _prepare(clip: ClipFrames, cfg: SourceConfig, progress: Callable[[int, int], None] | None) -> _PreparedClip:
+    n = len(clip.frames)
+    report: dict[str, object] = {"name": clip.name, "frames": n, "triplets": max(n - 2, 0)}
+    if cfg.pose_mode is PoseMode.given:
+        if clip.poses is None:
+            raise GeometryInputError(f"poses: mode 'given' but clip {clip.name} has no poses (use 'estimated')")
+        poses = np.asarray(clip.poses, dtype=np.float64)
+        targets = moving_targets(clip.frames, poses, cfg.motion)
+        report["moving"] = len(targets)
+        normals = _given_road_normals(clip, targets, cfg) if cfg.road_normals else None
+    else:
+        from adaptation.pose_estimation import estimate_poses
+
+        estimated = estimate_poses(clip.frames, clip.K, clip.camera_height, clip.normal_ref,
+                                   _pose_estimation_config(cfg), progress=progress)
+        poses = estimated.poses
+        usable = set(estimated.usable_targets())
+        moving = moving_targets(clip.frames, poses, cfg.motion)
+        targets = [t for t in moving if t in usable]
+        report.update(moving=len(moving), pose_estimation=estimated.summary())
+        normals = estimated.road_normals if cfg.road_normals else None
+    report["usable"] = len(targets)
+    if normals is not None:
+        report["road_normals_measured"] = int(np.isfinite(normals[targets]).all(axis=1).sum()) if targets else 0
+    return _PreparedClip(frames=clip, poses=poses, road_normals=normals, targets=targets, report=report)
+
+
+class TripletSource:
+    """Motion-gated, pose-checked triplets of one camera's clips, as batches at a model size.
+
+    Args:
+        clips: clips of one camera (each at least 3 frames).
+        size: model input (width, height).
+        cfg: pose mode, motion gate, held-out split.
+        progress: ``progress(done, total)`` during pose estimation (per frame pair).
+
+    Raises:
+        StaticClipError: no usable training triplet (or, with a held-out split, no held-out
+            triplet), naming why: static frames, failed pose estimates, too short.
+        GeometryInputError: ``given`` poses requested for a clip without poses.
+    """
+
+    def __init__(self, clips: Sequence[ClipFrames], size: tuple[int, int], cfg: SourceConfig = SourceConfig(),
+                 progress: Callable[[int, int], None] | None = None) -> None:
+        if not clips:
+            raise GeometryInputError("clips: need at least one clip")
+        self.size, self.cfg = size, cfg
+        self._clips = [_prepare(c, cfg, progress) for c in clips]
+        self.train: list[TripletRef] = []
+        self.heldout: list[TripletRef] = []
+        for ci, clip in enumerate(self._clips):
+            targets = clip.targets
+            if cfg.heldout_fraction == 0:
+                self.train += [TripletRef(ci, t) for t in targets]
+                continue
+            try:
+                split = split_heldout(targets, cfg.heldout_fraction)
+            except StaticClipError:
+                self.train += [TripletRef(ci, t) for t in targets]
+                continue
+            self.train += [TripletRef(ci, t) for t in split.train]
+            self.heldout += [TripletRef(ci, t) for t in split.heldout]
+        self.heldout = self.heldout[: cfg.max_heldout]
+        if not self.train or (cfg.heldout_fraction > 0 and not self.heldout):
+            raise StaticClipError(
+                f"clips: {len(self.train)} training and {len(self.heldout)} held-out usable triplets "
+                f"(poses {cfg.pose_mode.value}); need at least one of each (a clip needs >= 2 non-overlapping "
+                f"moving triplets whose poses pass the quality test). Per clip: {self._brief()}"
+            )
+        self._cache: dict[tuple[int, int], np.ndarray] = {}
+
+    def _brief(self) -> str:
+        parts = []
+        for c in self._clips:
+            r = c.report
+            text = f"{r['name']}: {r['triplets']} triplets, {r['moving']} moving, {r['usable']} usable"
+            est = r.get("pose_estimation")
+            if isinstance(est, dict) and est.get("dropped_reasons"):
+                text += f", pose pairs dropped: {est['dropped_reasons']}"
+            parts.append(text)
+        return "; ".join(parts)
+
+    def __len__(self) -> int:
+        return len(self.train)
+
+    @property
+    def report(self) -> dict[str, object]:
+        """What happened to the clips: counts per clip and the split (JSON-safe)."""
+        return {"pose_mode": self.cfg.pose_mode.value, "clips": [c.report for c in self._clips],
+                "train_triplets": len(self.train), "heldout_triplets": len(self.heldout)}
+
+    def camera_poses(self, clip: int = 0) -> np.ndarray | None:
+        """``(N, 4, 4)`` camera-to-world poses the batches of ``clip`` use (given or estimated)."""
+        return self._clips[clip].poses
+
+    def _frame(self, ci: int, i: int) -> np.ndarray:
+        key = (ci, i)
+        if key not in self._cache:
+            img = resize_rgb(self._clips[ci].frames.frames[i], *self.size)
+            self._cache[key] = img.astype(np.float32).transpose(2, 0, 1) / 255.0
+        return self._cache[key]
+
+    def batch_of(self, refs: Sequence[TripletRef]) -> TripletBatch:
+        """The triplets ``refs`` as one :class:`TripletBatch` (in the order given)."""
+        frames, Ks, heights, normals, poses, road = [], [], [], [], [], []
+        for ref in refs:
+            clip = self._clips[ref.clip]
+            fr = clip.frames
+            frames.append(np.stack([self._frame(ref.clip, ref.target + o) for o in (-1, 0, 1)]))
+            Ks.append(scale_intrinsics(fr.K, fr.size, self.size))
+            heights.append(fr.camera_height)
+            normals.append(fr.normal_ref)
+            if clip.poses is not None:
+                P = clip.poses
+                poses.append(np.stack([np.linalg.inv(P[ref.target + o]) @ P[ref.target] for o in (-1, 1)]))
+            if clip.road_normals is not None:
+                road.append(clip.road_normals[ref.target])
+        B = len(refs)
+        return TripletBatch(
+            frames=torch.from_numpy(np.stack(frames)).float(),
+            K=torch.from_numpy(np.stack(Ks)).float(),
+            camera_height=torch.tensor(heights, dtype=torch.float32),
+            normal_ref=torch.from_numpy(np.stack(normals)).float(),
+            poses=torch.from_numpy(np.stack(poses)).float() if len(poses) == B else None,
+            road_normal=torch.from_numpy(np.stack(road)).float() if len(road) == B else None,
+        )
+
+    def batch(self, indices: Sequence[int]) -> TripletBatch:
+        """Training triplets ``self.train[i] for i in indices`` as one batch."""
+        return self.batch_of([self.train[i] for i in indices])
+
+    def heldout_batch(self) -> TripletBatch:
+        """Every held-out triplet, for the gate (fixed poses, never a PoseNet's)."""
+        if not self.heldout:
+            raise StaticClipError("clips: this source has no held-out triplets (heldout_fraction 0)")
+        return self.batch_of(self.heldout)
+
+    def target_images(self, indices: Sequence[int]) -> torch.Tensor:
+        """The centre frames alone, ``(B, 3, H, W)`` in [0, 1] (supervised steps need no sources)."""
+        return torch.from_numpy(np.stack([self._frame(self.train[i].clip, self.train[i].target)
+                                          for i in indices])).float()
+
+    def targets(self, indices: Sequence[int]) -> SupervisedTargets:
+        """Ground truth of the centre frames (synthetic clips only), at the model size."""
+        gammas, depths, valids, normals = [], [], [], []
+        for i in indices:
+            ref = self.train[i]
+            clip = self._clips[ref.clip].frames
+            gt = clip.ground_truth(ref.target) if clip.ground_truth is not None else None
+            if gt is None or gt.gamma is None or gt.normal is None:
+                raise ValueError(f"clip {clip.name} has no gamma ground truth; supervised training needs synthetic clips")
+            valid = cv2.resize(gt.valid.astype(np.uint8), self.size, interpolation=cv2.INTER_NEAREST).astype(bool)
+            for maps, value in ((gammas, gt.gamma), (depths, gt.depth)):
+                value = np.nan_to_num(value.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+                maps.append(np.where(valid, cv2.resize(value, self.size, interpolation=cv2.INTER_NEAREST), 0.0))
+            valids.append(valid)
+            normals.append(gt.normal)
+        return SupervisedTargets(
+            gamma=torch.from_numpy(np.stack(gammas))[:, None].float(),
+            depth=torch.from_numpy(np.stack(depths))[:, None].float(),
+            valid=torch.from_numpy(np.stack(valids))[:, None],
+            normal=torch.from_numpy(np.stack(normals)).float(),
+        )

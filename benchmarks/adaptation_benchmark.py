@@ -1,140 +1,141 @@
-"""Does self-supervised adaptation work? Held-out synthetic domains and real KITTI.
+"""Does self-supervised adaptation work, and does the gate know when it did not?
 
-    python benchmarks/adaptation_benchmark.py --budget-s 300
+    python benchmarks/adaptation_benchmark.py --targets kitti --modes given estimated learned --seeds 0 1 2
 
-For each held-out synthetic domain: metrics of the base GfM and of the depth-only
-baseline (+ RANSAC) on evaluation frames; self-supervised adaptation of each on an
-unlabeled clip of that domain (a different world seed, so no frame is shared with the
-evaluation clip), with the same wall-time budget, through `adaptation.step.adaptation_step`
-(the code the service worker runs); metrics again. Then KITTI odometry 04: adapt on frames
-0-40 (given poses; learned poses), evaluate on 41-50 against LiDAR (Eigen crop, 80 m cap).
-Writes benchmarks/results/adaptation.json; `benchmarks/write_report.py` turns it into
-docs/BENCHMARKS.md.
+One run = one target (a held-out synthetic domain or KITTI odometry 04), one pose mode
+(given / estimated / learned) and one seed, through the library's one entry point
+``adaptation.adapt.adapt`` (the code the service worker and ``gfm adapt`` run: triplet
+source, loop, gate). Each run records the ground-truth metrics before and after on frames
+it never adapted on, the gate's decision with every check, and whether the gate agreed
+with the ground truth. Each run is one JSON file in ``--out`` (so several processes can
+share the work); ``benchmarks/write_report.py`` aggregates them (mean and spread over seeds).
+
+Synthetic targets adapt on a clip of world seed ``100 + seed`` and are scored on world
+seed 999 (never adapted on). KITTI adapts on frames 0-40 and is scored on 41-50 against
+LiDAR (Eigen crop, 80 m cap). ``--baseline`` also adapts the depth-only model (+ RANSAC
+gamma) with given poses on KITTI, through the same loop (no gate: it is not a GfM).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from benchmarks_common import KITTI, RESULTS, summarise, synthetic_clip, write_json
-from tqdm import tqdm
 
+from adaptation.adapt import AdaptConfig, adapt
 from adaptation.clips import Clip, read_clip
-from adaptation.dataset import TripletDataset
 from adaptation.evaluation import EvalConfig, evaluate_model
 from adaptation.losses import LossConfig
-from adaptation.training import StepLog, TrainConfig, self_supervised_step, train
+from adaptation.training import TrainConfig, self_supervised_step, train
+from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, TripletSource
 from models.checkpoint import load_checkpoint
-from models.registry import build_model
 
 HELD_OUT = ("low-pitched-bumpy", "high-wide-potholes")
+NOISE = 0.02
+"""A ground-truth metric moving by less than 2 % is 'unchanged' (the run-to-run spread)."""
 
 
-@dataclass(frozen=True)
-class Budget:
-    seconds: float
-    lr: float
-    batch_size: int
-    homography: bool = True
+def clips_for(target: str, seed: int, size: tuple[int, int], data: Path, adapt_frames: int) -> tuple[Clip, Clip, EvalConfig]:
+    """(adaptation clip, evaluation clip, evaluation options) of a target."""
+    if target == "kitti":
+        kitti = read_clip(KITTI)
+        return kitti.frames(0, 41), kitti.frames(41, 51), EvalConfig(eigen_crop=True)
+    return (synthetic_clip(data, target, adapt_frames, 100 + seed, 640, 192),
+            synthetic_clip(data, target, 8, 999, 640, 192), EvalConfig())
 
 
-def adapt(model: torch.nn.Module, clip: Clip, budget: Budget, *, poses_given: bool, label: str,
-          posenet: torch.nn.Module | None = None) -> dict[str, object]:
-    """Self-supervised adaptation of ``model`` in place on ``clip`` within the wall-time budget."""
-    # L_homo with given poses too (unless switched off): without it nothing separates the
-    # road normal from a gamma ramp that gives the same depths (docs/BENCHMARKS.md)
-    cfg = model.config
-    data = TripletDataset([clip], cfg.width, cfg.height, use_poses=poses_given)
-    loss_cfg = LossConfig(use_homography_loss=budget.homography or not poses_given)
-    bar = tqdm(desc=f"adapt {label}", unit="step")
-
-    def tick(log: StepLog) -> None:
-        bar.update(1)
-        bar.set_postfix(loss=f"{log.terms['total']:.4f}")
-
-    summary = train(
-        model, data,
-        TrainConfig(steps=100_000, batch_size=budget.batch_size, lr=budget.lr, min_lr_ratio=1.0,
-                    time_budget_s=budget.seconds, checkpoint_every=10**9),
-        self_supervised_step(model, loss_cfg, posenet),
-        extra_params=list(posenet.parameters()) if posenet is not None else None,
-        callbacks=[tick],
-    )
-    bar.close()
-    return {"steps": summary.steps_done, "wall_s": summary.elapsed_s,
-            "triplets_per_s": summary.steps_done * budget.batch_size / max(summary.elapsed_s, 1e-9),
-            "loss_curve": [h["total"] for h in summary.history],
-            "photo_curve": [h["photo_depth"] for h in summary.history]}
+def verdict(before: dict, after: dict) -> str:
+    """'better' when gamma Abs Diff and depth Abs Rel both improve beyond the noise,
+    'worse' when either gets worse beyond it, else 'unchanged'."""
+    changes = [(after["le80m"][k] - before["le80m"][k]) / max(before["le80m"][k], 1e-9)
+               for k in ("gamma_abs_diff", "depth_abs_rel")]
+    if any(c > NOISE for c in changes):
+        return "worse"
+    if all(c < -NOISE for c in changes):
+        return "better"
+    return "unchanged"
 
 
-def before_after(checkpoint: Path, adapt_clip: Clip, eval_clip: Clip, budget: Budget, eval_cfg: EvalConfig,
-                 *, poses_given: bool = True, posenet_variant: str | None = None) -> dict[str, object]:
+def run_gfm(checkpoint: Path, target: str, mode: str, seed: int, args: argparse.Namespace) -> dict[str, object]:
+    parent = load_checkpoint(checkpoint).model
+    size = (parent.config.width, parent.config.height)
+    adapt_clip, eval_clip, eval_cfg = clips_for(target, seed, size, args.data, args.adapt_frames)
+    before = summarise(evaluate_model(parent, [eval_clip], eval_cfg, name="parent"))
+    t0 = time.perf_counter()
+    source = TripletSource([ClipFrames.from_clip(adapt_clip)], size, SourceConfig(pose_mode=PoseMode(mode)))
+    prepare_s = time.perf_counter() - t0
+    cfg = AdaptConfig(train=TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=seed,
+                                        checkpoint_every=10**9), loss=LossConfig())
+    outcome = adapt(parent, source, cfg)
+    after = summarise(evaluate_model(outcome.model, [eval_clip], eval_cfg, name="adapted"))
+    gate = outcome.gate.as_dict() if outcome.gate is not None else None
+    truth = verdict(before, after)
+    agrees = None if gate is None else (gate["passed"] == (truth == "better")) or truth == "unchanged"
+    return {
+        "target": target, "mode": mode, "seed": seed, "model": checkpoint.name, "steps": args.steps,
+        "before": before, "after": after, "gate": gate, "ground_truth_verdict": truth, "gate_agrees": agrees,
+        "source": outcome.source, "prepare_s": prepare_s, "adapt_wall_s": outcome.summary.elapsed_s,
+        "applied_steps": outcome.summary.applied_steps,
+        "loss_curve": [h["total"] for h in outcome.summary.history],
+        "photo_curve": [h["photo_depth"] for h in outcome.summary.history],
+    }
+
+
+def run_baseline(checkpoint: Path, seed: int, args: argparse.Namespace) -> dict[str, object]:
+    """The depth-only model adapted on KITTI with given poses through the same loop and source."""
     model = load_checkpoint(checkpoint).model
-    before = evaluate_model(model, [eval_clip], eval_cfg, name="base")
-    posenet = None
-    if posenet_variant is not None:
-        posenet = build_model(posenet_variant, pretrained=posenet_variant.endswith("effnet-lite0"))
-    run = adapt(model, adapt_clip, budget, poses_given=poses_given, label=checkpoint.stem, posenet=posenet)
-    after = evaluate_model(model, [eval_clip], eval_cfg, name="adapted")
-    return {"checkpoint": checkpoint.name, "before": summarise(before), "after": summarise(after), "adaptation": run}
+    size = (model.config.width, model.config.height)
+    adapt_clip, eval_clip, eval_cfg = clips_for("kitti", seed, size, args.data, args.adapt_frames)
+    before = summarise(evaluate_model(model, [eval_clip], eval_cfg, name="parent"))
+    torch.manual_seed(seed)
+    source = TripletSource([ClipFrames.from_clip(adapt_clip)], size,
+                           SourceConfig(pose_mode=PoseMode.given, road_normals=False))
+    summary = train(model, source, TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=seed,
+                                               checkpoint_every=10**9), self_supervised_step(model, LossConfig()))
+    after = summarise(evaluate_model(model, [eval_clip], eval_cfg, name="adapted"))
+    return {"target": "kitti", "mode": "given", "seed": seed, "model": checkpoint.name, "steps": args.steps,
+            "before": before, "after": after, "adapt_wall_s": summary.elapsed_s,
+            "ground_truth_verdict": verdict(before, after)}
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--gfm", type=Path, default=Path("models/weights/gfm-lite-mono-8m.safetensors"))
-    p.add_argument("--baseline", type=Path, default=Path("runs/base/depth-lite-mono-8m.safetensors"))
-    p.add_argument("--budget-s", type=float, default=300.0, help="adaptation wall time per run")
+    p.add_argument("--gfm", type=Path, default=Path("models/weights/gfm-effnet-lite0.safetensors"))
+    p.add_argument("--baseline", type=Path, default=None, help="depth-only checkpoint to adapt on KITTI too")
+    p.add_argument("--targets", nargs="+", default=[*HELD_OUT, "kitti"])
+    p.add_argument("--modes", nargs="+", default=["given", "estimated", "learned"], choices=[m.value for m in PoseMode])
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--steps", type=int, default=150)
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--batch-size", type=int, default=2)
-    p.add_argument("--adapt-frames", type=int, default=40)
-    p.add_argument("--eval-frames", type=int, default=8)
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--no-homography-with-poses", action="store_true",
-                   help="drop L_homo when poses are given (METHOD.md's RSRD setting)")
+    p.add_argument("--adapt-frames", type=int, default=24)
+    p.add_argument("--threads", type=int, default=1)
     p.add_argument("--data", type=Path, default=Path("runs/bench-data"))
-    p.add_argument("--skip-kitti", action="store_true")
-    p.add_argument("--out", type=Path, default=RESULTS / "adaptation.json")
+    p.add_argument("--out", type=Path, default=RESULTS / "adaptation")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    torch.manual_seed(0)
-    budget = Budget(args.budget_s, args.lr, args.batch_size, homography=not args.no_homography_with_poses)
-    cfg = load_checkpoint(args.gfm).config
-    size = (cfg.width, cfg.height)
-    results: dict[str, object] = {
-        "budget": {"seconds": budget.seconds, "lr": budget.lr, "batch_size": budget.batch_size,
-                   "homography_with_given_poses": budget.homography,
-                   "threads": args.threads, "cpu_count": os.cpu_count()},
-        "model_input": f"{size[0]}x{size[1]}", "synthetic": {}, "kitti": {},
-    }
-    t0 = time.perf_counter()
-    for domain in HELD_OUT:
-        # different seeds give different worlds: the evaluation frames are never adapted on
-        adapt_clip = synthetic_clip(args.data, domain, args.adapt_frames, 11, *size)
-        eval_clip = synthetic_clip(args.data, domain, args.eval_frames, 999, *size)
-        results["synthetic"][domain] = {
-            "gfm": before_after(args.gfm, adapt_clip, eval_clip, budget, EvalConfig()),
-            "baseline": before_after(args.baseline, adapt_clip, eval_clip, budget, EvalConfig()),
-        }
-        write_json(args.out, results)
-    if not args.skip_kitti and KITTI.exists():
-        kitti = read_clip(KITTI)
-        adapt_part, eval_part = kitti.frames(0, 41), kitti.frames(41, 51)
-        eval_cfg = EvalConfig(eigen_crop=True)
-        results["kitti"] = {
-            "gfm_poses_given": before_after(args.gfm, adapt_part, eval_part, budget, eval_cfg),
-            "gfm_poses_learned": before_after(args.gfm, adapt_part, eval_part, budget, eval_cfg,
-                                              poses_given=False, posenet_variant="posenet-effnet-lite0"),
-            "baseline_poses_given": before_after(args.baseline, adapt_part, eval_part, budget, eval_cfg),
-        }
-    results["total_wall_s"] = time.perf_counter() - t0
-    write_json(args.out, results)
-    print(json.dumps({k: v for k, v in results.items() if k != "synthetic" and k != "kitti"}))
+    for seed in args.seeds:
+        if args.baseline is not None:
+            result = run_baseline(args.baseline, seed, args)
+            write_json(args.out / f"baseline-kitti-given-seed{seed}.json", result)
+            print(json.dumps({k: result[k] for k in ("target", "mode", "seed", "ground_truth_verdict")}))
+        for target in args.targets:
+            for mode in args.modes:
+                result = run_gfm(args.gfm, target, mode, seed, args)
+                write_json(args.out / f"gfm-{target}-{mode}-seed{seed}.json", result)
+                b, a = result["before"]["le80m"], result["after"]["le80m"]
+                print(json.dumps({"target": target, "mode": mode, "seed": seed,
+                                  "gamma_abs_diff": [round(b["gamma_abs_diff"], 4), round(a["gamma_abs_diff"], 4)],
+                                  "gamma_delta1": [round(b["gamma_delta1"], 3), round(a["gamma_delta1"], 3)],
+                                  "depth_abs_rel": [round(b["depth_abs_rel"], 3), round(a["depth_abs_rel"], 3)],
+                                  "normal_deg": [result["before"]["normal_error_deg"], result["after"]["normal_error_deg"]],
+                                  "gate": None if result["gate"] is None else result["gate"]["passed"],
+                                  "truth": result["ground_truth_verdict"], "wall_s": round(result["adapt_wall_s"], 1)}),
+                      flush=True)
 
 
 if __name__ == "__main__":

@@ -241,47 +241,78 @@ def _step_callback(bar: Any) -> Callable[[Any], bool]:
     return on_step
 
 
+def _triplet_source(clips: list[Any], size: tuple[int, int], poses: str, *, heldout_fraction: float,
+                    quiet: bool) -> Any:
+    """The library's one triplet source over the clips, with a progress bar for pose estimation."""
+    from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, TripletSource
+
+    if poses == "given" and not all(c.poses is not None for c in clips):
+        bad = next(str(c.root) for c in clips if c.poses is None)
+        raise CliError(f"--poses given: clip {bad} has no poses (use --poses estimated)")
+    bar = None
+
+    def tick(done: int, total: int) -> None:
+        nonlocal bar
+        if bar is None:
+            bar = _progress(total, "estimating poses", quiet)
+        bar.update(1)
+
+    source = TripletSource([ClipFrames.from_clip(c) for c in clips], size,
+                           SourceConfig(pose_mode=PoseMode(poses), heldout_fraction=heldout_fraction), progress=tick)
+    if bar is not None:
+        bar.close()
+    return source
+
+
+def _default_poses(args: argparse.Namespace, clips: list[Any]) -> str:
+    return args.poses or ("given" if all(c.poses is not None for c in clips) else "estimated")
+
+
+def _train_config(args: argparse.Namespace, *, freeze_batchnorm: bool) -> Any:
+    from adaptation.training import TrainConfig
+
+    return TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, checkpoint_every=args.checkpoint_every,
+                       seed=args.seed, freeze_batchnorm=freeze_batchnorm)
+
+
+def _finish_run(args: argparse.Namespace, summary: Any, out: Path) -> None:
+    if args.plot and summary.history:
+        from adaptation.visualize import plot_loss_curves
+
+        plot_loss_curves(summary.history, args.plot, title=f"gfm {args.command}")
+    last = summary.history[-1] if summary.history else {}
+    terms = ", ".join(f"{k} {v:.4f}" for k, v in last.items() if k != "step")
+    print(f"{args.command}: {summary.steps_done}/{args.steps} steps ({summary.skipped_steps} skipped) in "
+          f"{summary.elapsed_s:.1f} s{' (stopped early)' if summary.stopped_early else ''}; last: {terms or 'n/a'}; "
+          f"wrote {out}")
+
+
 def _run_training(
     model: Any, clips: list[Any], args: argparse.Namespace, *, supervised: bool, resume: bool, provenance: dict[str, str]
 ) -> None:
-    from adaptation.dataset import TripletDataset
+    from adaptation.adapt import build_posenet
     from adaptation.losses import LossConfig
-    from adaptation.training import (
-        TrainConfig,
-        config_dict,
-        self_supervised_step,
-        supervised_depth_step,
-        supervised_gfm_step,
-        train,
-    )
-    from models.config import PoseNetConfig
+    from adaptation.training import config_dict, self_supervised_step, supervised_depth_step, supervised_gfm_step, train
     from models.gfm import GfM
-    from models.registry import build_model
 
     is_gfm = isinstance(model, GfM)
     if not supervised and not is_gfm:
         raise CliError("self-supervised training needs a GfM model; depth-only variants train with --supervised")
-    poses = args.poses or ("given" if all(c.poses is not None for c in clips) else "learned")
-    if poses == "given" and not all(c.poses is not None for c in clips):
-        bad = next(str(c.root) for c in clips if c.poses is None)
-        raise CliError(f"--poses given: clip {bad} has no poses (use --poses learned)")
-    cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr,
-                      checkpoint_every=args.checkpoint_every, seed=args.seed)
-    w, h = model.config.width, model.config.height
-    dataset = TripletDataset(clips, w, h, use_poses=poses == "given")
+    poses = "given" if supervised else _default_poses(args, clips)
+    size = (model.config.width, model.config.height)
+    source = _triplet_source(clips, size, poses, heldout_fraction=0.0, quiet=args.quiet)
+    cfg = _train_config(args, freeze_batchnorm=False)  # training, not adaptation: BatchNorm learns too
     posenet = None
     if supervised:
         step_fn = supervised_gfm_step(model) if is_gfm else supervised_depth_step(model)
     else:
-        if poses == "learned":
-            posenet = build_model(PoseNetConfig(height=h, width=w))
-        # Given (metric) poses fix the scale; the homography loss is for learned poses (METHOD.md).
-        step_fn = self_supervised_step(model, LossConfig(use_homography_loss=poses == "learned"), posenet)
+        posenet = build_posenet(size) if poses == "learned" else None
+        step_fn = self_supervised_step(model, LossConfig(), posenet)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     bar = _progress(args.steps, args.command, args.quiet)
     summary = train(
-        model, dataset, cfg, step_fn, out,
+        model, source, cfg, step_fn, out,
         extra_params=list(posenet.parameters()) if posenet is not None else None,
         provenance={**provenance, **config_dict(cfg), "poses": poses,
                     "mode": "supervised" if supervised else "self-supervised",
@@ -289,14 +320,7 @@ def _run_training(
         resume=resume, callbacks=[_step_callback(bar)],
     )
     bar.close()
-    if args.plot and summary.history:
-        from adaptation.visualize import plot_loss_curves
-
-        plot_loss_curves(summary.history, args.plot, title=f"gfm {args.command}")
-    last = summary.history[-1] if summary.history else {}
-    terms = ", ".join(f"{k} {v:.4f}" for k, v in last.items() if k != "step")
-    print(f"{args.command}: {summary.steps_done}/{args.steps} steps in {summary.elapsed_s:.1f} s"
-          f"{' (stopped early)' if summary.stopped_early else ''}; last: {terms or 'n/a'}; wrote {out}")
+    _finish_run(args, summary, out)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -334,16 +358,41 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_adapt(args: argparse.Namespace) -> int:
-    from models.checkpoint import load_checkpoint
+    from adaptation.adapt import AdaptConfig, adapt, weights_digest
+    from adaptation.training import config_dict
+    from models.checkpoint import load_checkpoint, save_checkpoint
 
     if not Path(args.checkpoint).is_file():
         raise CliError(f"checkpoint {args.checkpoint} does not exist")
     if Path(args.out).resolve() == Path(args.checkpoint).resolve():
         raise CliError("--out must differ from --checkpoint (adaptation never overwrites its parent)")
-    model = load_checkpoint(args.checkpoint).model
+    parent = load_checkpoint(args.checkpoint).model
     clips = _read_clips([args.clip])
-    prov = {"command": "gfm adapt", "parent": str(args.checkpoint)}
-    _run_training(model, clips, args, supervised=False, resume=False, provenance=prov)
+    poses = _default_poses(args, clips)
+    source = _triplet_source(clips, (parent.config.width, parent.config.height), poses,
+                             heldout_fraction=args.heldout_fraction, quiet=args.quiet)
+    cfg = AdaptConfig(train=_train_config(args, freeze_batchnorm=True))
+    bar = _progress(args.steps, args.command, args.quiet)
+    outcome = adapt(parent, source, cfg, callbacks=[_step_callback(bar)])
+    bar.close()
+    if not outcome.changed:
+        raise CliError(f"no update was applied ({outcome.summary.skipped_steps} steps skipped: non-finite loss or "
+                       "gradient); nothing written")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    gate = outcome.gate.as_dict() if outcome.gate is not None else None
+    save_checkpoint(out, outcome.model, {
+        "command": "gfm adapt", "parent": str(args.checkpoint), "clip": str(args.clip), "poses": poses,
+        **config_dict(cfg.train), "applied_steps": str(outcome.summary.applied_steps),
+        "weights_digest": weights_digest(outcome.model), "gate_passed": str(gate["passed"] if gate else None),
+    })
+    report = out.with_suffix(".adapt.json")
+    _json_dump(report, {"gate": gate, "triplets": outcome.source, "weights_digest": weights_digest(outcome.model),
+                        "applied_steps": outcome.summary.applied_steps, "history": outcome.summary.history})
+    _finish_run(args, outcome.summary, out)
+    if outcome.gate is not None:
+        verdict = "ACCEPTED" if outcome.gate.passed else "REJECTED: " + "; ".join(outcome.gate.reasons)
+        print(f"gate (held-out triplets, the service's checks): {verdict}; report {report}")
     return 0
 
 
@@ -433,10 +482,11 @@ def _common() -> argparse.ArgumentParser:
 
 def _training_options(p: argparse.ArgumentParser, default_lr: float) -> None:
     p.add_argument("--steps", type=_count, required=True, metavar="N", help="optimiser updates to run (a resumed run counts the earlier ones)")
-    p.add_argument("--poses", choices=("given", "learned"), default=None,
-                   help="'given': use the clips' poses, no PoseNet, no homography loss (RSRD setting); "
-                        "'learned': train a PoseNet jointly and keep the homography loss that fixes metric scale "
-                        "(KITTI setting). Default: 'given' when every clip has poses, else 'learned'")
+    p.add_argument("--poses", choices=("given", "estimated", "learned"), default=None,
+                   help="'given': the clips' own metric poses; 'estimated': two-view geometry (OpenCV) with the metric "
+                        "scale from the road plane and the camera height, pairs failing the quality test dropped; "
+                        "'learned': a PoseNet trained jointly, its translation anchored to the estimated poses. "
+                        "Default: 'given' when every clip has poses, else 'estimated'")
     p.add_argument("--batch-size", type=_count, default=2, metavar="B", help="triplets per update (default 2)")
     p.add_argument("--lr", type=_positive, default=default_lr, help=f"peak learning rate of the cosine schedule, AdamW (default {default_lr:g})")
     p.add_argument("--checkpoint-every", type=_count, default=100, metavar="N", help="steps between checkpoints and training-state saves (default 100)")
@@ -509,7 +559,10 @@ def build_parser() -> argparse.ArgumentParser:
                                    "step (the same code the service runs). Writes a new checkpoint; never overwrites the parent.")
     p.add_argument("--checkpoint", required=True, metavar="C", help="parent checkpoint")
     p.add_argument("--clip", required=True, metavar="DIR", help="clip directory of the target camera")
-    p.add_argument("--out", required=True, metavar="C2", help="adapted checkpoint to write")
+    p.add_argument("--out", required=True, metavar="C2", help="adapted checkpoint to write (and C2's .adapt.json: "
+                                                              "gate report, triplets, loss history)")
+    p.add_argument("--heldout-fraction", type=float, default=0.25, metavar="F",
+                   help="share of the clip's usable triplets held out for the gate (default 0.25, as the service)")
     _training_options(p, default_lr=1e-4)
     p.set_defaults(func=cmd_adapt, resume=False)
 

@@ -21,7 +21,7 @@ import torch
 from tqdm import tqdm
 
 from adaptation.clips import read_clip
-from adaptation.dataset import TripletDataset
+from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, TripletSource
 from adaptation.synthetic.domains import write_domain_clip
 from adaptation.training import (
     StepLog,
@@ -84,7 +84,8 @@ def main() -> None:
     torch.manual_seed(0)
 
     clip_paths = render_training_clips(args.data, args.clips_per_domain, args.frames, args.width, args.height)
-    dataset = TripletDataset([read_clip(c) for c in clip_paths], args.width, args.height, use_poses=False)
+    dataset = TripletSource([ClipFrames.from_clip(read_clip(c)) for c in clip_paths], (args.width, args.height),
+                            SourceConfig(pose_mode=PoseMode.given, heldout_fraction=0.0, road_normals=False))
     config_cls = GfMConfig if args.arch == "gfm" else DepthNetConfig
     model = build_model(config_cls(encoder=args.encoder, height=args.height, width=args.width),
                         pretrained=args.imagenet)
@@ -92,7 +93,7 @@ def main() -> None:
         model.encoder.load_state_dict(load_checkpoint(args.init_encoder).model.encoder.state_dict())
     step_fn = (supervised_gfm_step if args.arch == "gfm" else supervised_depth_step)(model)
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr,
-                      checkpoint_every=250, time_budget_s=args.time_budget)
+                      checkpoint_every=250, time_budget_s=args.time_budget, freeze_batchnorm=False)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     work = args.out.with_suffix(".work.safetensors")
     log_path = args.out.with_suffix(".log.jsonl")

@@ -27,7 +27,12 @@ RETRYABLE_STATES = frozenset({JobState.failed, JobState.cancelled, JobState.inte
 
 
 class PoseMode(str, Enum):
+    """Where a job's poses come from: the clips' own (``given``), two-view geometry scaled
+    by the road and the camera height (``estimated``), a PoseNet anchored to the estimated
+    poses (``learned``); ``auto``: given when every clip has poses, else estimated."""
+
     given = "given"
+    estimated = "estimated"
     learned = "learned"
     auto = "auto"
 
@@ -79,9 +84,24 @@ class JobSpec(BaseModel):
     base_version: int
     steps: int
     time_budget_s: float | None
-    poses_given: bool
+    pose_mode: PoseMode
     promote: bool
     learning_rate: float
+    seed: int = 0
+
+    @model_validator(mode="before")
+    @classmethod
+    def _stored_before_pose_modes(cls, data: Any) -> Any:
+        # specs stored before pose estimation existed say poses_given: true/false
+        if isinstance(data, dict) and "poses_given" in data and "pose_mode" not in data:
+            given = bool(data["poses_given"])
+            data = {k: v for k, v in data.items() if k != "poses_given"}
+            data["pose_mode"] = PoseMode.given if given else PoseMode.learned
+        return data
+
+    @property
+    def poses_given(self) -> bool:
+        return self.pose_mode is PoseMode.given
 
 
 class JobPublic(BaseModel):

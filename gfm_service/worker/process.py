@@ -1,11 +1,13 @@
 """The adaptation worker process: one job, start to finish, then exit.
 
 Reads the job from SQLite, loads the base version's weights and the clips from the blob
-store, runs ``adaptation.step.adaptation_step`` within the step / time budget, writes
-progress regularly, stops on cancel (or when its parent API process is gone), runs the
-acceptance gate on held-out triplets, registers the candidate (accepted or rejected with
-the gate's reasons) and promotes it when asked and accepted. Every job write is
-conditional on the run token the runner issued (``gfm_service.services.jobs``).
+store, and runs the library's one adaptation entry point (:func:`adaptation.adapt.adapt`:
+the triplet source with its pose mode and motion gate, the training loop, the gate on
+held-out triplets) with callbacks that write progress and stop on cancel (or when the
+parent API process is gone). Then, in one transaction conditional on the run token the
+runner issued, it registers the candidate (accepted or rejected with the gate's reasons),
+promotes it when asked and accepted, and finishes the job. A run in which no update was
+applied is no new version.
 """
 
 from __future__ import annotations
@@ -21,25 +23,25 @@ import traceback
 import numpy as np
 import torch
 
-from adaptation.gate import GateConfig, evaluate_gate
+from adaptation.adapt import AdaptConfig, adapt, weights_digest
 from adaptation.losses import LossConfig
-from adaptation.step import adaptation_step
-from adaptation.triplets import StaticClipError
+from adaptation.training import StepLog, TrainConfig
+from adaptation.triplets import ClipFrames, SourceConfig, StaticClipError, TripletSource, mounting_normal
+from adaptation.triplets import PoseMode as TripletPoseMode
 from gfm_service.logs import configure_logging
-from gfm_service.schemas.adaptations import JobPublic, JobState
+from gfm_service.schemas.adaptations import JobPublic, JobSpec, JobState, PoseMode
+from gfm_service.schemas.cameras import Mounting
 from gfm_service.services import jobs as job_states
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService, motion_config
 from gfm_service.services.registry import ModelRegistry, NewVersion
 from gfm_service.services.weights import checkpoint_to_bytes, load_weights
 from gfm_service.settings import Settings
-from gfm_service.store import DataStore
-from gfm_service.worker.data import JobData
-from models.config import PoseNetConfig
+from gfm_service.store import Database, DataStore
+from models.checks import GeometryInputError
 from models.gfm import GfM
-from models.registry import build_model
 
-__all__ = ["main", "run_job"]
+__all__ = ["adapt_config", "main", "run_job", "source_config"]
 
 log = logging.getLogger("gfm_service.worker")
 
@@ -54,8 +56,56 @@ def with_gamma_range(model: GfM, gamma_min: float | None, gamma_max: float | Non
     return ranged
 
 
+def _mounting_normal(mounting: Mounting) -> np.ndarray:
+    """The camera's reference normal, computed as ``gfm adapt`` computes a clip's (bit-equal)."""
+    if mounting.normal is not None:
+        return np.asarray(mounting.reference_normal(), dtype=np.float64)
+    return mounting_normal(mounting.pitch_deg or 0.0, mounting.roll_deg or 0.0)
+
+
 class _Stop(Exception):
     """The job is no longer ours (cancelled, interrupted, or the API process died)."""
+
+
+def adapt_config(settings: Settings, spec: JobSpec) -> AdaptConfig:
+    """The job's loop, objective and gate settings (the CLI's defaults are the same values)."""
+    train = TrainConfig(steps=spec.steps, batch_size=settings.batch_size, lr=spec.learning_rate, seed=spec.seed,
+                        time_budget_s=spec.time_budget_s, checkpoint_every=spec.steps + 1)
+    return AdaptConfig(train=train, loss=LossConfig(), gate=settings.gate_config())
+
+
+def source_config(settings: Settings, pose_mode: PoseMode) -> SourceConfig:
+    return SourceConfig(pose_mode=TripletPoseMode(pose_mode.value), motion=motion_config(settings),
+                        heldout_fraction=settings.heldout_fraction, max_heldout=settings.gate_max_triplets)
+
+
+class _Progress:
+    """Per-step callback and stop check of one job: progress rows every ``progress_every_s``,
+    cancellation and loss of the parent process checked before every step."""
+
+    def __init__(self, db: Database, job_id: int, token: str, total: int, every_s: float,
+                 parent_pid: int | None) -> None:
+        self.db, self.job_id, self.token, self.total = db, job_id, token, total
+        self.every_s, self.parent_pid = every_s, parent_pid
+        self.start = self.last = time.monotonic()
+
+    def should_stop(self) -> bool:
+        if job_states.cancel_requested(self.db, self.job_id, self.token):
+            raise _Stop("cancel")
+        if self.parent_pid is not None and os.getppid() != self.parent_pid:
+            raise _Stop("parent gone")
+        return False
+
+    def __call__(self, log: StepLog) -> bool:
+        now = time.monotonic()
+        if now - self.last >= self.every_s or log.step == self.total:
+            sps = log.step / max(now - self.start, 1e-9)
+            eta = (self.total - log.step) / sps if sps > 0 else None
+            terms = {k: v for k, v in log.terms.items() if math.isfinite(v)}
+            if not job_states.report_progress(self.db, self.job_id, self.token, log.step, terms, sps, eta):
+                raise _Stop("lost")
+            self.last = now
+        return False
 
 
 def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None = None) -> JobState:
@@ -73,77 +123,48 @@ def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None 
     spec = job.spec
     try:
         camera = cameras.spec(spec.camera_id)
-        normal_ref = camera.mounting.reference_normal()
         base_path = registry.store.blobs.path(registry.get(spec.base_version).sha256)
-        model = with_gamma_range(load_weights(base_path).model, camera.gamma_min, camera.gamma_max)
-        parent = load_weights(base_path).model
+        parent = with_gamma_range(load_weights(base_path).model, camera.gamma_min, camera.gamma_max)
         # the checkpoint's own input size unless the settings override it
-        size = (settings.model_width or model.config.width, settings.model_height or model.config.height)
-        data = JobData(
-            [clips.load(cid) for cid in spec.clip_ids], np.array(camera.intrinsics.matrix()), size,
-            camera.camera_height, normal_ref, spec.poses_given, motion_config(settings),
-            settings.heldout_fraction, settings.gate_max_triplets,
-        )
-        torch.manual_seed(settings.seed_adaptation)
-        posenet = None if spec.poses_given else build_model(PoseNetConfig(height=size[1], width=size[0]))
-        params = list(model.parameters()) + ([] if posenet is None else list(posenet.parameters()))
-        for p in params:
-            p.requires_grad_(True)
-        optimizer = torch.optim.AdamW(params, lr=spec.learning_rate, weight_decay=1e-2)
-        loss_cfg = LossConfig(use_homography_loss=not spec.poses_given)
-        rng = np.random.default_rng(settings.seed_adaptation + job_id)
-
-        start = last_report = time.monotonic()
-        step, terms = 0, {}
-        skipped = 0
-        while step < spec.steps:
-            if job_states.cancel_requested(db, job_id, token):
-                raise _Stop("cancel")
-            if parent_pid is not None and os.getppid() != parent_pid:
-                raise _Stop("parent gone")
-            if spec.time_budget_s is not None and time.monotonic() - start > spec.time_budget_s:
-                break
-            result = adaptation_step(model, data.sample(rng, settings.batch_size), optimizer, loss_cfg, posenet,
-                                     max_grad_norm=10.0)
-            step += 1
-            skipped += 0 if result.updated else 1
-            terms = {k: v for k, v in result.terms.items() if math.isfinite(v)}
-            now = time.monotonic()
-            if now - last_report >= settings.progress_every_s or step == spec.steps:
-                sps = step / max(now - start, 1e-9)
-                eta = (spec.steps - step) / sps if sps > 0 else None
-                if not job_states.report_progress(db, job_id, token, step, terms, sps, eta):
-                    raise _Stop("lost")
-                last_report = now
-
-        if job_states.cancel_requested(db, job_id, token):  # re-check before the gate and any write
-            raise _Stop("cancel")
-        gate = evaluate_gate(model, parent, data.heldout_batch(), loss_cfg,
-                             GateConfig(settings.gate_margin, settings.gate_max_normal_deg, settings.gate_height_tolerance),
-                             posenet)
-        gate_doc = gate.as_dict()
-        version_id = None
-        if gate.metrics.nonfinite_tensors == 0:
-            provenance = {
-                "trained": True, "source": "adaptation", "parent_version": spec.base_version, "job_id": job_id,
-                "camera_id": spec.camera_id, "clip_ids": spec.clip_ids, "steps": step, "skipped_steps": skipped,
-                "poses_given": spec.poses_given, "learning_rate": spec.learning_rate, "final_terms": terms,
-            }
-            model.eval()
-            if job_states.cancel_requested(db, job_id, token):
-                raise _Stop("cancel")
-            version = registry.register(checkpoint_to_bytes(model, provenance), NewVersion(
-                source="adaptation", status="candidate", config=model.config.to_dict(), provenance=provenance,
-                parent_id=spec.base_version, camera_id=spec.camera_id, clip_ids=tuple(spec.clip_ids),
-                gate=gate_doc, job_id=job_id,
-            ))
-            registry.set_status(version.id, "accepted" if gate.passed else "rejected")
-            version_id = version.id
-            if gate.passed and spec.promote:
-                registry.promote(spec.camera_id, version.id)
+        size = (settings.model_width or parent.config.width, settings.model_height or parent.config.height)
+        K, normal_ref = np.array(camera.intrinsics.matrix(), dtype=np.float64), _mounting_normal(camera.mounting)
+        decoded = [clips.load(cid) for cid in spec.clip_ids]
+        frames = [ClipFrames(frames=d.frames, K=K, camera_height=camera.camera_height, normal_ref=normal_ref,
+                             poses=d.poses, name=f"clip {cid}") for cid, d in zip(spec.clip_ids, decoded)]
+        source = TripletSource(frames, size, source_config(settings, spec.pose_mode))
+        progress = _Progress(db, job_id, token, spec.steps, settings.progress_every_s, parent_pid)
+        outcome = adapt(parent, source, adapt_config(settings, spec), callbacks=[progress],
+                        should_stop=progress.should_stop)
+        progress.should_stop()  # re-check before the gate's result is written
+        summary = outcome.summary
+        if not outcome.changed or outcome.gate is None:
+            reason = (f"no update was applied ({summary.skipped_steps} of {summary.steps_done} steps skipped: "
+                      "non-finite loss or gradient); no new version") if not outcome.changed else "no held-out triplets"
+            job_states.complete_job(store, job_id, token, weights=None, new_version=None, status="rejected",
+                                    promote=False, state=JobState.rejected,
+                                    gate=outcome.gate.as_dict() if outcome.gate else {}, error=reason)
+            return JobState.rejected
+        gate = outcome.gate
+        last = summary.history[-1] if summary.history else {}
+        provenance = {
+            "trained": True, "source": "adaptation", "parent_version": spec.base_version, "job_id": job_id,
+            "camera_id": spec.camera_id, "clip_ids": spec.clip_ids, "steps": summary.steps_done,
+            "applied_steps": summary.applied_steps, "skipped_steps": summary.skipped_steps,
+            "pose_mode": spec.pose_mode.value, "learning_rate": spec.learning_rate, "seed": spec.seed,
+            "weights_digest": weights_digest(outcome.model), "triplets": outcome.source,
+            "final_terms": {k: v for k, v in last.items() if k != "step" and math.isfinite(v)},
+        }
         state = JobState.succeeded if gate.passed else JobState.rejected
-        job_states.finish(db, job_id, token, state, gate=gate_doc, version_id=version_id,
-                          error=None if gate.passed else "; ".join(gate.reasons))
+        version_id = job_states.complete_job(
+            store, job_id, token, weights=checkpoint_to_bytes(outcome.model, provenance),
+            new_version=NewVersion(
+                source="adaptation", status="candidate", config=outcome.model.config.to_dict(), provenance=provenance,
+                parent_id=spec.base_version, camera_id=spec.camera_id, clip_ids=tuple(spec.clip_ids),
+                gate=gate.as_dict(), job_id=job_id,
+            ),
+            status="accepted" if gate.passed else "rejected", promote=gate.passed and spec.promote, state=state,
+            gate=gate.as_dict(), error=None if gate.passed else "; ".join(gate.reasons),
+        )
         log.info("job finished", extra={"job": job_id, "state": state.value, "version": version_id})
         return state
     except _Stop as stop:
@@ -152,7 +173,7 @@ def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None 
             return JobState.cancelled
         log.warning("job no longer ours; stopping", extra={"job": job_id, "reason": str(stop)})
         return JobState.interrupted
-    except StaticClipError as e:
+    except (StaticClipError, GeometryInputError) as e:
         job_states.finish(db, job_id, token, JobState.failed, error=str(e))
         return JobState.failed
     except Exception as e:  # noqa: BLE001 - the job records whatever broke it

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import pytest
 import torch
@@ -11,7 +11,7 @@ import torch.nn.functional as F
 
 from adaptation.batch import TripletBatch
 from adaptation.losses import LossConfig
-from adaptation.step import adaptation_step, compute_step_losses, source_views
+from adaptation.step import adaptation_step, compute_step_losses, pose_anchor_loss, source_views
 from models.checks import GeometryInputError
 from models.geometry import normal_from_pitch_roll
 
@@ -153,10 +153,38 @@ def test_adaptation_step_needs_poses_or_posenet() -> None:
         adaptation_step(model, make_batch(with_poses=False), torch.optim.SGD(model.parameters(), lr=0.1), LossConfig())
 
 
-def test_batch_poses_take_precedence_over_posenet() -> None:
+def test_posenet_poses_warp_and_batch_poses_anchor_them() -> None:
+    """Learned-pose mode: the PoseNet's poses are used, the batch's fixed poses anchor their
+    translation (L_anchor = mean |t_posenet - t_fixed|, m)."""
     batch = make_batch()
-    views = source_views(batch, posenet=FakePoseNet())
-    torch.testing.assert_close(views[0].t, batch.poses[:, 0, :3, 3])
+    posenet = FakePoseNet()
+    views = source_views(batch, posenet=posenet)
+    assert not torch.allclose(views[0].t, batch.poses[:, 0, :3, 3])
+    assert torch.equal(source_views(batch)[0].t, batch.poses[:, 0, :3, 3])
+    expected = torch.stack([(v.t - batch.poses[:, i, :3, 3]).abs().mean() for i, v in enumerate(views)]).mean()
+    torch.testing.assert_close(pose_anchor_loss(views, batch), expected)
+    cfg = LossConfig(automask=False)
+    torch.manual_seed(0)
+    with_anchor = compute_step_losses(FakeGfM(), batch, cfg, posenet)
+    torch.manual_seed(0)
+    without = compute_step_losses(FakeGfM(), batch, replace(cfg, w_pose_anchor=0.0), posenet)
+    assert with_anchor.pose_anchor == pytest.approx(float(expected.detach()), rel=1e-5) and without.pose_anchor > 0
+    assert float(with_anchor.total - without.total) == pytest.approx(cfg.w_pose_anchor * float(expected.detach()), rel=1e-4)
+
+
+def test_posenet_batchnorm_trains_while_the_model_stays_frozen() -> None:
+    """A PoseNet is trained in this run, so its BatchNorm statistics must move; the adapted
+    model's (from a trained checkpoint) must not."""
+    from models.config import PoseNetConfig
+    from models.registry import build_model
+
+    model = FakeGfM()
+    posenet = build_model(PoseNetConfig(height=H, width=W))
+    bn = next(m for m in posenet.modules() if isinstance(m, torch.nn.BatchNorm2d))
+    before = bn.running_mean.clone()
+    optimizer = torch.optim.Adam([*model.parameters(), *posenet.parameters()], lr=1e-4)
+    adaptation_step(model, make_batch(), optimizer, LossConfig(), posenet=posenet)
+    assert bn.training and not torch.equal(bn.running_mean, before)
 
 
 def test_adaptation_step_skips_non_finite_loss() -> None:
@@ -178,11 +206,13 @@ def test_compute_step_losses_scores_without_updating() -> None:
 
 
 def test_a_few_steps_reduce_the_loss() -> None:
-    """The objective goes down on a fixed batch (gradients point the right way)."""
+    """The objective goes down on a fixed batch (gradients point the right way). Without
+    L_homo: its road mask is detached by design (the paper's), so on these random frames a
+    moving normal reshapes the mask and the term is not a descent direction."""
     torch.manual_seed(0)
     model = FakeGfM()
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-2)
-    batch, cfg = make_batch(), LossConfig(automask=False, scales=(0,))
+    batch, cfg = make_batch(), LossConfig(automask=False, scales=(0,), w_homo=0.0)
     first = adaptation_step(model, batch, optimizer, cfg).terms["total"]
     for _ in range(5):
         last = adaptation_step(model, batch, optimizer, cfg).terms["total"]

@@ -8,13 +8,14 @@ import torch
 
 from adaptation.batch import TripletBatch
 from adaptation.clips import read_clip, write_clip
-from adaptation.dataset import TripletDataset
 from adaptation.losses import LossConfig
 from adaptation.step import adaptation_step, compute_step_losses
 from adaptation.synthetic.domains import render_clip
+from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, TripletSource, reference_normal
 from adaptation.training import (
     TrainConfig,
     load_training_state,
+    make_optimizer,
     self_supervised_step,
     supervised_depth_step,
     supervised_gfm_step,
@@ -28,13 +29,14 @@ W, H = 128, 64
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory: pytest.TempPathFactory) -> TripletDataset:
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> TripletSource:
     path = tmp_path_factory.mktemp("clips") / "kitti-like"
     write_clip(path, render_clip("kitti-like", 5, seed=3, width=W, height=H), domain="kitti-like")
-    return TripletDataset([read_clip(path)], W, H, use_poses=True)
+    return TripletSource([ClipFrames.from_clip(read_clip(path))], (W, H),
+                         SourceConfig(pose_mode=PoseMode.given, heldout_fraction=0.0, road_normals=False))
 
 
-def test_dataset_batches_carry_poses_and_ground_truth(dataset: TripletDataset) -> None:
+def test_dataset_batches_carry_poses_and_ground_truth(dataset: TripletSource) -> None:
     batch = dataset.batch([0, 1])
     assert batch.frames.shape == (2, 3, 3, H, W)
     assert batch.poses is not None and batch.poses.shape == (2, 2, 4, 4)
@@ -46,7 +48,7 @@ def test_dataset_batches_carry_poses_and_ground_truth(dataset: TripletDataset) -
     assert torch.all(targets.depth[targets.valid] > 0)
 
 
-def test_supervised_training_lowers_the_loss_and_resumes(dataset: TripletDataset, tmp_path: Path) -> None:
+def test_supervised_training_lowers_the_loss_and_resumes(dataset: TripletSource, tmp_path: Path) -> None:
     torch.manual_seed(0)
     model = build_model(GfMConfig(height=H, width=W))
     out = tmp_path / "run.safetensors"
@@ -57,7 +59,7 @@ def test_supervised_training_lowers_the_loss_and_resumes(dataset: TripletDataset
     saved = load_checkpoint(out).model
     for a, b in zip(saved.state_dict().values(), model.state_dict().values()):
         assert torch.equal(a, b)
-    opt = torch.optim.AdamW(model.parameters())
+    opt = make_optimizer(model, TrainConfig(steps=6))
     assert load_training_state(out.with_suffix(".state.safetensors"), opt) == 6
     # resuming a finished run with a larger budget continues from step 6
     more = train(model, dataset, TrainConfig(steps=8, batch_size=2, lr=1e-3), supervised_gfm_step(model), out,
@@ -65,7 +67,7 @@ def test_supervised_training_lowers_the_loss_and_resumes(dataset: TripletDataset
     assert more.steps_done == 8 and len(more.history) == 2
 
 
-def test_callback_can_stop_a_run(dataset: TripletDataset) -> None:
+def test_callback_can_stop_a_run(dataset: TripletSource) -> None:
     model = build_model(GfMConfig(height=H, width=W))
     step = self_supervised_step(model, LossConfig(use_homography_loss=False))
     summary = train(model, dataset, TrainConfig(steps=10, batch_size=1), step, callbacks=[lambda log: log.step >= 2])
@@ -73,7 +75,7 @@ def test_callback_can_stop_a_run(dataset: TripletDataset) -> None:
     assert all(set(h) >= {"photo_depth", "photo_flow", "normal"} for h in summary.history)
 
 
-def test_depth_baseline_trains_supervised_and_self_supervised(dataset: TripletDataset) -> None:
+def test_depth_baseline_trains_supervised_and_self_supervised(dataset: TripletSource) -> None:
     torch.manual_seed(0)
     model = build_model(DepthNetConfig(height=H, width=W))
     summary = train(model, dataset, TrainConfig(steps=4, batch_size=2, lr=1e-3), supervised_depth_step(model))
@@ -84,7 +86,7 @@ def test_depth_baseline_trains_supervised_and_self_supervised(dataset: TripletDa
     assert result.updated and result.terms["photo_depth"] > 0 and result.terms["photo_flow"] == 0.0
 
 
-def test_depth_objective_is_lower_for_true_depth_than_for_wrong_depth(dataset: TripletDataset) -> None:
+def test_depth_objective_is_lower_for_true_depth_than_for_wrong_depth(dataset: TripletSource) -> None:
     """The baseline's photometric term must prefer the ground-truth geometry."""
     batch = dataset.batch([1])
     gt = dataset.targets([1])
@@ -108,7 +110,7 @@ def test_depth_objective_is_lower_for_true_depth_than_for_wrong_depth(dataset: T
     assert right < 0.8 * wrong
 
 
-def test_adaptation_keeps_batchnorm_statistics_unless_asked(dataset: TripletDataset) -> None:
+def test_adaptation_keeps_batchnorm_statistics_unless_asked(dataset: TripletSource) -> None:
     model = build_model(GfMConfig(height=H, width=W))
     bn = next(m for m in model.modules() if isinstance(m, torch.nn.BatchNorm2d))
     before = bn.running_mean.clone()
@@ -122,7 +124,6 @@ def test_adaptation_keeps_batchnorm_statistics_unless_asked(dataset: TripletData
 def test_pitched_domain_clips_carry_their_mounting_normal(tmp_path: Path) -> None:
     """Adaptation pulls the normal towards the clip's reference: a pitched rig must not
     fall back to the level-camera normal."""
-    from adaptation.dataset import reference_normal
     from adaptation.synthetic.domains import write_domain_clip
 
     path = write_domain_clip(tmp_path / "pitched", "low-pitched-bumpy", 3, seed=0, width=64, height=32)
@@ -130,3 +131,38 @@ def test_pitched_domain_clips_carry_their_mounting_normal(tmp_path: Path) -> Non
     gt = read_clip(path).load_ground_truth(1).normal
     assert n[2] < -0.15  # pitched 12 deg down: the up normal leans towards the camera
     assert float(np.degrees(np.arccos(np.clip(np.dot(n, gt), -1, 1)))) < 2.0
+
+
+def test_schedule_warms_up_then_decays() -> None:
+    from adaptation.training import _lr_at
+
+    cfg = TrainConfig(steps=100, lr=1e-3, warmup_steps=10, min_lr_ratio=0.1)
+    lrs = [_lr_at(s, cfg) for s in range(100)]
+    assert lrs[0] < lrs[5] < lrs[9] < 1e-3 and lrs[10] == pytest.approx(1e-3)
+    assert all(a >= b for a, b in zip(lrs[10:], lrs[11:])) and lrs[-1] == pytest.approx(1e-4, rel=0.05)
+    assert TrainConfig(steps=30).warmup == 3 and TrainConfig(steps=10_000).warmup == 50
+
+
+def test_normal_head_gets_its_own_learning_rate(dataset: TripletSource) -> None:
+    """The normal head runs at normal_head_lr_scale x the LR (the gauge direction is flat)."""
+    model = build_model(GfMConfig(height=H, width=W))
+    head = [p.detach().clone() for p in model.normal_head.parameters()]
+    step = self_supervised_step(model, LossConfig(use_homography_loss=False))
+    train(model, dataset, TrainConfig(steps=2, batch_size=1, normal_head_lr_scale=0.0, warmup_steps=0), step)
+    assert all(torch.equal(a, b) for a, b in zip(head, model.normal_head.parameters()))
+    assert not torch.equal(model.decoder.state_dict()[next(iter(model.decoder.state_dict()))],
+                           build_model(GfMConfig(height=H, width=W)).decoder.state_dict()[next(iter(model.decoder.state_dict()))])
+
+
+def test_should_stop_ends_the_run_before_a_step_and_counts_applied_steps(dataset: TripletSource) -> None:
+    model = build_model(GfMConfig(height=H, width=W))
+    asked: list[int] = []
+
+    def stop() -> bool:
+        asked.append(1)
+        return len(asked) > 2
+
+    summary = train(model, dataset, TrainConfig(steps=10, batch_size=1), self_supervised_step(
+        model, LossConfig(use_homography_loss=False)), should_stop=stop)
+    assert summary.steps_done == 2 and summary.stopped_early
+    assert summary.applied_steps == 2 and summary.skipped_steps == 0

@@ -1,0 +1,134 @@
+"""`adapt()`: self-supervised adaptation of a parent model to one camera, then the gate.
+
+The one entry point behind the service worker, ``gfm adapt`` and the adaptation benchmarks
+(``gfm train`` calls the same loop, :func:`adaptation.training.train`, directly):
+
+    source  = TripletSource(clips, size, SourceConfig(pose_mode=...))   # poses, motion gate, split
+    outcome = adapt(parent, source, AdaptConfig(...), callbacks=[...])  # copy, train, gate
+    outcome.model, outcome.gate.passed, outcome.summary.applied_steps
+
+The parent is never modified. With ``pose_mode=learned`` a PoseNet (ImageNet-initialised
+EfficientNet-Lite0 where the optional package is installed, else a fresh ResNet-18) is
+trained alongside, its translation anchored to the source's estimated metric poses; the
+gate always scores parent and candidate with the source's fixed poses, never the PoseNet's.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import logging
+from dataclasses import dataclass, field
+
+import torch
+
+from adaptation.gate import GateConfig, GateResult, evaluate_gate
+from adaptation.losses import LossConfig
+from adaptation.training import Callback, ShouldStop, TrainConfig, TrainSummary, self_supervised_step, train
+from adaptation.triplets import PoseMode, TripletSource
+from models.config import PoseNetConfig
+from models.registry import build_model
+
+__all__ = ["AdaptConfig", "AdaptOutcome", "adapt", "build_posenet", "weights_digest"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class AdaptConfig:
+    """Everything that decides an adaptation run besides its data.
+
+    Attributes:
+        train: steps, batch, AdamW + cosine schedule, clipping, seed, time budget.
+        loss: the self-supervised objective.
+        gate: acceptance thresholds.
+        use_canary: score the shipped synthetic canary in the gate.
+    """
+
+    train: TrainConfig
+    loss: LossConfig = field(default_factory=LossConfig)
+    gate: GateConfig = field(default_factory=GateConfig)
+    use_canary: bool = True
+
+
+@dataclass
+class AdaptOutcome:
+    """The adapted copy, what the loop did, and the gate's decision.
+
+    Attributes:
+        model: the candidate (eval mode).
+        posenet: the co-trained PoseNet in learned-pose mode, else None.
+        summary: steps done / applied / skipped, loss history.
+        gate: the gate's result (None when the source has no held-out triplets).
+        source: the triplet source's report (poses, drops, split).
+    """
+
+    model: torch.nn.Module
+    posenet: torch.nn.Module | None
+    summary: TrainSummary
+    gate: GateResult | None
+    source: dict[str, object]
+
+    @property
+    def changed(self) -> bool:
+        """True when at least one update was applied (otherwise it is no new model)."""
+        return self.summary.applied_steps > 0
+
+
+def build_posenet(size: tuple[int, int]) -> torch.nn.Module:
+    """The PoseNet of learned-pose mode at model ``size`` (w, h): EfficientNet-Lite0 from
+    ImageNet weights when the optional package is there, else a fresh ResNet-18."""
+    w, h = size
+    try:
+        return build_model(PoseNetConfig(encoder="effnet-lite0", height=h, width=w), pretrained=True)
+    except ImportError:
+        log.warning("efficientnet-lite0 ImageNet weights not installed: learned poses start from a fresh ResNet-18")
+        return build_model(PoseNetConfig(encoder="resnet18", height=h, width=w))
+
+
+def weights_digest(model: torch.nn.Module) -> str:
+    """sha256 over the state dict's names, dtypes, shapes and bytes (not the file's metadata),
+    so that two runs can be compared whatever provenance their checkpoints carry."""
+    digest = hashlib.sha256()
+    for name, tensor in sorted(model.state_dict().items()):
+        t = tensor.detach().cpu().contiguous()
+        digest.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        digest.update(t.numpy().tobytes() if t.dtype != torch.bfloat16 else t.float().numpy().tobytes())
+    return digest.hexdigest()
+
+
+def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
+          callbacks: list[Callback] | None = None, should_stop: ShouldStop | None = None) -> AdaptOutcome:
+    """Adapt a copy of ``parent`` on ``source``'s training triplets, then gate it on the
+    held-out ones.
+
+    Args:
+        parent: a trained GfM (its BatchNorm statistics stay frozen when
+            ``cfg.train.freeze_batchnorm``).
+        source: the camera's triplets (:class:`adaptation.triplets.TripletSource`).
+        cfg: loop, objective and gate settings.
+        callbacks: after every step (progress); returning True stops the run.
+        should_stop: before every step (cancellation).
+
+    Returns:
+        :class:`AdaptOutcome`. Deterministic given ``cfg.train.seed`` on one thread.
+    """
+    torch.manual_seed(cfg.train.seed)  # PoseNet init and the auto-mask's tie-breaking noise
+    model = copy.deepcopy(parent)
+    for p in model.parameters():
+        p.requires_grad_(True)
+    posenet = build_posenet(source.size) if source.cfg.pose_mode is PoseMode.learned else None
+    summary = train(
+        model, source, cfg.train, self_supervised_step(model, cfg.loss, posenet),
+        extra_params=list(posenet.parameters()) if posenet is not None else None,
+        callbacks=callbacks, should_stop=should_stop,
+    )
+    model.eval()
+    gate = None
+    if source.heldout:
+        canary = None
+        if cfg.use_canary:
+            from adaptation.gate import load_canary  # TEMP
+            canary = load_canary()
+        gate = evaluate_gate(model, parent, source.heldout_batch(), cfg.loss, cfg.gate, canary)
+    return AdaptOutcome(model=model, posenet=posenet, summary=summary, gate=gate, source=source.report)

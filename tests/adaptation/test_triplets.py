@@ -1,0 +1,89 @@
+"""The one triplet source (adaptation/triplets.py): motion gate, held-out split, poses, batches."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from adaptation.synthetic.domains import render_clip
+from adaptation.triplets import (
+    ClipFrames,
+    MotionConfig,
+    PoseMode,
+    SourceConfig,
+    StaticClipError,
+    TripletSource,
+    moving_targets,
+    require_motion,
+    split_heldout,
+)
+from models.checks import GeometryInputError
+
+W, H = 128, 64
+
+
+@pytest.fixture(scope="module")
+def clip() -> ClipFrames:
+    frames = render_clip("kitti-like", 10, seed=0, width=W, height=H)
+    return ClipFrames(frames=[f.image for f in frames], K=frames[0].K, camera_height=float(frames[0].camera_height),
+                      normal_ref=np.asarray(frames[0].normal, dtype=np.float64),
+                      poses=np.stack([f.pose for f in frames]), name="kitti-like")
+
+
+def test_moving_clip_has_triplets(clip: ClipFrames) -> None:
+    assert moving_targets(clip.frames, clip.poses, MotionConfig()) == list(range(1, 9))
+
+
+def test_static_frames_and_static_poses_rejected(clip: ClipFrames) -> None:
+    with pytest.raises(StaticClipError, match="static clip"):
+        require_motion([clip.frames[0]] * 5, None, MotionConfig())
+    still = np.repeat(clip.poses[:1], 10, axis=0)
+    with pytest.raises(StaticClipError, match="camera step"):
+        require_motion(clip.frames, still, MotionConfig())
+
+
+def test_split_is_disjoint() -> None:
+    split = split_heldout(list(range(1, 11)), 0.25)
+    held_frames = {f for t in split.heldout for f in (t - 1, t, t + 1)}
+    train_frames = {f for t in split.train for f in (t - 1, t, t + 1)}
+    assert split.heldout and split.train and not held_frames & train_frames
+    with pytest.raises(StaticClipError):
+        split_heldout([1, 2], 0.5)
+
+
+def test_given_poses_batches_shapes_scaled_K_and_relative_poses(clip: ClipFrames) -> None:
+    source = TripletSource([clip], (64, 32), SourceConfig(pose_mode=PoseMode.given, road_normals=False))
+    train_frames = {f for r in source.train for f in (r.target - 1, r.target, r.target + 1)}
+    held_frames = {f for r in source.heldout for f in (r.target - 1, r.target, r.target + 1)}
+    assert source.train and source.heldout and not train_frames & held_frames
+    b = source.batch([0, 1])
+    assert tuple(b.frames.shape) == (2, 3, 3, 32, 64) and tuple(b.poses.shape) == (2, 2, 4, 4)
+    assert float(b.K[0, 0, 0]) == pytest.approx(clip.K[0, 0] / 2)
+    assert float(b.K[0, 0, 2]) == pytest.approx((clip.K[0, 2] + 0.5) / 2 - 0.5)
+    t = source.train[0].target
+    expected = np.linalg.inv(clip.poses[t - 1]) @ clip.poses[t]  # target t -> source t-1
+    np.testing.assert_allclose(b.poses[0, 0].numpy(), expected, atol=1e-5)
+    assert b.road_normal is None
+    assert torch.equal(source.target_images([0, 1]), b.frames[:, 1])
+
+
+def test_given_mode_needs_poses(clip: ClipFrames) -> None:
+    no_poses = ClipFrames(frames=clip.frames, K=clip.K, camera_height=clip.camera_height, normal_ref=clip.normal_ref)
+    with pytest.raises(GeometryInputError, match="no poses"):
+        TripletSource([no_poses], (64, 32), SourceConfig(pose_mode=PoseMode.given))
+
+
+def test_static_clip_gives_a_named_error(clip: ClipFrames) -> None:
+    static = ClipFrames(frames=[clip.frames[0]] * 8, K=clip.K, camera_height=clip.camera_height,
+                        normal_ref=clip.normal_ref, poses=np.repeat(clip.poses[:1], 8, axis=0))
+    with pytest.raises(StaticClipError, match="0 training and 0 held-out usable triplets"):
+        TripletSource([static], (64, 32), SourceConfig(pose_mode=PoseMode.given, road_normals=False))
+
+
+def test_no_heldout_split_keeps_every_moving_target(clip: ClipFrames) -> None:
+    source = TripletSource([clip], (64, 32), SourceConfig(pose_mode=PoseMode.given, heldout_fraction=0.0,
+                                                          road_normals=False))
+    assert [r.target for r in source.train] == list(range(1, 9)) and not source.heldout
+    with pytest.raises(StaticClipError, match="no held-out"):
+        source.heldout_batch()
