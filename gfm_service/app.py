@@ -10,6 +10,7 @@ import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
+import anyio
 import torch
 from fastapi import APIRouter, FastAPI
 
@@ -58,6 +59,10 @@ def create_app(settings: Settings, start_runner: bool = True) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         torch.set_num_threads(settings.api_torch_threads)
+        # sync routes (inference) run in anyio's default pool: a few threads keep every CPU
+        # busy; 40 (anyio's default) only queue on the GIL and starve the event loop that
+        # answers /healthz and reads request headers
+        anyio.to_thread.current_default_thread_limiter().total_tokens = max(8, 4 * settings.api_torch_threads)
         ctx = build_context(settings)
         interrupted = mark_interrupted(ctx.store.db)  # only jobs whose lease expired: never a live one
         base = ensure_base_version(ctx.registry, settings)

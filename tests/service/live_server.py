@@ -82,11 +82,15 @@ class LiveServer:
     def children(self) -> list[int]:
         """Pids of the server's direct children (its adaptation worker while a job runs)."""
         assert self.proc is not None
-        path = Path(f"/proc/{self.proc.pid}/task/{self.proc.pid}/children")
-        try:
-            return [int(p) for p in path.read_text().split()]
-        except OSError:
-            return []
+        pids = []
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == self.proc.pid:  # field 4 of stat: the parent pid
+                pids.append(int(stat.parent.name))
+        return pids
 
     def rss_mb(self) -> float:
         assert self.proc is not None
