@@ -1,0 +1,331 @@
+"""The acceptance gate (adaptation/gate.py) on the real shipped base model.
+
+Bad candidates are the base wrapped in small modules that perturb its outputs
+(models/gfm.py GfMOutput); each must be rejected by a named check, with its number. A
+candidate genuinely adapted on a held-out synthetic domain must be accepted (slow).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from adaptation.batch import TripletBatch
+from adaptation.clips import resize_rgb, scale_intrinsics
+from adaptation.gate import CHECK_NAMES, GateConfig, evaluate_gate, load_canary
+from adaptation.losses import LossConfig
+from adaptation.synthetic.domains import DOMAINS, render_clip
+from models.checkpoint import load_checkpoint
+from models.geometry import depth_from_gamma, normal_from_pitch_roll, pixel_rays
+from models.gfm import GfMOutput
+from models.registry import default_weights_path
+
+SIZE = (128, 64)  # test input (w, h); the base runs at 320x96 but accepts multiples of 32
+LOSS = LossConfig(use_homography_loss=True)
+CFG = GateConfig()
+
+
+# ------------------------------------------------------------------ candidates
+
+
+def _roll(normal: torch.Tensor, deg: float) -> torch.Tensor:
+    """Rotate ``(B, 3)`` normals about the optical axis (camera roll) by ``deg``."""
+    a = math.radians(deg)
+    R = torch.tensor([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]],
+                     dtype=normal.dtype, device=normal.device)
+    return normal @ R.T
+
+
+class Perturbed(nn.Module):
+    """The base network with its outputs transformed by ``kind``.
+
+    The wrapped base is shared (not copied): the wrapper's state keys are prefixed, so its
+    weights count as "changed" and only the perturbation is under test.
+
+    ``cameras`` maps an input shape ``(B, H, W)`` to the ``(B, 3, 3)`` intrinsics of that input,
+    for the perturbations that need rays (roll with compensating gamma, scaled height).
+    """
+
+    KINDS = ("roll14", "zero", "half", "blur", "constant", "nan", "height1.3")
+
+    def __init__(self, base: nn.Module, kind: str, cameras: dict[tuple[int, int, int], torch.Tensor]) -> None:
+        super().__init__()
+        assert kind in self.KINDS
+        self.base, self.kind, self.cameras = base, kind, cameras
+        self.config = base.config
+
+    def _rays(self, B: int, H: int, W: int, full: tuple[int, int]) -> torch.Tensor:
+        K = self.cameras[(B, full[0], full[1])].numpy()
+        Ks = torch.from_numpy(scale_intrinsics(K, (full[1], full[0]), (W, H))).float()
+        return pixel_rays(Ks, H, W)  # (B, 3, H, W)
+
+    def forward(self, image: torch.Tensor) -> GfMOutput:
+        out = self.base(image)
+        B, _, H0, W0 = image.shape
+        n = out.normal
+        gammas = []
+        for s, g in enumerate(out.gamma):
+            B, _, H, W = g.shape
+            if self.kind == "roll14":
+                n2 = _roll(n, 14.0)
+                g = g + torch.einsum("bc,bchw->bhw", n2 - n, self._rays(B, H, W, (H0, W0))).unsqueeze(1)
+            elif self.kind == "height1.3":
+                nr = torch.einsum("bc,bchw->bhw", n, self._rays(B, H, W, (H0, W0))).unsqueeze(1)
+                g = (g - nr) / 1.3 + nr
+            elif self.kind == "zero":
+                g = torch.zeros_like(g)
+            elif self.kind == "half":
+                g = 0.5 * g
+            elif self.kind == "blur":
+                k = max(3, 9 >> s) | 1  # 9x9 box at full resolution
+                g = F.avg_pool2d(F.pad(g, (k // 2,) * 4, mode="replicate"), k, stride=1)
+            elif self.kind == "constant":
+                g = torch.full_like(g, 0.05)
+            elif self.kind == "nan":
+                g = g * math.nan
+            gammas.append(g)
+        if self.kind == "roll14":
+            n = _roll(n, 14.0)
+        elif self.kind == "constant":
+            n = torch.tensor([[0.0, -1.0, 0.0]]).expand_as(n)
+        return GfMOutput(gamma=gammas, sigmoid=out.sigmoid, normal=n, logits=out.logits)
+
+
+# ------------------------------------------------------------------ fixtures
+
+
+@pytest.fixture(scope="module")
+def base() -> nn.Module:
+    torch.manual_seed(0)
+    return load_checkpoint(default_weights_path()).model.eval()
+
+
+def make_batch(images: list[np.ndarray], targets: list[int], K: np.ndarray, size: tuple[int, int],
+               camera_height: float, normal_ref: list[float], poses: np.ndarray) -> TripletBatch:
+    """Triplets ``[t-1, t, t+1]`` at model ``size`` (w, h) with given poses (camera-to-world)."""
+    h0, w0 = images[0].shape[:2]
+    w, h = size
+    img = lambda i: resize_rgb(images[i], w, h).astype(np.float32).transpose(2, 0, 1) / 255.0  # noqa: E731
+    frames = np.stack([np.stack([img(t - 1), img(t), img(t + 1)]) for t in targets])
+    rel = np.stack([np.stack([np.linalg.inv(poses[t + o]) @ poses[t] for o in (-1, 1)]) for t in targets])
+    B = len(targets)
+    return TripletBatch(
+        frames=torch.from_numpy(frames).float(),
+        K=torch.from_numpy(np.repeat(scale_intrinsics(K, (w0, h0), (w, h))[None], B, axis=0)).float(),
+        camera_height=torch.full((B,), float(camera_height)),
+        normal_ref=torch.tensor([list(normal_ref)] * B, dtype=torch.float32),
+        poses=torch.from_numpy(rel).float(),
+    )
+
+
+def _clip_batch(domain: str, n_frames: int, seed: int, targets: list[int], size: tuple[int, int],
+                render_size: tuple[int, int] = (640, 192)):
+    frames = render_clip(domain, n_frames, seed=seed, width=render_size[0], height=render_size[1])
+    cam = DOMAINS[domain].camera
+    n_ref = normal_from_pitch_roll(cam.pitch_deg, cam.roll_deg, dtype=torch.float64)[0].tolist()
+    images, poses = [f.image for f in frames], np.stack([f.pose for f in frames])
+    make = lambda t: make_batch(images, t, frames[0].K, size, frames[0].camera_height, n_ref, poses)  # noqa: E731
+    return make, make(targets)
+
+
+@pytest.fixture(scope="module")
+def heldout():
+    """Two held-out triplets of a base-training domain (kitti-like), given poses, 128x64."""
+    return _clip_batch("kitti-like", 5, seed=11, targets=[1, 3], size=SIZE)[1]
+
+
+@pytest.fixture(scope="module")
+def canary():
+    return load_canary()
+
+
+@pytest.fixture(scope="module")
+def cameras(heldout, canary):
+    """Intrinsics of every input the gate feeds a model: held-out frames and canary frames."""
+    B, _, H, W = heldout.target.shape
+    cw, ch = 320, 96  # the base's nominal input: the canary runs there
+    Kc = scale_intrinsics(canary.K, (canary.images.shape[2], canary.images.shape[1]), (cw, ch))
+    return {(B, H, W): heldout.K.clone(), (len(canary), ch, cw): torch.from_numpy(Kc).float()}
+
+
+# ------------------------------------------------------------------ unit tests
+
+
+def test_config_defaults_and_validation():
+    cfg = GateConfig()
+    assert cfg.margin > 0 and cfg.max_normal_deg <= 5.0
+    with pytest.raises(ValueError):
+        GateConfig(margin=1.5)
+    with pytest.raises(ValueError):
+        GateConfig(max_normal_deg=0.0)
+    with pytest.raises(ValueError):
+        GateConfig(height_tolerance=-0.1)
+    with pytest.raises(ValueError):
+        GateConfig(canary_margin=math.nan)
+
+
+def test_canary_is_shipped_small_and_exact(canary):
+    from adaptation.gate import CANARY_PATH
+
+    assert CANARY_PATH.stat().st_size < 1.5e6
+    assert len(canary) == 6 and canary.images.shape[1:] == (192, 640, 3)
+    assert set(canary.domains) <= {"kitti-like", "urban-curbs", "suburban-slopes", "rural-rough-pitched"}
+    # The stored ground truth obeys d = h_c / (gamma - n . r) (METHOD.md identity 1) to float16 precision.
+    K = torch.from_numpy(canary.K)
+    d = depth_from_gamma(torch.from_numpy(canary.gamma).double()[:, None], K, torch.from_numpy(canary.normal),
+                         torch.from_numpy(canary.camera_height)).depth[:, 0].numpy()
+    m = canary.valid & (canary.depth < 80)
+    assert np.median(np.abs(d[m] - canary.depth[m]) / canary.depth[m]) < 2e-3
+
+
+def test_roll_candidate_keeps_depth(base, heldout, cameras):
+    """The tilted-normal candidate is the gauge freedom: its depth equals the base's."""
+    cand = Perturbed(base, "roll14", cameras)
+    with torch.no_grad():
+        a, b = base(heldout.target), cand(heldout.target)
+    ang = torch.rad2deg(torch.acos((a.normal * b.normal).sum(-1).clamp(-1, 1)))
+    assert torch.allclose(ang, torch.full_like(ang, 14.0), atol=0.05)  # roll about z; n is not exactly -y
+    da = depth_from_gamma(a.gamma[0], heldout.K, a.normal, heldout.camera_height)
+    db = depth_from_gamma(b.gamma[0], heldout.K, b.normal, heldout.camera_height)
+    both = da.valid & db.valid
+    assert both.float().mean() > 0.5
+    rel = ((db.depth - da.depth).abs() / da.depth)[both]
+    assert float(rel.max()) < 1e-3
+    assert float((b.gamma[0] - a.gamma[0]).abs().mean()) > 0.03  # gamma itself moved a lot
+
+
+def test_height_candidate_scales_depth(base, heldout, cameras):
+    cand = Perturbed(base, "height1.3", cameras)
+    with torch.no_grad():
+        a, b = base(heldout.target), cand(heldout.target)
+    da = depth_from_gamma(a.gamma[0], heldout.K, a.normal, heldout.camera_height)
+    db = depth_from_gamma(b.gamma[0], heldout.K, b.normal, heldout.camera_height, max_depth=1300.0)
+    ratio = (db.depth / da.depth)[da.valid]
+    assert torch.allclose(ratio, torch.full_like(ratio, 1.3), rtol=1e-3)
+
+
+@pytest.fixture(scope="module")
+def base_vs_itself(base, heldout, canary):
+    return evaluate_gate(base, base, heldout, LOSS, CFG, canary)
+
+
+def test_base_vs_itself_only_fails_noop_and_tie(base_vs_itself):
+    r = base_vs_itself
+    assert [c.name for c in r.checks] == list(CHECK_NAMES)
+    assert not r.passed
+    assert set(r.failed) == {"weights_changed", "photometric"}, r.reasons
+    assert r.check("photometric").value == 0.0  # identical score: a tie fails a positive margin
+    assert r.check("weights_changed").value == 0.0
+    assert "no applied step" in r.check("weights_changed").detail
+    assert len(r.reasons) == 2
+    # every geometric check is measured on the base and passes with room to spare
+    assert r.check("normal").value < 0.5 * CFG.max_normal_deg
+    assert abs(r.check("plane_height").value - 1.0) < 0.5 * CFG.height_tolerance
+    assert r.check("plane_normal").value < 0.5 * CFG.plane_normal_tolerance_deg
+    assert r.check("road_gamma_flat").value < 0.75 * CFG.max_road_gamma_gradient
+    assert r.check("canary_gamma").value == pytest.approx(r.metrics["parent_canary_gamma_abs_diff"])
+
+
+def test_noop_copy_rejected(base, heldout):
+    """A deep copy with no applied step is bitwise identical: not a new version."""
+    r = evaluate_gate(copy.deepcopy(base), base, heldout, LOSS, CFG)
+    assert not r.passed and "weights_changed" in r.failed
+    assert r.check("weights_changed").value == 0.0
+    assert r.check("canary_gamma").passed and "skipped" in r.check("canary_gamma").detail
+
+
+# (kind, the check that must fail, predicate on its value)
+BAD = [
+    ("roll14", "normal", lambda v: v > 13.0),
+    ("roll14", "plane_normal", lambda v: v > 10.0),
+    ("roll14", "road_gamma_flat", lambda v: v > 0.2),
+    ("zero", "canary_gamma", None),
+    ("zero", "photometric", lambda v: v < 0.0),
+    ("half", "canary_gamma", None),
+    ("half", "photometric", lambda v: v < 0.0),
+    ("half", "canary_depth", None),
+    ("blur", "photometric", lambda v: v < CFG.margin),  # blurring is no gain; the canary barely sees it
+    ("constant", "plane_normal", lambda v: v > 2.0),
+    ("constant", "canary_depth", None),
+    ("nan", "finite_outputs", lambda v: v > 0),
+    ("height1.3", "plane_height", lambda v: v > 1.25),  # 1.3 x the parent's own ratio
+    ("height1.3", "road_gamma_flat", lambda v: v > 0.2),
+]
+
+
+@pytest.fixture(scope="module")
+def bad_results(base, heldout, canary, cameras):
+    return {kind: evaluate_gate(Perturbed(base, kind, cameras), base, heldout, LOSS, CFG, canary)
+            for kind in Perturbed.KINDS}
+
+
+@pytest.mark.parametrize("kind,check,predicate", BAD, ids=[f"{k}-{c}" for k, c, _ in BAD])
+def test_bad_candidate_rejected_by(bad_results, kind, check, predicate):
+    r = bad_results[kind]
+    assert not r.passed
+    c = r.check(check)
+    assert not c.passed, (kind, check, c)
+    assert c.detail in r.reasons
+    if predicate is not None:
+        assert predicate(c.value), (kind, c)
+    elif c.value is not None and c.threshold is not None:  # canary: past the parent-relative limit
+        assert c.value > c.threshold, (kind, c)
+    # JSON-safe report with every number
+    doc = r.as_dict()
+    assert all(isinstance(v, (int, float, type(None))) for v in doc["metrics"].values())
+
+
+def test_nan_weights_rejected(base, heldout):
+    broken = copy.deepcopy(base)
+    with torch.no_grad():
+        next(broken.parameters()).fill_(math.nan)
+    r = evaluate_gate(broken, base, heldout, LOSS, CFG)
+    assert not r.passed
+    assert r.check("finite_weights").value >= 1 and not r.check("finite_weights").passed
+    doc = r.as_dict()
+    assert doc["metrics"]["candidate_photometric"] is None  # non-finite -> None
+    assert not doc["checks"][CHECK_NAMES.index("normal")]["passed"]
+
+
+def test_heldout_without_poses_is_refused(base, heldout):
+    from models.checks import GeometryInputError
+
+    no_poses = TripletBatch(heldout.frames, heldout.K, heldout.camera_height, heldout.normal_ref)
+    with pytest.raises(GeometryInputError):
+        evaluate_gate(base, base, no_poses, LOSS, CFG)
+
+
+# ------------------------------------------------------------------ a genuine adaptation
+
+
+ADAPT_SIZE = (320, 96)  # the base's own input size: the normal head is trained there
+ADAPT_STEPS = 20
+
+
+@pytest.mark.slow
+def test_genuinely_adapted_candidate_accepted(base, canary):
+    """Given-pose adaptation with L_homo on a held-out domain (low-pitched-bumpy) passes the gate."""
+    from adaptation.step import adaptation_step
+
+    torch.manual_seed(0)
+    make, heldout = _clip_batch("low-pitched-bumpy", 14, seed=0, targets=[11, 12], size=ADAPT_SIZE,
+                                render_size=ADAPT_SIZE)
+    model = copy.deepcopy(base)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-2)
+    rng = np.random.default_rng(0)
+    applied = 0
+    for _ in range(ADAPT_STEPS):
+        batch = make(sorted(rng.choice(np.arange(1, 10), 2, replace=False).tolist()))
+        applied += adaptation_step(model, batch, opt, LOSS, max_grad_norm=5.0).updated
+    assert applied == ADAPT_STEPS
+    r = evaluate_gate(model, base, heldout, LOSS, CFG, canary)
+    print({c.name: (c.value, c.threshold) for c in r.checks})
+    assert r.passed, r.reasons
+    assert r.check("photometric").value > 0.2  # a new camera: a large gain
+    assert r.metrics["candidate_normal_deg"] < r.metrics["parent_normal_deg"]
