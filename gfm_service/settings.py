@@ -12,6 +12,7 @@ from pathlib import Path
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from adaptation.gate import GateConfig
 from models.registry import DEFAULT_VARIANT
 
 __all__ = ["Settings", "LOOPBACK_HOSTS"]
@@ -72,10 +73,14 @@ class Settings(BaseSettings):
     gate_max_triplets: int = Field(8, ge=1, description="held-out triplets the gate scores")
     seed_adaptation: int = 0
 
-    # Gate.
-    gate_margin: float = Field(0.0, ge=-1.0, lt=1.0, description="required relative gain")
-    gate_max_normal_deg: float = Field(15.0, gt=0, le=180)
-    gate_height_tolerance: float = Field(0.25, gt=0, description="relative |h'/h_c - 1|")
+    # Gate (adaptation/gate.py GateConfig documents each default and why).
+    gate_margin: float = Field(0.005, ge=-1.0, lt=1.0, description="required relative photometric gain, strict")
+    gate_max_normal_deg: float = Field(5.0, gt=0, le=180, description="predicted vs mounting normal")
+    gate_height_tolerance: float = Field(0.10, gt=0, description="RANSAC road plane: relative |h_fit/h_c - 1|")
+    gate_plane_normal_tolerance_deg: float = Field(2.5, gt=0, le=90, description="RANSAC plane vs normal head")
+    gate_max_road_gamma_gradient: float = Field(0.18, gt=0, description="road gamma flatness (per ray slope)")
+    gate_canary_margin: float = Field(2.0, ge=0, description="allowed relative rise of canary errors")
+    gate_canary: bool = Field(True, description="score the shipped synthetic canary")
 
     log_json: bool = True
     log_level: str = "INFO"
@@ -100,6 +105,17 @@ class Settings(BaseSettings):
         if self.min_clip_frames > self.max_clip_frames:
             raise ValueError("min_clip_frames must be <= max_clip_frames")
         return self
+
+    def gate_config(self) -> GateConfig:
+        """The acceptance gate's thresholds from these settings."""
+        return GateConfig(
+            margin=self.gate_margin,
+            max_normal_deg=self.gate_max_normal_deg,
+            height_tolerance=self.gate_height_tolerance,
+            plane_normal_tolerance_deg=self.gate_plane_normal_tolerance_deg,
+            max_road_gamma_gradient=self.gate_max_road_gamma_gradient,
+            canary_margin=self.gate_canary_margin,
+        )
 
     @property
     def auth_enabled(self) -> bool:
