@@ -45,7 +45,7 @@ class Server:
         env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "GFM_MODEL_WIDTH": "128",
                "GFM_MODEL_HEIGHT": "64", "GFM_API_TORCH_THREADS": "1", "GFM_WORKER_TORCH_THREADS": "1",
                "GFM_GATE_MARGIN": "-1", "GFM_GATE_MAX_NORMAL_DEG": "180", "GFM_GATE_HEIGHT_TOLERANCE": "1000",
-               "GFM_PROGRESS_EVERY_S": "0.1", "GFM_BATCH_SIZE": "1"}
+               "GFM_PROGRESS_EVERY_S": "0.1", "GFM_BATCH_SIZE": "1", "GFM_JOB_LEASE_S": "2"}
         log = open(self.data_dir / f"server-{port}.log", "ab")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "gfm_service.server", "--data-dir", str(self.data_dir), "--port", str(port)],
@@ -141,7 +141,10 @@ def test_full_flow_restart_and_kill9(server: Server, synthetic_clip: SyntheticCl
         time.sleep(0.2)
     server.kill9()
     client = server.start()
-    lost = client.get_job(long_job.id)
+    deadline = time.monotonic() + 30  # the dead server's lease (2 s here) must expire first
+    while (lost := client.get_job(long_job.id)).state.value == "running":
+        assert time.monotonic() < deadline, "the killed server's job was never recovered"
+        time.sleep(0.2)
     assert lost.state.value == "interrupted", lost
     assert len(client.list_models()) == n_versions
     assert client.get_camera("cam").production_version == v.id

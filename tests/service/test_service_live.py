@@ -210,7 +210,7 @@ def test_schemathesis_finds_no_server_error(server, synthetic_clip):
            "--request-timeout", "30", "--seed", "1", "--no-shrink", "--generation-database", "none",
            "--warnings", "off", "--no-color", "--continue-on-failure"]
     start = time.monotonic()
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=server.data_dir.parent)
     elapsed = time.monotonic() - start
     after = _metrics_counts(server.url)
     delta = {k: after.get(k, 0) - before.get(k, 0) for k in after}
