@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from adaptation.gate import GateConfig, GateResult, evaluate_gate
+from adaptation.gate import GateConfig, GateResult, evaluate_gate, load_canary
 from adaptation.losses import LossConfig
 from adaptation.training import Callback, ShouldStop, TrainConfig, TrainSummary, self_supervised_step, train
 from adaptation.triplets import PoseMode, TripletSource
@@ -126,9 +126,6 @@ def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
     model.eval()
     gate = None
     if source.heldout:
-        canary = None
-        if cfg.use_canary:
-            from adaptation.gate import load_canary  # TEMP
-            canary = load_canary()
+        canary = load_canary() if cfg.use_canary else None
         gate = evaluate_gate(model, parent, source.heldout_batch(), cfg.loss, cfg.gate, canary)
     return AdaptOutcome(model=model, posenet=posenet, summary=summary, gate=gate, source=source.report)

@@ -271,7 +271,8 @@ class EvaluationReport:
         gt_gamma: ``"exact"`` (synthetic), ``"ransac"`` (depth-only GT) or ``"mixed"``.
         bins: one :class:`BinReport` per bin edge, increasing.
         normal_error_deg: mean angle between the predicted (or fitted) road normal and the
-            ground-truth one, over frames whose GT has a normal; None if none has.
+            ground-truth one (exact, or the normal of the RANSAC plane of depth-only ground
+            truth, e.g. LiDAR), over frames with one; None if none has.
         resolution: how predictions and ground truth were brought to one size.
         seconds: wall time of the run.
         frame_normal_errors_deg: that angle per frame (same frames, in order).
@@ -370,6 +371,7 @@ def _evaluate_frame(model: torch.nn.Module, clip: Clip, i: int, size: tuple[int,
     if cfg.eigen_crop:
         mask &= eigen_crop_mask(clip.height, clip.width)
     exact = gt.gamma is not None
+    gt_normal = gt.normal
     if exact:
         gt_gamma = gt.gamma
     else:
@@ -377,14 +379,14 @@ def _evaluate_frame(model: torch.nn.Module, clip: Clip, i: int, size: tuple[int,
             gt.depth, clip.K, valid=gt.valid, max_depth=cfg.ransac.max_depth,
             iterations=cfg.ransac.iterations, threshold=cfg.ransac.threshold, seed=cfg.ransac.seed, up=up,
         )
-        gt_gamma = fit.gamma
+        gt_gamma, gt_normal = fit.gamma, fit.plane.normal  # the LiDAR road plane's normal
     metric = metrics_by_range(pred.depth, gt.depth, mask, pred_gamma=pred.gamma, gt_gamma=gt_gamma, bins=cfg.bins)
     scaled = metrics_by_range(pred.depth, gt.depth, mask, bins=cfg.bins, median_scaling=True)
     return _FrameResult(
         depth=[b.depth for b in metric],
         depth_median=[b.depth for b in scaled],
         gamma=[b.gamma for b in metric],  # type: ignore[misc]
-        normal_error_deg=None if gt.normal is None else _angle_deg(pred.normal, gt.normal),
+        normal_error_deg=None if gt_normal is None else _angle_deg(pred.normal, gt_normal),
         exact_gamma=exact,
     )
 

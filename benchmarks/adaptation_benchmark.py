@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -32,7 +33,7 @@ from adaptation.evaluation import EvalConfig, evaluate_model
 from adaptation.losses import LossConfig
 from adaptation.training import TrainConfig, self_supervised_step, train
 from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, TripletSource
-from models.checkpoint import load_checkpoint
+from models.checkpoint import load_checkpoint, save_checkpoint
 
 HELD_OUT = ("low-pitched-bumpy", "high-wide-potholes")
 NOISE = 0.02
@@ -68,9 +69,18 @@ def run_gfm(checkpoint: Path, target: str, mode: str, seed: int, args: argparse.
     t0 = time.perf_counter()
     source = TripletSource([ClipFrames.from_clip(adapt_clip)], size, SourceConfig(pose_mode=PoseMode(mode)))
     prepare_s = time.perf_counter() - t0
-    cfg = AdaptConfig(train=TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=seed,
-                                        checkpoint_every=10**9), loss=LossConfig())
+    train_cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=seed, checkpoint_every=10**9)
+    loss_cfg = LossConfig()
+    if args.normal_head_lr_scale is not None:
+        train_cfg = replace(train_cfg, normal_head_lr_scale=args.normal_head_lr_scale)
+    if args.w_road_normal is not None:
+        loss_cfg = replace(loss_cfg, w_road_normal=args.w_road_normal)
+    cfg = AdaptConfig(train=train_cfg, loss=loss_cfg)
     outcome = adapt(parent, source, cfg)
+    if args.save_models is not None:
+        args.save_models.mkdir(parents=True, exist_ok=True)
+        save_checkpoint(args.save_models / f"{target}-{mode}-seed{seed}.safetensors", outcome.model,
+                        {"benchmark": "adaptation", "target": target, "mode": mode, "seed": str(seed)})
     after = summarise(evaluate_model(outcome.model, [eval_clip], eval_cfg, name="adapted"))
     gate = outcome.gate.as_dict() if outcome.gate is not None else None
     truth = verdict(before, after)
@@ -116,6 +126,9 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--data", type=Path, default=Path("runs/bench-data"))
     p.add_argument("--out", type=Path, default=RESULTS / "adaptation")
+    p.add_argument("--save-models", type=Path, default=None, help="also write each adapted checkpoint here")
+    p.add_argument("--w-road-normal", type=float, default=None, help="override LossConfig.w_road_normal (ablation)")
+    p.add_argument("--normal-head-lr-scale", type=float, default=None, help="override TrainConfig's (ablation)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     for seed in args.seeds:

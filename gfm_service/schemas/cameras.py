@@ -126,6 +126,16 @@ class CameraCreate(Strict):
         return self
 
 
+class OnlineStatus(BaseModel):
+    """Online adaptation as in force now (``gfm_service.services.online``)."""
+
+    every: int = Field(description="configured interval, new frames (0: off)")
+    effective_every: int = Field(description="interval after back-off: every x 2^min(rejections, 5)")
+    consecutive_rejections: int = Field(description="stream jobs rejected or failed since the last accepted one")
+    frames_since_snapshot: int
+    backed_off: bool
+
+
 class CameraPublic(BaseModel):
     id: str
     intrinsics: Intrinsics
@@ -135,6 +145,7 @@ class CameraPublic(BaseModel):
     gamma_min: float | None
     gamma_max: float | None
     online_adaptation_every: int
+    online: OnlineStatus
     production_version: int | None
     created: float
     updated: float

@@ -9,6 +9,7 @@ from pydantic import ValidationError
 
 from gfm_service.errors import BadInput, Conflict, NotFound
 from gfm_service.schemas.cameras import CAMERA_ID_PATTERN, CameraCreate, CameraPublic
+from gfm_service.services.online import online_status
 from gfm_service.store import Database, dumps, loads
 
 __all__ = ["CameraService", "validate_camera_id"]
@@ -62,14 +63,34 @@ class CameraService:
         )
         if row is None:
             raise NotFound(f"camera {camera_id!r} does not exist", code="camera_not_found")
-        return _public(row)
+        return self._public(row)
 
     def list(self) -> list[CameraPublic]:
         rows = self.db.query(
             "SELECT c.*, p.version_id FROM cameras c LEFT JOIN production p ON p.camera_id = c.id "
             "ORDER BY c.id"
         )
-        return [_public(r) for r in rows]
+        return [self._public(r) for r in rows]
+
+    def _public(self, row) -> CameraPublic:  # noqa: ANN001 - sqlite3.Row
+        spec = _stored_spec(row["id"], row["spec"])
+        frames = self.db.query_one("SELECT arrived_since_snapshot FROM stream_state WHERE camera_id = ?", (row["id"],))
+        online = online_status(self.db, row["id"], spec.online_adaptation_every,
+                               0 if frames is None else int(frames["arrived_since_snapshot"]))
+        return CameraPublic(
+            id=row["id"],
+            intrinsics=spec.intrinsics,
+            camera_height=spec.camera_height,
+            mounting=spec.mounting,
+            normal_ref=spec.mounting.reference_normal(),
+            gamma_min=spec.gamma_min,
+            gamma_max=spec.gamma_max,
+            online_adaptation_every=spec.online_adaptation_every,
+            online=online,
+            production_version=row["version_id"],
+            created=row["created"],
+            updated=row["updated"],
+        )
 
 
 def _stored_spec(camera_id: str, text: str) -> CameraCreate:
@@ -82,20 +103,3 @@ def _stored_spec(camera_id: str, text: str) -> CameraCreate:
         msg = "; ".join(f"{'.'.join(map(str, err['loc']))}: {err['msg']}" for err in e.errors())
         raise Conflict(f"camera {camera_id!r} was stored with values outside today's bounds ({msg}); "
                        "PUT the camera again", code="camera_invalid") from None
-
-
-def _public(row) -> CameraPublic:  # noqa: ANN001 - sqlite3.Row
-    spec = _stored_spec(row["id"], row["spec"])
-    return CameraPublic(
-        id=row["id"],
-        intrinsics=spec.intrinsics,
-        camera_height=spec.camera_height,
-        mounting=spec.mounting,
-        normal_ref=spec.mounting.reference_normal(),
-        gamma_min=spec.gamma_min,
-        gamma_max=spec.gamma_max,
-        online_adaptation_every=spec.online_adaptation_every,
-        production_version=row["version_id"],
-        created=row["created"],
-        updated=row["updated"],
-    )

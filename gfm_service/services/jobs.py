@@ -37,6 +37,7 @@ from gfm_service.schemas.adaptations import (
 )
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService
+from gfm_service.services.online import online_status
 from gfm_service.services.registry import ModelRegistry, NewVersion, insert_version, move_pointer
 from gfm_service.services.streams import StreamService
 from gfm_service.settings import Settings
@@ -92,8 +93,9 @@ class JobService:
         return JobSpec(
             camera_id=req.camera_id, source=req.source, clip_ids=clip_ids,
             base_version=base, steps=steps, time_budget_s=req.time_budget_s,
-            poses_given=poses_known if req.poses is PoseMode.auto else req.poses is PoseMode.given,
+            pose_mode=(PoseMode.given if poses_known else PoseMode.estimated) if req.poses is PoseMode.auto else req.poses,
             promote=req.promote, learning_rate=req.learning_rate or self.settings.learning_rate,
+            seed=self.settings.seed_adaptation,
         )
 
     def _check_queue(self) -> None:
@@ -161,9 +163,14 @@ class JobService:
         return self.get(job_id)
 
     def maybe_start_online(self, camera_id: str) -> int | None:
-        """Start a stream job when the camera's online cadence is due and none is active."""
+        """Start a stream job when the camera's online cadence (after back-off,
+        :mod:`gfm_service.services.online`) is due and none is active. The job starts from
+        the camera's production version and promotes only what the gate accepts."""
         every = self.cameras.spec(camera_id).online_adaptation_every
-        if every <= 0 or self.streams.frames_since_snapshot(camera_id) < every:
+        if every <= 0:
+            return None
+        status = online_status(self.db, camera_id, every, self.streams.frames_since_snapshot(camera_id))
+        if status.frames_since_snapshot < status.effective_every:
             return None
         active = self.db.query_one(
             "SELECT 1 FROM jobs WHERE camera_id = ? AND state IN ('queued', 'running') LIMIT 1", (camera_id,))

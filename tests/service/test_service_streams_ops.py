@@ -60,3 +60,44 @@ def test_without_shipped_weights_readyz_and_responses_say_untrained(tmp_path, sy
         r = client.post("/v1/infer", files={"image": ("f.png", png(synthetic_clip.images[0]))},
                         data={"camera_id": "c"})
         assert r.status_code == 200 and r.json()["model_trained"] is False
+
+
+def test_online_cadence_backs_off_after_rejected_stream_jobs(tmp_path, synthetic_clip):
+    """Each stream job in a row that the gate rejects doubles the camera's interval (visible
+    in its status); an accepted one resets it."""
+    from gfm_service.schemas.adaptations import JobState
+    from gfm_service.services import jobs as job_states
+    from gfm_service.store import DataStore
+
+    settings = make_settings(tmp_path, stream_buffer_size=8)
+    with TestClient(create_app(settings, start_runner=False)) as c:
+        body = {**synthetic_clip.camera_body(), "online_adaptation_every": 4}
+        assert c.put("/v1/cameras/cam", json=body).status_code == 201
+        store = DataStore.open(settings.data_dir)
+
+        def post(n: int) -> list[int]:
+            started = []
+            for img in synthetic_clip.images[:n]:
+                out = c.post("/v1/cameras/cam/frames", files={"image": ("f", png(img))}).json()
+                if out["job_id"] is not None:
+                    started.append(out["job_id"])
+            return started
+
+        def finish(state: JobState) -> None:
+            job_id, token = job_states.claim_next(store.db)
+            job_states.complete_job(store, job_id, token, weights=None, new_version=None, status="rejected",
+                                    promote=False, state=state, gate={}, error="gate said no")
+
+        assert len(post(4)) == 1
+        finish(JobState.rejected)
+        online = c.get("/v1/cameras/cam").json()["online"]
+        assert online == {"every": 4, "effective_every": 8, "consecutive_rejections": 1,
+                          "frames_since_snapshot": 0, "backed_off": True}
+        assert post(7) == []  # 7 < 8 new frames: not due any more
+        assert len(post(1)) == 1
+        finish(JobState.rejected)
+        assert c.get("/v1/cameras/cam").json()["online"]["effective_every"] == 16
+        assert post(8) + post(7) == [] and len(post(1)) == 1
+        finish(JobState.succeeded)
+        online = c.get("/v1/cameras/cam").json()["online"]
+        assert online["effective_every"] == 4 and online["consecutive_rejections"] == 0 and not online["backed_off"]
