@@ -71,7 +71,7 @@ def adapt_config(settings: Settings, spec: JobSpec) -> AdaptConfig:
     """The job's loop, objective and gate settings (the CLI's defaults are the same values)."""
     train = TrainConfig(steps=spec.steps, batch_size=settings.batch_size, lr=spec.learning_rate, seed=spec.seed,
                         time_budget_s=spec.time_budget_s, checkpoint_every=spec.steps + 1)
-    return AdaptConfig(train=train, loss=LossConfig(), gate=settings.gate_config())
+    return AdaptConfig(train=train, loss=LossConfig(), gate=settings.gate_config(), use_canary=settings.gate_canary)
 
 
 def source_config(settings: Settings, pose_mode: PoseMode) -> SourceConfig:
@@ -136,15 +136,20 @@ def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None 
         outcome = adapt(parent, source, adapt_config(settings, spec), callbacks=[progress],
                         should_stop=progress.should_stop)
         progress.should_stop()  # re-check before the gate's result is written
-        summary = outcome.summary
-        if not outcome.changed or outcome.gate is None:
-            reason = (f"no update was applied ({summary.skipped_steps} of {summary.steps_done} steps skipped: "
-                      "non-finite loss or gradient); no new version") if not outcome.changed else "no held-out triplets"
+        summary, gate = outcome.summary, outcome.gate
+        nonfinite = gate is not None and bool(gate.metrics.get("nonfinite_tensors"))
+        if not outcome.changed or gate is None or nonfinite:
+            if not outcome.changed:
+                reason = (f"no update was applied ({summary.skipped_steps} of {summary.steps_done} steps skipped: "
+                          "non-finite loss or gradient); no new version")
+            elif gate is None:
+                reason = "no held-out triplets to gate the candidate with; no new version"
+            else:
+                reason = "; ".join(gate.reasons) + "; no new version"
             job_states.complete_job(store, job_id, token, weights=None, new_version=None, status="rejected",
                                     promote=False, state=JobState.rejected,
-                                    gate=outcome.gate.as_dict() if outcome.gate else {}, error=reason)
+                                    gate=gate.as_dict() if gate else {}, error=reason)
             return JobState.rejected
-        gate = outcome.gate
         last = summary.history[-1] if summary.history else {}
         provenance = {
             "trained": True, "source": "adaptation", "parent_version": spec.base_version, "job_id": job_id,

@@ -39,7 +39,7 @@ def test_queue_limit_cancel_and_retry(app_client, camera, clip_id):
     body = {"camera_id": camera, "clip_ids": [clip_id], "steps": 2}
     first = app_client.post("/v1/adaptations", json=body)
     assert first.status_code == 202 and first.json()["state"] == "queued"
-    assert first.json()["spec"]["poses_given"] is True and first.json()["spec"]["base_version"] == 1
+    assert first.json()["spec"]["pose_mode"] == "given" and first.json()["spec"]["base_version"] == 1
     second = app_client.post("/v1/adaptations", json=body)
     assert second.status_code == 202
     assert_error(app_client.post("/v1/adaptations", json=body), 429, "queue_full")  # fixture limit: 2

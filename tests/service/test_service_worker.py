@@ -1,6 +1,6 @@
 """The worker's job loop run in-process (the runner normally starts it as a subprocess):
 gate rejection keeps the candidate as rejected and never promotes it, NaN candidates are
-rejected, learned-pose mode runs, cancellation is honoured."""
+rejected, cancellation is honoured."""
 
 from __future__ import annotations
 
@@ -13,11 +13,12 @@ from fastapi.testclient import TestClient
 from gfm_service.app import create_app
 from gfm_service.schemas.adaptations import JobState
 from gfm_service.services import jobs as job_states
-from gfm_service.worker import process
+from adaptation import training
 from gfm_service.worker.process import run_job
 from service_support import make_settings, zip_bytes
 
-RELAXED = dict(gate_margin=-1.0, gate_max_normal_deg=180.0, gate_height_tolerance=1000.0)
+RELAXED = dict(gate_margin=-1.0, gate_max_normal_deg=180.0, gate_height_tolerance=1000.0,
+               gate_plane_normal_tolerance_deg=90.0, gate_max_road_gamma_gradient=1e6, gate_canary=False)
 
 
 def _setup(tmp_path, synthetic_clip, **settings_overrides):  # noqa: ANN001, ANN202
@@ -56,7 +57,7 @@ def test_rejected_candidate_is_kept_and_never_promoted(tmp_path, synthetic_clip)
 
 def test_nan_candidate_rejected_without_a_version(tmp_path, synthetic_clip, monkeypatch):
     settings, client, clip = _setup(tmp_path, synthetic_clip, **RELAXED)
-    real_step = process.adaptation_step
+    real_step = training.adaptation_step
 
     def poisoned_step(model, *args, **kwargs):  # noqa: ANN001, ANN202
         result = real_step(model, *args, **kwargs)
@@ -64,7 +65,7 @@ def test_nan_candidate_rejected_without_a_version(tmp_path, synthetic_clip, monk
             next(model.parameters()).fill_(math.nan)
         return result
 
-    monkeypatch.setattr(process, "adaptation_step", poisoned_step)
+    monkeypatch.setattr(training, "adaptation_step", poisoned_step)  # fault injection
     try:
         n_versions = client.get("/v1/models").json()["count"]
         job_id, state = _run(settings, client, {"camera_id": "cam", "clip_ids": [clip], "steps": 1, "promote": True})
@@ -77,15 +78,10 @@ def test_nan_candidate_rejected_without_a_version(tmp_path, synthetic_clip, monk
         client.__exit__(None, None, None)
 
 
-def test_learned_poses_and_cancel(tmp_path, synthetic_clip):
+def test_cancel_is_honoured(tmp_path, synthetic_clip):
+    """(Estimated and learned poses: tests/service/test_service_one_loop.py.)"""
     settings, client, clip = _setup(tmp_path, synthetic_clip, **RELAXED)
     try:
-        job_id, state = _run(settings, client, {"camera_id": "cam", "clip_ids": [clip], "steps": 1, "poses": "learned"})
-        assert state is JobState.succeeded
-        job = client.get(f"/v1/adaptations/{job_id}").json()
-        version = client.get(f"/v1/models/{job['version_id']}").json()
-        assert version["provenance"]["poses_given"] is False and version["status"] == "accepted"
-
         job = client.post("/v1/adaptations", json={"camera_id": "cam", "clip_ids": [clip], "steps": 5}).json()
         job_id, token = job_states.claim_next(client.app.state.ctx.store.db)
         client.post(f"/v1/adaptations/{job_id}/cancel")

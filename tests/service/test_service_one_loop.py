@@ -1,0 +1,105 @@
+"""One adaptation loop: the service worker and ``gfm adapt`` give the same weights for the
+same clip, seed and thread count; clips without poses adapt with estimated poses (and a
+PoseNet anchored to them) through the same worker."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from adaptation.clips import read_clip
+from adaptation.synthetic.domains import write_domain_clip
+from gfm_service.app import create_app
+from gfm_service.schemas.adaptations import JobState
+from gfm_service.services import jobs as job_states
+from gfm_service.worker.process import run_job
+from models.registry import default_weights_path
+from service_support import make_settings, zip_bytes
+
+RELAXED = dict(gate_margin=-1.0, gate_max_normal_deg=180.0, gate_height_tolerance=1000.0,
+               gate_plane_normal_tolerance_deg=90.0, gate_max_road_gamma_gradient=1e6, gate_canary=False)
+
+
+@pytest.fixture(scope="module")
+def textured_clip(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A clip on which two-view pose estimation works at a small size (the worn, textured
+    road of high-wide-potholes; 256x128, 10 frames)."""
+    return write_domain_clip(tmp_path_factory.mktemp("clips") / "potholes", "high-wide-potholes", 10, seed=0,
+                             width=256, height=128)
+
+
+def _client(tmp_path: Path, clip_dir: Path, *, with_poses: bool, **overrides: object):  # noqa: ANN202
+    clip = read_clip(clip_dir)
+    settings = make_settings(tmp_path, **overrides)
+    client = TestClient(create_app(settings, start_runner=False))
+    client.__enter__()
+    K = clip.K
+    body = {"intrinsics": {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2],
+                           "width": clip.width, "height": clip.height},
+            "camera_height": clip.camera_height,
+            "mounting": {"pitch_deg": clip.pitch_deg or 0.0, "roll_deg": clip.roll_deg or 0.0}}
+    assert client.put("/v1/cameras/cam", json=body).status_code == 201
+    images = [clip.load_image(i) for i in range(len(clip))]
+    poses = clip.poses.tolist() if with_poses else None
+    r = client.post("/v1/clips", files={"file": ("c.zip", zip_bytes(images, poses))}, data={"camera_id": "cam"})
+    assert r.status_code == 201, r.text
+    return settings, client, r.json()["clip"]["id"]
+
+
+def _run(settings, client, body) -> tuple[int, JobState]:  # noqa: ANN001
+    job = client.post("/v1/adaptations", json=body).json()
+    job_id, token = job_states.claim_next(client.app.state.ctx.store.db)
+    assert job_id == job["id"]
+    return job_id, run_job(settings, job_id, token)
+
+
+def test_gfm_adapt_and_the_service_give_the_same_weights(tmp_path: Path, textured_clip: Path) -> None:
+    out = tmp_path / "cli.safetensors"
+    cmd = [sys.executable, "-m", "gfm_service.cli", "adapt", "--checkpoint", str(default_weights_path()),
+           "--clip", str(textured_clip), "--out", str(out), "--steps", "2", "--poses", "given", "--seed", "0",
+           "--threads", "1", "-q"]
+    done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=600)
+    assert done.returncode == 0, done.stderr
+    cli_digest = json.loads(out.with_suffix(".adapt.json").read_text())["weights_digest"]
+
+    # the checkpoint's own input size (no override), one worker thread, the same seed
+    settings, client, clip = _client(tmp_path / "svc", textured_clip, with_poses=True, model_width=None,
+                                     model_height=None, seed_adaptation=0, batch_size=2, worker_torch_threads=1)
+    try:
+        job_id, state = _run(settings, client, {"camera_id": "cam", "clip_ids": [clip], "steps": 2, "poses": "given"})
+        job = client.get(f"/v1/adaptations/{job_id}").json()
+        assert state in (JobState.succeeded, JobState.rejected), job["error"]
+        version = client.get(f"/v1/models/{job['version_id']}").json()
+        assert version["provenance"]["weights_digest"] == cli_digest
+        assert version["provenance"]["triplets"]["train_triplets"] > 0
+    finally:
+        client.__exit__(None, None, None)
+
+
+@pytest.mark.parametrize("mode", ["estimated", "learned"])
+def test_clip_without_poses_adapts_with_estimated_poses(tmp_path: Path, textured_clip: Path, mode: str) -> None:
+    settings, client, clip = _client(tmp_path, textured_clip, with_poses=False, batch_size=1, **RELAXED)
+    try:
+        body = {"camera_id": "cam", "clip_ids": [clip], "steps": 1}
+        if mode == "learned":
+            body["poses"] = "learned"
+        job_id, state = _run(settings, client, body)
+        job = client.get(f"/v1/adaptations/{job_id}").json()
+        assert state is JobState.succeeded, job["error"]
+        assert job["spec"]["pose_mode"] == mode
+        version = client.get(f"/v1/models/{job['version_id']}").json()
+        triplets = version["provenance"]["triplets"]
+        estimation = triplets["clips"][0]["pose_estimation"]
+        assert estimation["pairs_ok"] >= 4 and triplets["train_triplets"] >= 1 and triplets["heldout_triplets"] >= 1
+        terms = version["provenance"]["final_terms"]
+        assert (terms["pose_anchor"] > 0) == (mode == "learned")
+        assert np.isfinite(terms["total"])
+    finally:
+        client.__exit__(None, None, None)
