@@ -1,7 +1,7 @@
 """Self-supervised losses of Gamma-from-Mono (METHOD.md "Losses").
 
-``L = L_photo + w_homo L_homo + w_norm L_norm + w_road L_road + w_smooth L_smooth
-(+ w_anchor L_anchor with a PoseNet)`` with ``L_photo = min_s pe(Ihat_d_s, I_t)``
+``L = L_photo + w_homo L_homo + w_norm L_norm + w_plane L_plane + w_road L_road
++ w_smooth L_smooth (+ w_anchor L_anchor with a PoseNet)`` with ``L_photo = min_s pe(Ihat_d_s, I_t)``
 (auto-masked, averaged over valid pixels and over the scales, Monodepth2 style: every
 scale's gamma is upsampled to the full resolution before warping).
 
@@ -12,10 +12,12 @@ Two departures from the paper, both from METHOD.md's checked identities:
   term to float precision (measured: photo_flow == photo_depth to 4 digits on real video)
   and doubles the cost. Its weight ``w_flow`` is 0 by default; the term is still there for
   experiments.
-- ``L_road``: depth cannot see a tilt of the plane with re-expressed gamma (identity 5), so
-  with metric poses the plane is pinned by ``L_homo`` and by the road normal each frame's
-  own two-view geometry measures (``TripletBatch.road_normal``); ``L_norm`` keeps the
-  paper's hinge to the mounting normal as the prior.
+- ``L_plane``: depth cannot see a tilt of the plane with re-expressed gamma (identity 5).
+  Once metric poses have made the depth right, road gamma is exactly the normal head's
+  error (``(n - s n*) . r``), so the normal is pulled to the plane of its own predicted road
+  depth (:func:`depth_plane_normal`); ``L_homo`` sees the plane too, weakly (a fraction of
+  a pixel per degree). ``L_norm`` keeps the paper's hinge to the mounting normal as the
+  prior. ``L_road`` (off by default) pulls it to the two-view road normal instead.
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ __all__ = [
     "compute_depth_losses",
     "compute_losses",
     "masked_mean",
+    "depth_plane_normal",
+    "normal_distance",
     "normal_loss",
     "road_normal_loss",
     "smoothness_loss",
@@ -57,8 +61,13 @@ class LossConfig:
         w_smooth: weight of the edge-aware smoothness ``L_smooth``.
         w_flow: weight of the homography + residual-flow photometric term (0: not computed;
             see the module docstring).
-        w_road_normal: weight of ``L_road = 1 - cos(n_pred, n_road)``, the angle to the
-            two-view road normal of the frame (where the batch measured one).
+        w_road_normal: weight of ``L_road = |n_pred - n_road|``, the distance to the two-view
+            road normal of the frame (where the batch measured one). 0 by default: on KITTI 04
+            the two-view normals are 0.84 deg (median) from the LiDAR plane, the network's
+            own 0.6 deg, and the term did not change gamma there (docs/BENCHMARKS.md).
+        w_plane: weight of ``L_plane = |n_pred - n*|``, the distance from the normal head to
+            the plane its own depth puts the road on (:func:`depth_plane_normal`): the term
+            that makes road gamma 0 once the photometric loss has made the depth right.
         w_pose_anchor: weight of ``L_anchor``, the mean L1 distance (m) between a PoseNet's
             translation and the batch's fixed metric poses (learned-pose mode only).
         theta_thres_deg: hinge angle of ``L_norm`` (degrees).
@@ -75,8 +84,9 @@ class LossConfig:
     w_norm: float = 0.1
     w_smooth: float = 0.01
     w_flow: float = 0.0
-    w_road_normal: float = 1.0
+    w_road_normal: float = 0.0
     w_pose_anchor: float = 0.1
+    w_plane: float = 1.0
     theta_thres_deg: float = 5.0
     ssim_alpha: float = 0.85
     use_homography_loss: bool = True
@@ -126,6 +136,7 @@ class LossTerms:
         homography: ``L_homo`` (0 when disabled).
         normal: ``L_norm`` (batch mean).
         road_normal: ``L_road`` (mean over frames with a measured road normal; 0 if none).
+        plane: ``L_plane`` (0 when ``w_plane`` is 0).
         pose_anchor: ``L_anchor`` (0 without a PoseNet).
         smooth: ``L_smooth`` (Monodepth2 scale weighting, mean over scales).
         valid_fraction: fraction of pixels used by the first scale's depth-path
@@ -141,6 +152,7 @@ class LossTerms:
     valid_fraction: float
     road_normal: float = 0.0
     pose_anchor: float = 0.0
+    plane: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         """All terms as floats, for logging."""
@@ -151,6 +163,7 @@ class LossTerms:
             "homography": self.homography,
             "normal": self.normal,
             "road_normal": self.road_normal,
+            "plane": self.plane,
             "pose_anchor": self.pose_anchor,
             "smooth": self.smooth,
             "valid_fraction": self.valid_fraction,
@@ -271,7 +284,7 @@ def _photometric_at_scale(
 
 
 def road_normal_loss(n_pred: torch.Tensor, n_road: torch.Tensor | None) -> torch.Tensor:
-    """``1 - cos`` between predicted and measured road normals, mean over measured frames.
+    """:func:`normal_distance` between predicted and measured road normals, mean over measured frames.
 
     Args:
         n_pred: ``(B, 3)`` predicted unit normals.
@@ -292,8 +305,75 @@ def road_normal_loss(n_pred: torch.Tensor, n_road: torch.Tensor | None) -> torch
     measured = torch.isfinite(n_road).all(dim=1)
     if not bool(measured.any()):
         return n_pred.sum() * 0.0
-    cos = F.cosine_similarity(n_pred[measured], n_road[measured].to(n_pred), dim=1)
-    return (1.0 - cos).mean()
+    return normal_distance(n_pred[measured], n_road[measured]).mean()
+
+
+def depth_plane_normal(gamma: torch.Tensor, normal: torch.Tensor, K: torch.Tensor, weight: torch.Tensor,
+                       robust_scale: float = 0.01, iterations: int = 3) -> torch.Tensor:
+    """Normal of the plane that the depth implied by ``(gamma, normal)`` puts the road on.
+
+    Road pixels lie on a plane ``n* . P + h* = 0``, so their gamma is linear in the ray:
+    ``gamma = (n - s n*) . r`` with ``s = h_c / h*`` (from ``gamma = h_c / d + n . r``).
+    A weighted least-squares fit ``gamma ~ a . r`` over the road gives ``a``, and
+    ``n* = normalize(n - a)``. That is the gauge direction of METHOD.md identity 5: a
+    tilted normal with re-expressed gamma moves ``a`` and not the depth. Bumps and
+    potholes are down-weighted by iterated Cauchy weights ``1 / (1 + (res / robust_scale)^2)``.
+    No gradient flows through the result.
+
+    Args:
+        gamma: ``(B, 1, H, W)`` predicted gamma.
+        normal: ``(B, 3)`` predicted unit up normal.
+        K: ``(B, 3, 3)`` intrinsics (px).
+        weight: ``(B, 1, H, W)`` road weights in ``[0, 1]`` (e.g. :func:`road_mask`).
+        robust_scale: gamma residual at which a pixel's weight halves.
+        iterations: re-weighting rounds after the first fit.
+
+    Returns:
+        ``(B, 3)`` unit normals; ``normal`` itself where the road weights are too few.
+
+    Example:
+        >>> K = torch.tensor([[[50.0, 0, 31.5], [0, 50.0, 15.5], [0, 0, 1]]])
+        >>> n = torch.tensor([[0.0, -1.0, 0.0]])
+        >>> depth_plane_normal(torch.zeros(1, 1, 32, 64), n, K, torch.ones(1, 1, 32, 64))
+        tensor([[ 0., -1.,  0.]])
+    """
+    check_shape(gamma, ["B", "1", "H", "W"], "gamma")
+    with torch.no_grad():
+        B, _, H, W = gamma.shape
+        rays = geometry.pixel_rays(K.double(), H, W).flatten(2)  # (B, 3, HW)
+        g = gamma.double().flatten(1)  # (B, HW)
+        base = weight.double().flatten(1)
+        w = base
+        a = torch.zeros(B, 3, dtype=torch.float64, device=gamma.device)
+        for _ in range(iterations + 1):
+            A = torch.einsum("bn,bin,bjn->bij", w, rays, rays) + 1e-9 * torch.eye(3, dtype=torch.float64,
+                                                                                   device=gamma.device)
+            a = torch.linalg.solve(A, torch.einsum("bn,bin,bn->bi", w, rays, g))
+            residual = g - torch.einsum("bi,bin->bn", a, rays)
+            w = base / (1.0 + (residual / robust_scale) ** 2)
+        fitted = F.normalize(normal.detach().double() - a, dim=1)
+        enough = base.sum(dim=1) >= 16.0
+        return torch.where(enough[:, None], fitted, normal.detach().double()).to(normal.dtype)
+
+
+def normal_distance(n_pred: torch.Tensor, n_target: torch.Tensor) -> torch.Tensor:
+    """``|n_pred - n_target|`` per sample: the chord, about the angle in radians. Unlike
+    ``1 - cos`` (about ``angle^2 / 2``) its gradient does not vanish near the target, so a
+    fraction of a degree is still pulled in (each degree costs 0.017 of road gamma)."""
+    return (n_pred - n_target.to(n_pred)).norm(dim=1)
+
+
+@dataclass(frozen=True)
+class _Road:
+    """The road mask at full resolution (detached) and the depth it came from."""
+
+    mask: torch.Tensor  # (B, 1, H, W) in [0, 1]
+
+
+def _road(gamma_full: torch.Tensor, K: torch.Tensor, normal: torch.Tensor, camera_height: torch.Tensor,
+          cfg: LossConfig) -> _Road:
+    depth = geometry.depth_from_gamma(gamma_full, K, normal, camera_height, max_depth=cfg.max_depth).depth
+    return _Road(mask=road_mask(depth, K, normal, cfg.road_tol_deg))
 
 
 def _homography_loss(
@@ -302,15 +382,13 @@ def _homography_loss(
     K: torch.Tensor,
     normal: torch.Tensor,
     camera_height: torch.Tensor,
-    gamma_full: torch.Tensor,
+    mask: torch.Tensor,
     cfg: LossConfig,
 ) -> torch.Tensor:
     """``mean(M_road * min_s pe(I_s^w, I_t))`` over in-image pixels (no auto-mask).
 
-    The road mask uses the detached depth from ``gamma_full`` and the detached normal.
+    ``mask`` is the road mask from the detached depth and normal (:func:`road_mask`).
     """
-    depth = geometry.depth_from_gamma(gamma_full, K, normal, camera_height, max_depth=cfg.max_depth).depth
-    mask = road_mask(depth, K, normal, cfg.road_tol_deg)
     warps = [
         warp_with_homography(src.image, geometry.road_homography(K, K, src.R, src.t, normal, camera_height))
         for src in sources
@@ -383,10 +461,16 @@ def compute_losses(
     norm = normal_loss(normal_pred, normal_ref, cfg.theta_thres_deg).mean()
     road = road_normal_loss(normal_pred, road_normal)
     total = total + cfg.w_norm * norm + cfg.w_road_normal * road + cfg.w_smooth * smooth
+    gamma_full = _upsample(gamma[0], target)
+    mask = _road(gamma_full, K, normal_pred, camera_height, cfg).mask
     homo = torch.zeros((), dtype=total.dtype, device=total.device)
     if cfg.use_homography_loss:
-        homo = _homography_loss(target, sources, K, normal_pred, camera_height, _upsample(gamma[0], target), cfg)
+        homo = _homography_loss(target, sources, K, normal_pred, camera_height, mask, cfg)
         total = total + cfg.w_homo * homo
+    plane = torch.zeros((), dtype=total.dtype, device=total.device)
+    if cfg.w_plane > 0:
+        plane = normal_distance(normal_pred, depth_plane_normal(gamma_full, normal_pred, K, mask)).mean()
+        total = total + cfg.w_plane * plane
     return LossTerms(
         total=total,
         photo_depth=float(photo_depth.detach()),
@@ -396,6 +480,7 @@ def compute_losses(
         smooth=float(smooth.detach()),
         valid_fraction=float(photo[0][0].valid.float().mean()),
         road_normal=float(road.detach()),
+        plane=float(plane.detach()),
     )
 
 

@@ -250,7 +250,9 @@ class SourceConfig:
         heldout_fraction: share of each clip's usable targets held out for the gate (the
             last ones); 0 keeps every target for training (base-weight training, no gate).
         max_heldout: cap on held-out triplets (the gate's cost).
-        road_normals: measure each target's road plane from two views.
+        road_normals: measure each target's road plane from two views (for ``L_road``;
+            estimated poses measure them anyway). Off by default: about a second per frame
+            pair on this CPU, and ``L_road`` is off by default.
         pose_estimation: options of :mod:`adaptation.pose_estimation` (None: its defaults).
     """
 
@@ -258,7 +260,7 @@ class SourceConfig:
     motion: MotionConfig = field(default_factory=MotionConfig)
     heldout_fraction: float = 0.25
     max_heldout: int = 8
-    road_normals: bool = True
+    road_normals: bool = False
     pose_estimation: object | None = None
 
     def __post_init__(self) -> None:

@@ -49,6 +49,11 @@ def clips_for(target: str, seed: int, size: tuple[int, int], data: Path, adapt_f
             synthetic_clip(data, target, 8, 999, 640, 192), EvalConfig())
 
 
+def overrides(items: list[str]) -> dict[str, float]:
+    """``["w_plane=10", ...]`` -> ``{"w_plane": 10.0}`` (numeric fields only)."""
+    return {k: float(v) for k, v in (item.split("=", 1) for item in items)}
+
+
 def verdict(before: dict, after: dict) -> str:
     """'better' when gamma Abs Diff and depth Abs Rel both improve beyond the noise,
     'worse' when either gets worse beyond it, else 'unchanged'."""
@@ -67,14 +72,13 @@ def run_gfm(checkpoint: Path, target: str, mode: str, seed: int, args: argparse.
     adapt_clip, eval_clip, eval_cfg = clips_for(target, seed, size, args.data, args.adapt_frames)
     before = summarise(evaluate_model(parent, [eval_clip], eval_cfg, name="parent"))
     t0 = time.perf_counter()
-    source = TripletSource([ClipFrames.from_clip(adapt_clip)], size, SourceConfig(pose_mode=PoseMode(mode)))
+    source = TripletSource([ClipFrames.from_clip(adapt_clip)], size,
+                           SourceConfig(pose_mode=PoseMode(mode), road_normals="w_road_normal" in " ".join(args.loss)))
     prepare_s = time.perf_counter() - t0
     train_cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=seed, checkpoint_every=10**9)
     loss_cfg = LossConfig()
-    if args.normal_head_lr_scale is not None:
-        train_cfg = replace(train_cfg, normal_head_lr_scale=args.normal_head_lr_scale)
-    if args.w_road_normal is not None:
-        loss_cfg = replace(loss_cfg, w_road_normal=args.w_road_normal)
+    train_cfg = replace(train_cfg, **overrides(args.train))
+    loss_cfg = replace(loss_cfg, **overrides(args.loss))
     cfg = AdaptConfig(train=train_cfg, loss=loss_cfg)
     outcome = adapt(parent, source, cfg)
     if args.save_models is not None:
@@ -88,7 +92,7 @@ def run_gfm(checkpoint: Path, target: str, mode: str, seed: int, args: argparse.
     return {
         "target": target, "mode": mode, "seed": seed, "model": checkpoint.name, "steps": args.steps,
         "before": before, "after": after, "gate": gate, "ground_truth_verdict": truth, "gate_agrees": agrees,
-        "source": outcome.source, "prepare_s": prepare_s, "adapt_wall_s": outcome.summary.elapsed_s,
+        "source": outcome.source, "loss_overrides": args.loss, "train_overrides": args.train, "prepare_s": prepare_s, "adapt_wall_s": outcome.summary.elapsed_s,
         "applied_steps": outcome.summary.applied_steps,
         "loss_curve": [h["total"] for h in outcome.summary.history],
         "photo_curve": [h["photo_depth"] for h in outcome.summary.history],
@@ -127,8 +131,8 @@ def main() -> None:
     p.add_argument("--data", type=Path, default=Path("runs/bench-data"))
     p.add_argument("--out", type=Path, default=RESULTS / "adaptation")
     p.add_argument("--save-models", type=Path, default=None, help="also write each adapted checkpoint here")
-    p.add_argument("--w-road-normal", type=float, default=None, help="override LossConfig.w_road_normal (ablation)")
-    p.add_argument("--normal-head-lr-scale", type=float, default=None, help="override TrainConfig's (ablation)")
+    p.add_argument("--loss", nargs="*", default=[], metavar="FIELD=VALUE", help="LossConfig overrides (ablations)")
+    p.add_argument("--train", nargs="*", default=[], metavar="FIELD=VALUE", help="TrainConfig overrides (ablations)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     for seed in args.seeds:

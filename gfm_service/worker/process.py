@@ -123,8 +123,8 @@ def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None 
     spec = job.spec
     try:
         camera = cameras.spec(spec.camera_id)
-        base_path = registry.store.blobs.path(registry.get(spec.base_version).sha256)
-        parent = with_gamma_range(load_weights(base_path).model, camera.gamma_min, camera.gamma_max)
+        _, base_bytes = registry.verified_weights(spec.base_version)  # sha256-checked
+        parent = with_gamma_range(load_weights(base_bytes).model, camera.gamma_min, camera.gamma_max)
         # the checkpoint's own input size unless the settings override it
         size = (settings.model_width or parent.config.width, settings.model_height or parent.config.height)
         K, normal_ref = np.array(camera.intrinsics.matrix(), dtype=np.float64), _mounting_normal(camera.mounting)

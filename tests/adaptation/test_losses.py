@@ -312,3 +312,31 @@ def test_compute_losses_rejects_too_few_scales() -> None:
     with pytest.raises(GeometryInputError, match="scales"):
         L.compute_losses(target, sources, [torch.zeros(2, 1, H, W)], [torch.zeros(2, 1, H, W)], normal, K, height,
                          normal, L.LossConfig())
+
+
+def test_depth_plane_normal_recovers_the_plane_behind_a_re_expressed_gamma() -> None:
+    """Gauge (METHOD.md identity 5): a normal tilted by 3 deg with gamma re-expressed so that
+    depth is unchanged; the plane of that depth is the true one, whatever bumps sit on it."""
+    from adaptation.losses import depth_plane_normal, normal_distance
+    from models.geometry import depth_from_gamma, normal_from_pitch_roll, pixel_rays
+
+    B, H, W = 2, 48, 96
+    K = torch.tensor([[60.0, 0.0, 47.0], [0.0, 62.0, 20.0], [0.0, 0.0, 1.0]]).expand(B, 3, 3).double()
+    n_true = normal_from_pitch_roll(torch.tensor([1.0, 8.0]), torch.tensor([0.5, -1.0])).double()
+    n_tilted = normal_from_pitch_roll(torch.tensor([4.0, 5.5]), torch.tensor([2.0, 1.0])).double()
+    h_c = torch.tensor([1.65, 0.9], dtype=torch.float64)
+    gamma_true = torch.zeros(B, 1, H, W, dtype=torch.float64)
+    gamma_true[..., 35:40, 40:50] = 0.03  # a bump on the road
+    rays = pixel_rays(K, H, W)
+    gamma_tilted = gamma_true + torch.einsum("bc,bchw->bhw", n_tilted - n_true, rays)[:, None]
+    d_true = depth_from_gamma(gamma_true, K, n_true, h_c).depth
+    d_tilted = depth_from_gamma(gamma_tilted, K, n_tilted, h_c).depth
+    road = torch.zeros(B, 1, H, W, dtype=torch.float64)
+    road[..., 28:, :] = 1.0  # below the horizon
+    torch.testing.assert_close(d_tilted * road, d_true * road, rtol=1e-9, atol=1e-9)
+    found = depth_plane_normal(gamma_tilted, n_tilted, K, road)
+    angle = torch.rad2deg(torch.acos((found * n_true).sum(1).clamp(-1, 1)))
+    assert float(angle.max()) < 0.05, angle
+    assert float(normal_distance(n_tilted, found).min()) > math.radians(2.0)
+    # on the true plane the target is the prediction itself (zero loss)
+    torch.testing.assert_close(depth_plane_normal(gamma_true, n_true, K, road), n_true, atol=2e-4, rtol=0)
