@@ -29,7 +29,7 @@ check                  passes when
                        tilt of the road surface implied by gamma, about radians; central
                        differences over +-W/32 px) below ``max_road_gamma_gradient`` (worst frame)
 ``canary_gamma``       canary gamma Abs Diff <= parent's ``* (1 + canary_margin) + floor``
-``canary_depth``       canary depth Abs Rel <= parent's ``* (1 + canary_margin) + floor``
+``canary_depth``       canary depth Abs Rel <= parent's ``* (1 + canary_depth_margin) + floor``
 =====================  ==========================================================================
 
 What each geometric check sees (all at the held-out input size):
@@ -151,6 +151,12 @@ class GateConfig:
             while collapses raise them 3.6-7x (gamma) and 7-16x (depth). The canary is
             therefore a guard against collapse and gross forgetting, not against camera
             specialisation.
+        canary_depth_margin: the same for the canary depth Abs Rel, looser: 5.0 (six times the
+            parent's). Depth on the canary's far pixels is ``h_c / (gamma - n . r)`` with a
+            small denominator, so it swings with the adapted camera's normal: given-pose
+            adaptation on real KITTI 04 (100 steps, ground-truth gamma 0.029 -> 0.018, depth
+            0.213 -> 0.155, both better) raised it 5.3x while the canary gamma rose 1.5x;
+            collapses raise it 7-16x.
         canary_gamma_floor: absolute slack added to the canary gamma limit (0.001, a tenth of
             the 0.01 gamma tolerance), so a parent with a tiny error does not make the limit
             unreachable.
@@ -171,6 +177,7 @@ class GateConfig:
     plane_normal_tolerance_deg: float = 2.5
     max_road_gamma_gradient: float = 0.18
     canary_margin: float = 2.0
+    canary_depth_margin: float = 5.0
     canary_gamma_floor: float = 0.001
     canary_depth_floor: float = 0.005
     ransac_iterations: int = 2000
@@ -191,7 +198,7 @@ class GateConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"GateConfig.{name}: must be a finite number > 0, got {value}")
-        for name in ("canary_margin", "canary_gamma_floor", "canary_depth_floor"):
+        for name in ("canary_margin", "canary_depth_margin", "canary_gamma_floor", "canary_depth_floor"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"GateConfig.{name}: must be a finite number >= 0, got {value}")
@@ -606,14 +613,15 @@ def evaluate_gate(candidate: torch.nn.Module, parent: torch.nn.Module, heldout: 
         metrics.update(parent_canary_gamma_abs_diff=pga, candidate_canary_gamma_abs_diff=cga,
                        parent_canary_depth_abs_rel=pda, candidate_canary_depth_abs_rel=cda,
                        canary_frames=len(canary))
-        for name, c, pv, floor, what in (("canary_gamma", cga, pga, cfg.canary_gamma_floor, "gamma Abs Diff"),
-                                         ("canary_depth", cda, pda, cfg.canary_depth_floor, "depth Abs Rel")):
-            limit = pv * (1.0 + cfg.canary_margin) + floor
+        for name, c, pv, margin, floor, what in (
+                ("canary_gamma", cga, pga, cfg.canary_margin, cfg.canary_gamma_floor, "gamma Abs Diff"),
+                ("canary_depth", cda, pda, cfg.canary_depth_margin, cfg.canary_depth_floor, "depth Abs Rel")):
+            limit = pv * (1.0 + margin) + floor
             ok = math.isfinite(c) and math.isfinite(limit) and c <= limit
             checks.append(GateCheck(
                 name, c, limit, ok,
                 f"canary {what} {_fmt(c)} vs parent {_fmt(pv)} on {len(canary)} synthetic frames "
-                f"(limit {_fmt(limit)} = parent x {1 + cfg.canary_margin:g} + {floor:g})"))
+                f"(limit {_fmt(limit)} = parent x {1 + margin:g} + {floor:g})"))
 
     reasons = tuple(c.detail for c in checks if not c.passed)
     return GateResult(passed=not reasons, checks=tuple(checks), reasons=reasons, metrics=metrics)

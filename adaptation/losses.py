@@ -14,9 +14,9 @@ Two departures from the paper, both from METHOD.md's checked identities:
   experiments.
 - ``L_plane``: depth cannot see a tilt of the plane with re-expressed gamma (identity 5).
   Once metric poses have made the depth right, road gamma is exactly the normal head's
-  error (``(n - s n*) . r``), so the normal is pulled to the plane of its own predicted road
-  depth (:func:`depth_plane_normal`); ``L_homo`` sees the plane too, weakly (a fraction of
-  a pixel per degree). ``L_norm`` keeps the paper's hinge to the mounting normal as the
+  error, linear in the ray (``(n - s n*) . r``), so that trend is penalised
+  (:func:`road_gamma_trend`); ``L_homo`` sees the plane too, weakly (a fraction of a pixel
+  per degree). ``L_norm`` keeps the paper's hinge to the mounting normal as the
   prior. ``L_road`` (off by default) pulls it to the two-view road normal instead.
 """
 
@@ -43,7 +43,7 @@ __all__ = [
     "compute_depth_losses",
     "compute_losses",
     "masked_mean",
-    "depth_plane_normal",
+    "road_gamma_trend",
     "normal_distance",
     "normal_loss",
     "road_normal_loss",
@@ -65,9 +65,10 @@ class LossConfig:
             road normal of the frame (where the batch measured one). 0 by default: on KITTI 04
             the two-view normals are 0.84 deg (median) from the LiDAR plane, the network's
             own 0.6 deg, and the term did not change gamma there (docs/BENCHMARKS.md).
-        w_plane: weight of ``L_plane = |n_pred - n*|``, the distance from the normal head to
-            the plane its own depth puts the road on (:func:`depth_plane_normal`): the term
-            that makes road gamma 0 once the photometric loss has made the depth right.
+        w_plane: weight of ``L_plane = |a|``, the linear-in-the-ray trend of road gamma
+            (:func:`road_gamma_trend`): 0 iff the normal head agrees with the plane of its own
+            road depth. Its gradient goes into gamma; the photometric loss keeps the depth, so
+            the two together move the prediction along the gauge until road gamma is flat.
         w_pose_anchor: weight of ``L_anchor``, the mean L1 distance (m) between a PoseNet's
             translation and the batch's fixed metric poses (learned-pose mode only).
         theta_thres_deg: hinge angle of ``L_norm`` (degrees).
@@ -86,7 +87,7 @@ class LossConfig:
     w_flow: float = 0.0
     w_road_normal: float = 0.0
     w_pose_anchor: float = 0.1
-    w_plane: float = 1.0
+    w_plane: float = 0.3
     theta_thres_deg: float = 5.0
     ssim_alpha: float = 0.85
     use_homography_loss: bool = True
@@ -308,52 +309,53 @@ def road_normal_loss(n_pred: torch.Tensor, n_road: torch.Tensor | None) -> torch
     return normal_distance(n_pred[measured], n_road[measured]).mean()
 
 
-def depth_plane_normal(gamma: torch.Tensor, normal: torch.Tensor, K: torch.Tensor, weight: torch.Tensor,
-                       robust_scale: float = 0.01, iterations: int = 3) -> torch.Tensor:
-    """Normal of the plane that the depth implied by ``(gamma, normal)`` puts the road on.
+def road_gamma_trend(gamma: torch.Tensor, K: torch.Tensor, weight: torch.Tensor, robust_scale: float = 0.01,
+                     iterations: int = 3) -> torch.Tensor:
+    """The part of road gamma that is linear in the ray: ``a`` of ``gamma ~ a . r`` on the road.
 
-    Road pixels lie on a plane ``n* . P + h* = 0``, so their gamma is linear in the ray:
-    ``gamma = (n - s n*) . r`` with ``s = h_c / h*`` (from ``gamma = h_c / d + n . r``).
-    A weighted least-squares fit ``gamma ~ a . r`` over the road gives ``a``, and
-    ``n* = normalize(n - a)``. That is the gauge direction of METHOD.md identity 5: a
-    tilted normal with re-expressed gamma moves ``a`` and not the depth. Bumps and
-    potholes are down-weighted by iterated Cauchy weights ``1 / (1 + (res / robust_scale)^2)``.
-    No gradient flows through the result.
+    Road pixels lie on a plane ``n* . P + h* = 0``, so with the predicted normal ``n`` their
+    gamma is exactly ``(n - s n*) . r`` (``s = h_c / h*``, from ``gamma = h_c / d + n . r``):
+    ``a = 0`` iff the normal head agrees with the plane its own depth puts the road on, and
+    the road plane of the depth is ``normalize(n - a)``. It is the gauge direction of
+    METHOD.md identity 5: a tilted normal with re-expressed gamma moves ``a`` and not the
+    depth. Weighted least squares over the road, with iterated Cauchy weights
+    ``1 / (1 + (res / robust_scale)^2)`` (held fixed, no gradient) so that bumps and potholes
+    barely count; the gradient flows into ``gamma``.
 
     Args:
         gamma: ``(B, 1, H, W)`` predicted gamma.
-        normal: ``(B, 3)`` predicted unit up normal.
         K: ``(B, 3, 3)`` intrinsics (px).
-        weight: ``(B, 1, H, W)`` road weights in ``[0, 1]`` (e.g. :func:`road_mask`).
+        weight: ``(B, 1, H, W)`` road weights in ``[0, 1]`` (e.g. :func:`road_mask`), detached.
         robust_scale: gamma residual at which a pixel's weight halves.
         iterations: re-weighting rounds after the first fit.
 
     Returns:
-        ``(B, 3)`` unit normals; ``normal`` itself where the road weights are too few.
+        ``(B, 3)``, 0 where the road weights are too few (under 16 pixels' worth).
 
     Example:
         >>> K = torch.tensor([[[50.0, 0, 31.5], [0, 50.0, 15.5], [0, 0, 1]]])
-        >>> n = torch.tensor([[0.0, -1.0, 0.0]])
-        >>> depth_plane_normal(torch.zeros(1, 1, 32, 64), n, K, torch.ones(1, 1, 32, 64))
-        tensor([[ 0., -1.,  0.]])
+        >>> road_gamma_trend(torch.zeros(1, 1, 32, 64), K, torch.ones(1, 1, 32, 64)).abs().max().item()
+        0.0
     """
     check_shape(gamma, ["B", "1", "H", "W"], "gamma")
+    B, _, H, W = gamma.shape
+    rays = geometry.pixel_rays(K.to(gamma.dtype), H, W).flatten(2)  # (B, 3, HW)
+    g = gamma.flatten(1)  # (B, HW)
+    base = weight.detach().to(gamma.dtype).flatten(1)
+    eye = 1e-6 * torch.eye(3, dtype=gamma.dtype, device=gamma.device)
+
+    def fit(w: torch.Tensor) -> torch.Tensor:
+        A = torch.einsum("bn,bin,bjn->bij", w, rays, rays) + eye
+        return torch.linalg.solve(A, torch.einsum("bn,bin,bn->bi", w, rays, g))
+
+    w = base
     with torch.no_grad():
-        B, _, H, W = gamma.shape
-        rays = geometry.pixel_rays(K.double(), H, W).flatten(2)  # (B, 3, HW)
-        g = gamma.double().flatten(1)  # (B, HW)
-        base = weight.double().flatten(1)
-        w = base
-        a = torch.zeros(B, 3, dtype=torch.float64, device=gamma.device)
-        for _ in range(iterations + 1):
-            A = torch.einsum("bn,bin,bjn->bij", w, rays, rays) + 1e-9 * torch.eye(3, dtype=torch.float64,
-                                                                                   device=gamma.device)
-            a = torch.linalg.solve(A, torch.einsum("bn,bin,bn->bi", w, rays, g))
-            residual = g - torch.einsum("bi,bin->bn", a, rays)
+        for _ in range(iterations):
+            residual = g - torch.einsum("bi,bin->bn", fit(w), rays)
             w = base / (1.0 + (residual / robust_scale) ** 2)
-        fitted = F.normalize(normal.detach().double() - a, dim=1)
-        enough = base.sum(dim=1) >= 16.0
-        return torch.where(enough[:, None], fitted, normal.detach().double()).to(normal.dtype)
+    a = fit(w)
+    enough = base.sum(dim=1) >= 16.0
+    return torch.where(enough[:, None], a, torch.zeros_like(a))
 
 
 def normal_distance(n_pred: torch.Tensor, n_target: torch.Tensor) -> torch.Tensor:
@@ -469,7 +471,7 @@ def compute_losses(
         total = total + cfg.w_homo * homo
     plane = torch.zeros((), dtype=total.dtype, device=total.device)
     if cfg.w_plane > 0:
-        plane = normal_distance(normal_pred, depth_plane_normal(gamma_full, normal_pred, K, mask)).mean()
+        plane = road_gamma_trend(gamma_full, K, mask).norm(dim=1).mean()
         total = total + cfg.w_plane * plane
     return LossTerms(
         total=total,

@@ -25,7 +25,8 @@ def synthetic_clip(root: Path, domain: str, frames: int, seed: int, width: int, 
 def summarise(report: EvaluationReport) -> dict[str, object]:
     """The headline figures: overall (80 m cap) and <= 20 m, metric depth and gamma."""
     out: dict[str, object] = {"frames": report.frames, "gt_gamma": report.gt_gamma,
-                              "normal_error_deg": report.normal_error_deg}
+                              "normal_error_deg": report.normal_error_deg,
+                              "frame_normal_errors_deg": list(report.frame_normal_errors_deg)}
     for b in report.bins:
         if b.max_depth in (20.0, 80.0):
             out[f"le{int(b.max_depth)}m"] = {

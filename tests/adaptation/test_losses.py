@@ -314,10 +314,10 @@ def test_compute_losses_rejects_too_few_scales() -> None:
                          normal, L.LossConfig())
 
 
-def test_depth_plane_normal_recovers_the_plane_behind_a_re_expressed_gamma() -> None:
+def test_road_gamma_trend_finds_the_plane_behind_a_re_expressed_gamma() -> None:
     """Gauge (METHOD.md identity 5): a normal tilted by 3 deg with gamma re-expressed so that
     depth is unchanged; the plane of that depth is the true one, whatever bumps sit on it."""
-    from adaptation.losses import depth_plane_normal, normal_distance
+    from adaptation.losses import normal_distance, road_gamma_trend
     from models.geometry import depth_from_gamma, normal_from_pitch_roll, pixel_rays
 
     B, H, W = 2, 48, 96
@@ -334,9 +334,13 @@ def test_depth_plane_normal_recovers_the_plane_behind_a_re_expressed_gamma() -> 
     road = torch.zeros(B, 1, H, W, dtype=torch.float64)
     road[..., 28:, :] = 1.0  # below the horizon
     torch.testing.assert_close(d_tilted * road, d_true * road, rtol=1e-9, atol=1e-9)
-    found = depth_plane_normal(gamma_tilted, n_tilted, K, road)
+    trend = road_gamma_trend(gamma_tilted, K, road)
+    found = F.normalize(n_tilted - trend, dim=1)  # the plane of the depth
     angle = torch.rad2deg(torch.acos((found * n_true).sum(1).clamp(-1, 1)))
     assert float(angle.max()) < 0.05, angle
     assert float(normal_distance(n_tilted, found).min()) > math.radians(2.0)
-    # on the true plane the target is the prediction itself (zero loss)
-    torch.testing.assert_close(depth_plane_normal(gamma_true, n_true, K, road), n_true, atol=2e-4, rtol=0)
+    # on the true plane there is no trend (zero loss), bump or not; the gradient reaches gamma
+    assert float(road_gamma_trend(gamma_true, K, road).abs().max()) < 2e-4
+    g = gamma_tilted.clone().requires_grad_(True)
+    road_gamma_trend(g, K, road).norm(dim=1).sum().backward()
+    assert g.grad is not None and float(g.grad.abs().sum()) > 0
