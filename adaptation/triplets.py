@@ -372,10 +372,11 @@ class TripletSource:
             self.heldout += [TripletRef(ci, t) for t in split.heldout]
         self.heldout = self.heldout[: cfg.max_heldout]
         if not self.train or (cfg.heldout_fraction > 0 and not self.heldout):
+            need = ("at least one of each (a clip needs >= 2 non-overlapping moving triplets whose poses pass the "
+                    "quality test)") if cfg.heldout_fraction > 0 else "at least one moving triplet whose poses pass"
             raise StaticClipError(
                 f"clips: {len(self.train)} training and {len(self.heldout)} held-out usable triplets "
-                f"(poses {cfg.pose_mode.value}); need at least one of each (a clip needs >= 2 non-overlapping "
-                f"moving triplets whose poses pass the quality test). Per clip: {self._brief()}"
+                f"(poses {cfg.pose_mode.value}); need {need}. Per clip: {self._brief()}"
             )
         self._cache: dict[tuple[int, int], np.ndarray] = {}
 

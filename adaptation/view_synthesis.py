@@ -21,6 +21,10 @@ import torch.nn.functional as F
 from models import geometry
 from models.checks import GeometryInputError, check_float, check_shape
 
+_EDGE_TOLERANCE_PX = 1e-3
+"""Samples within this distance (px) outside the source's outermost pixel centres count as inside:
+float32 inverses of K put exact edge samples at u = -5e-7 on some CPUs."""
+
 __all__ = ["Warped", "sample", "warp_depth_path", "warp_homography_path", "warp_with_homography"]
 
 _MIN_SOURCE_DEPTH = 1e-3
@@ -63,7 +67,9 @@ def sample(image: torch.Tensor, pixel_coords: torch.Tensor) -> Warped:
         raise GeometryInputError(f"image, pixel_coords: batch sizes differ {image.shape[0]} vs {pixel_coords.shape[0]}")
     h_s, w_s = image.shape[-2:]
     u, v = pixel_coords[:, 0:1], pixel_coords[:, 1:2]
-    valid = (u >= 0) & (u <= w_s - 1) & (v >= 0) & (v <= h_s - 1)  # False for NaN too
+    # a sample a rounding error outside the edge (u = -5e-7 from K^-1 K) is the edge pixel
+    eps = _EDGE_TOLERANCE_PX
+    valid = (u >= -eps) & (u <= w_s - 1 + eps) & (v >= -eps) & (v <= h_s - 1 + eps)  # False for NaN too
     scale = torch.tensor([2.0 / max(w_s - 1, 1), 2.0 / max(h_s - 1, 1)], dtype=pixel_coords.dtype,
                          device=pixel_coords.device).view(1, 2, 1, 1)
     grid = pixel_coords * scale - 1.0

@@ -274,11 +274,12 @@ def test_compute_losses_finite_and_reduced(use_homo: bool) -> None:
     cfg = L.LossConfig(use_homography_loss=use_homo)
     terms = L.compute_losses(target, sources, gamma, sigmoid, normal, K, height, normal, cfg)
     values = terms.as_dict()
-    assert set(values) == {"total", "photo_depth", "photo_flow", "homography", "normal", "smooth", "valid_fraction"}
+    assert set(values) == {"total", "photo_depth", "photo_flow", "homography", "normal", "road_normal", "plane",
+                           "pose_anchor", "smooth", "valid_fraction"}
     assert all(math.isfinite(v) for v in values.values())
-    assert terms.total.ndim == 0 and values["normal"] == 0
-    assert (values["homography"] > 0) == use_homo
-    expected = (values["photo_depth"] + values["photo_flow"] + cfg.w_homo * values["homography"]
+    assert terms.total.ndim == 0 and values["normal"] == 0 and values["photo_flow"] == 0  # w_flow 0: not computed
+    assert (values["homography"] > 0) == use_homo and values["plane"] >= 0
+    expected = (values["photo_depth"] + cfg.w_homo * values["homography"] + cfg.w_plane * values["plane"]
                 + cfg.w_smooth * values["smooth"])
     assert values["total"] == pytest.approx(expected, rel=1e-5)
 
@@ -286,9 +287,9 @@ def test_compute_losses_finite_and_reduced(use_homo: bool) -> None:
 def test_true_geometry_scores_better_than_wrong_geometry() -> None:
     """On a rendered road plane, gamma = 0 with the true normal beats a wrong gamma."""
     target, sources, K, normal, height = _plane_triplet()
-    cfg = L.LossConfig(automask=False, scales=(0,))
     zero = [torch.zeros(2, 1, H, W)]
     sig = [torch.full((2, 1, H, W), 0.5)]
+    cfg = L.LossConfig(automask=False, scales=(0,), w_flow=1.0)  # the flow path too (METHOD.md identity 3)
     right = L.compute_losses(target, sources, zero, sig, normal, K, height, normal, cfg).as_dict()
     wrong = L.compute_losses(target, sources, [z + 0.08 for z in zero], sig, normal, K, height, normal, cfg).as_dict()
     assert right["photo_depth"] < 0.5 * wrong["photo_depth"]
