@@ -43,6 +43,15 @@ def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
+@pytest.fixture(scope="module")
+def wide_clip(work: Path) -> Path:
+    """A 10-frame 256x128 clip of a textured road: long enough for a held-out split, and one
+    that two-view pose estimation can follow (the 128x64 clip above is too small to track)."""
+    assert _gfm("synth", "--domain", "high-wide-potholes", "--frames", "10", "--seed", "0",
+                "--width", "256", "--height", "128", "--out", str(work / "wide")) == 0
+    return work / "wide"
+
+
 def test_synth_writes_a_readable_clip(work: Path) -> None:
     from adaptation.clips import read_clip
 
@@ -111,15 +120,21 @@ def test_eval_json_and_table(work: Path, capsys: pytest.CaptureFixture[str]) -> 
     assert (work / "eval.txt").read_text().strip() == text.strip()
 
 
-def test_adapt_two_steps(work: Path) -> None:
+def test_adapt_two_steps(work: Path, wide_clip: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
     from models.checkpoint import load_checkpoint
 
     out = work / "adapted.safetensors"
-    assert _gfm("adapt", "--checkpoint", str(work / "base.safetensors"), "--clip", str(work / "clip"),
+    assert _gfm("adapt", "--checkpoint", str(work / "base.safetensors"), "--clip", str(wide_clip),
                 "--steps", "2", "--batch-size", "1", "--out", str(out), "--plot", str(work / "adapt.png")) == 0
     adapted, parent = load_checkpoint(out), load_checkpoint(work / "base.safetensors")
     assert adapted.meta.provenance["parent"] == str(work / "base.safetensors")
-    assert adapted.meta.provenance["steps"] == "2"
+    assert adapted.meta.provenance["steps"] == "2" and adapted.meta.provenance["poses"] == "given"
+    report = json.loads(out.with_suffix(".adapt.json").read_text())
+    assert report["applied_steps"] == 2 and report["triplets"]["heldout_triplets"] >= 1
+    assert {c["name"] for c in report["gate"]["checks"]} >= {"photometric", "normal", "plane_height", "canary_gamma"}
+    assert "gate (held-out triplets" in capsys.readouterr().out
     a, p = adapted.model.state_dict(), parent.model.state_dict()
     assert all(np.isfinite(v.numpy()).all() for v in a.values())
     assert any(not np.array_equal(a[k].numpy(), p[k].numpy()) for k in a)
@@ -152,11 +167,12 @@ def test_train_two_steps_then_resume(work: Path) -> None:
     assert (again.config.width, again.config.height) == (W, H) and again.meta.provenance["steps"] == "4"
 
 
-def test_train_self_supervised_with_learned_poses(work: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_train_self_supervised_with_learned_poses(work: Path, wide_clip: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
     from models.checkpoint import load_checkpoint
 
     out = work / "selfsup.safetensors"
-    assert _gfm("train", "--clips", str(work / "clip"), "--out", str(out), "--width", str(W), "--height", str(H),
+    assert _gfm("train", "--clips", str(wide_clip), "--out", str(out), "--width", str(W), "--height", str(H),
                 "--batch-size", "1", "--steps", "1", "--poses", "learned") == 0
     prov = load_checkpoint(out).meta.provenance
     assert (prov["mode"], prov["poses"]) == ("self-supervised", "learned")
