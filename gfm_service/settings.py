@@ -79,7 +79,7 @@ class Settings(BaseSettings):
     gate_height_tolerance: float = Field(0.10, gt=0, description="RANSAC road plane: relative |h_fit/h_c - 1|")
     gate_plane_normal_tolerance_deg: float = Field(2.5, gt=0, le=90, description="RANSAC plane vs normal head")
     gate_max_road_gamma_gradient: float = Field(0.18, gt=0, description="road gamma flatness (per ray slope)")
-    gate_canary_margin: float = Field(2.0, ge=0, description="allowed relative rise of the canary gamma error")
+    gate_canary_margin: float = Field(5.0, ge=0, description="allowed relative rise of the canary gamma error")
     gate_canary_depth_margin: float = Field(5.0, ge=0, description="allowed relative rise of the canary depth error")
     gate_canary: bool = Field(True, description="score the shipped synthetic canary")
 

@@ -247,7 +247,6 @@ BAD = [
     ("roll14", "road_gamma_flat", lambda v: v > 0.2),
     ("zero", "canary_gamma", None),
     ("zero", "photometric", lambda v: v < 0.0),
-    ("half", "canary_gamma", None),
     ("half", "photometric", lambda v: v < 0.0),
     ("half", "canary_depth", None),
     ("blur", "photometric", lambda v: v < CFG.margin),  # blurring is no gain; the canary barely sees it
