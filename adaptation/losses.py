@@ -69,8 +69,9 @@ class LossConfig:
             (:func:`road_gamma_trend`): 0 iff the normal head agrees with the plane of its own
             road depth. Its gradient goes into gamma; the photometric loss keeps the depth, so
             the two together move the prediction along the gauge until road gamma is flat.
-        w_pose_anchor: weight of ``L_anchor``, the mean L1 distance (m) between a PoseNet's
-            translation and the batch's fixed metric poses (learned-pose mode only).
+        w_pose_anchor: weight of ``L_anchor``, the mean L1 distance (m) between the
+            PoseNet-corrected translation and the batch's fixed metric poses (learned-pose
+            mode only).
         theta_thres_deg: hinge angle of ``L_norm`` (degrees).
         ssim_alpha: SSIM weight inside ``pe`` (the L1 weight is ``1 - ssim_alpha``).
         use_homography_loss: include ``L_homo``. On by default in every pose mode: it is

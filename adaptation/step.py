@@ -3,7 +3,7 @@
     output  = model(I_t)                                  # GfMOutput: gamma, sigmoid, normal
     sources = [(I_s, R, t) for s in (t-1, t+1)]           # the batch's fixed poses, or a PoseNet's
     terms   = compute_losses(I_t, sources, output, ...)   # adaptation.losses
-    terms  += w_anchor * |t_posenet - t_fixed|            # PoseNet only: metric anchor
+    terms  += w_anchor * |t - t_fixed|                    # PoseNet: a correction of the fixed pose
     terms.total.backward(); optimizer.step()              # skipped if anything is non-finite
 """
 
@@ -49,29 +49,36 @@ class StepResult:
 def source_views(batch: TripletBatch, posenet: torch.nn.Module | None = None) -> list[SourceView]:
     """The two source frames with their target -> source poses.
 
-    Poses come from ``posenet(target, source)`` (an object with ``axisangle`` and
-    ``translation``, ``(B, 3)``) when one is given (learned-pose mode), else from the
-    batch's fixed ``poses`` (given or estimated).
+    Without a PoseNet the poses are the batch's fixed ``poses`` (given or estimated). With
+    one (learned-pose mode), ``posenet(target, source)`` (an object with ``axisangle`` and
+    ``translation``, ``(B, 3)``) is a correction applied after the batch's fixed pose,
+    ``P_s = R_d (R P_t + t) + t_d``, so a fresh PoseNet (outputs ~0.01) starts at the
+    estimated metric poses instead of at no motion; without fixed poses it is the pose.
 
     Raises:
         GeometryInputError: if the batch has no poses and no PoseNet is given.
     """
     views = []
     for index, image in enumerate(batch.sources):
+        if batch.poses is not None:
+            R, t = batch.source_pose(index)
+        elif posenet is None:
+            raise GeometryInputError("poses: the batch carries no poses and no posenet was given")
+        else:
+            R = torch.eye(3, dtype=image.dtype, device=image.device).expand(image.shape[0], 3, 3)
+            t = torch.zeros(image.shape[0], 3, dtype=image.dtype, device=image.device)
         if posenet is not None:
             pose: _PoseOutput = posenet(batch.target, image)
-            R, t = pose_vec_to_matrix(pose.axisangle, pose.translation)
-        elif batch.poses is not None:
-            R, t = batch.source_pose(index)
-        else:
-            raise GeometryInputError("poses: the batch carries no poses and no posenet was given")
+            R_d, t_d = pose_vec_to_matrix(pose.axisangle, pose.translation)
+            R, t = R_d @ R, (R_d @ t.unsqueeze(-1)).squeeze(-1) + t_d
         views.append(SourceView(image=image, R=R, t=t))
     return views
 
 
 def pose_anchor_loss(views: list[SourceView], batch: TripletBatch) -> torch.Tensor | None:
     """Mean L1 distance (m) between the views' translations and the batch's fixed metric
-    poses: keeps a PoseNet's scale metric. None when the batch has no poses."""
+    poses: how far a PoseNet's correction moved them (keeps it metric and small). None when
+    the batch has no poses."""
     if batch.poses is None:
         return None
     errors = [(view.t - batch.source_pose(i)[1]).abs().mean() for i, view in enumerate(views)]
@@ -146,7 +153,8 @@ def adaptation_step(
         batch: the triplets, on the model's device.
         optimizer: optimiser over the parameters to adapt.
         cfg: loss weights and switches.
-        posenet: learned-pose mode: its poses warp the sources, the batch's poses anchor it.
+        posenet: learned-pose mode: it corrects the batch's fixed poses (:func:`source_views`),
+            anchored to them by ``cfg.w_pose_anchor``.
         max_grad_norm: clip the total gradient norm to this value (None: no clipping).
         freeze_batchnorm: keep the model's BatchNorm running statistics fixed (eval mode):
             right for a model from a trained checkpoint (adaptation batches are a few

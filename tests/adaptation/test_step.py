@@ -217,3 +217,21 @@ def test_a_few_steps_reduce_the_loss() -> None:
     for _ in range(5):
         last = adaptation_step(model, batch, optimizer, cfg).terms["total"]
     assert last < first
+
+
+def test_a_fresh_posenet_starts_at_the_fixed_poses() -> None:
+    """Learned-pose mode corrects the batch's metric poses: an untrained PoseNet (outputs
+    about 0.01) must not start from 'no motion' (which diverged on KITTI 04)."""
+    from models.config import PoseNetConfig
+    from models.registry import build_model
+
+    torch.manual_seed(0)
+    batch = make_batch()
+    posenet = build_model(PoseNetConfig(height=H, width=W)).eval()
+    with torch.no_grad():
+        views = source_views(batch, posenet)
+    for i, view in enumerate(views):
+        R_fixed, t_fixed = batch.source_pose(i)
+        assert float((view.t - t_fixed).abs().max()) < 0.05
+        assert float((view.R - R_fixed).abs().max()) < 0.05
+        assert not torch.equal(view.t, t_fixed)  # and it is a correction, not a copy
