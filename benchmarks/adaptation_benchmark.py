@@ -130,18 +130,22 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--data", type=Path, default=Path("runs/bench-data"))
     p.add_argument("--out", type=Path, default=RESULTS / "adaptation")
+    p.add_argument("--skip-existing", action="store_true", help="leave runs whose result file exists (resume)")
     p.add_argument("--save-models", type=Path, default=None, help="also write each adapted checkpoint here")
     p.add_argument("--loss", nargs="*", default=[], metavar="FIELD=VALUE", help="LossConfig overrides (ablations)")
     p.add_argument("--train", nargs="*", default=[], metavar="FIELD=VALUE", help="TrainConfig overrides (ablations)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     for seed in args.seeds:
-        if args.baseline is not None:
+        if args.baseline is not None and not (args.skip_existing
+                                              and (args.out / f"baseline-kitti-given-seed{seed}.json").exists()):
             result = run_baseline(args.baseline, seed, args)
             write_json(args.out / f"baseline-kitti-given-seed{seed}.json", result)
             print(json.dumps({k: result[k] for k in ("target", "mode", "seed", "ground_truth_verdict")}))
         for target in args.targets:
             for mode in args.modes:
+                if args.skip_existing and (args.out / f"gfm-{target}-{mode}-seed{seed}.json").exists():
+                    continue
                 result = run_gfm(args.gfm, target, mode, seed, args)
                 write_json(args.out / f"gfm-{target}-{mode}-seed{seed}.json", result)
                 b, a = result["before"]["le80m"], result["after"]["le80m"]
