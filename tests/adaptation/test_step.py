@@ -169,7 +169,7 @@ def test_posenet_poses_warp_and_batch_poses_anchor_them() -> None:
     torch.manual_seed(0)
     without = compute_step_losses(FakeGfM(), batch, replace(cfg, w_pose_anchor=0.0), posenet)
     assert with_anchor.pose_anchor == pytest.approx(float(expected.detach()), rel=1e-5) and without.pose_anchor > 0
-    assert float(with_anchor.total - without.total) == pytest.approx(cfg.w_pose_anchor * float(expected.detach()), rel=1e-4)
+    assert float((with_anchor.total - without.total).detach()) == pytest.approx(cfg.w_pose_anchor * float(expected.detach()), rel=1e-4)
 
 
 def test_posenet_batchnorm_trains_while_the_model_stays_frozen() -> None:
