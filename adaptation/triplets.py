@@ -38,6 +38,7 @@ import torch
 
 from adaptation.batch import TripletBatch
 from adaptation.clips import Clip, GroundTruth, resize_rgb, scale_intrinsics
+from adaptation.pose_estimation import PoseEstimationConfig, estimate_poses, road_plane_from_pose
 from models.checks import GeometryInputError
 from models.geometry import normal_from_pitch_roll
 
@@ -253,7 +254,7 @@ class SourceConfig:
         road_normals: measure each target's road plane from two views (for ``L_road``;
             estimated poses measure them anyway). Off by default: about a second per frame
             pair on this CPU, and ``L_road`` is off by default.
-        pose_estimation: options of :mod:`adaptation.pose_estimation` (None: its defaults).
+        pose_estimation: options of :mod:`adaptation.pose_estimation`.
     """
 
     pose_mode: PoseMode = PoseMode.estimated
@@ -261,7 +262,7 @@ class SourceConfig:
     heldout_fraction: float = 0.25
     max_heldout: int = 8
     road_normals: bool = False
-    pose_estimation: object | None = None
+    pose_estimation: PoseEstimationConfig = field(default_factory=PoseEstimationConfig)
 
     def __post_init__(self) -> None:
         if not 0 <= self.heldout_fraction < 1:
@@ -287,22 +288,14 @@ class _PreparedClip:
     report: dict[str, object]
 
 
-def _pose_estimation_config(cfg: SourceConfig) -> object:
-    from adaptation.pose_estimation import PoseEstimationConfig
-
-    return cfg.pose_estimation if cfg.pose_estimation is not None else PoseEstimationConfig()
-
-
 def _given_road_normals(clip: ClipFrames, targets: Sequence[int], cfg: SourceConfig) -> np.ndarray:
     """Road normal of each target from its pair ``(t, t+1)`` and the given metric pose."""
-    from adaptation.pose_estimation import road_plane_from_pose
-
     assert clip.poses is not None
     normals = np.full((len(clip.frames), 3), np.nan)
-    est_cfg = _pose_estimation_config(cfg)
     for t in targets:
         T_ab = np.linalg.inv(clip.poses[t + 1]) @ clip.poses[t]
-        plane = road_plane_from_pose(clip.frames[t], clip.frames[t + 1], clip.K, T_ab, clip.normal_ref, est_cfg)
+        plane = road_plane_from_pose(clip.frames[t], clip.frames[t + 1], clip.K, T_ab, clip.normal_ref,
+                                     cfg.pose_estimation)
         if plane is not None:
             normals[t] = plane[0]
     return normals
@@ -319,10 +312,8 @@ def _prepare(clip: ClipFrames, cfg: SourceConfig, progress: Callable[[int, int],
         report["moving"] = len(targets)
         normals = _given_road_normals(clip, targets, cfg) if cfg.road_normals else None
     else:
-        from adaptation.pose_estimation import estimate_poses
-
         estimated = estimate_poses(clip.frames, clip.K, clip.camera_height, clip.normal_ref,
-                                   _pose_estimation_config(cfg), progress=progress)
+                                   cfg.pose_estimation, progress=progress)
         poses = estimated.poses
         usable = set(estimated.usable_targets())
         moving = moving_targets(clip.frames, poses, cfg.motion)
