@@ -106,22 +106,3 @@ class TripletBatch:
             poses=None if self.poses is None else self.poses.to(device),
             road_normal=None if self.road_normal is None else self.road_normal.to(device),
         )
-
-    @staticmethod
-    def cat(batches: "list[TripletBatch]") -> "TripletBatch":
-        """One batch from several (poses and road normals kept only when every part has them)."""
-        if len(batches) == 1:
-            return batches[0]
-
-        def joined(name: str) -> torch.Tensor | None:
-            parts = [getattr(b, name) for b in batches]
-            return None if any(p is None for p in parts) else torch.cat(parts)
-
-        return TripletBatch(
-            frames=torch.cat([b.frames for b in batches]),
-            K=torch.cat([b.K for b in batches]),
-            camera_height=torch.cat([b.camera_height for b in batches]),
-            normal_ref=torch.cat([b.normal_ref for b in batches]),
-            poses=joined("poses"),
-            road_normal=joined("road_normal"),
-        )

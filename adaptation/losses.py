@@ -366,17 +366,11 @@ def normal_distance(n_pred: torch.Tensor, n_target: torch.Tensor) -> torch.Tenso
     return (n_pred - n_target.to(n_pred)).norm(dim=1)
 
 
-@dataclass(frozen=True)
-class _Road:
-    """The road mask at full resolution (detached) and the depth it came from."""
-
-    mask: torch.Tensor  # (B, 1, H, W) in [0, 1]
-
-
-def _road(gamma_full: torch.Tensor, K: torch.Tensor, normal: torch.Tensor, camera_height: torch.Tensor,
-          cfg: LossConfig) -> _Road:
+def _road_weights(gamma_full: torch.Tensor, K: torch.Tensor, normal: torch.Tensor, camera_height: torch.Tensor,
+                  cfg: LossConfig) -> torch.Tensor:
+    """The road mask (:func:`road_mask`, detached) of the depth implied by ``gamma_full``."""
     depth = geometry.depth_from_gamma(gamma_full, K, normal, camera_height, max_depth=cfg.max_depth).depth
-    return _Road(mask=road_mask(depth, K, normal, cfg.road_tol_deg))
+    return road_mask(depth, K, normal, cfg.road_tol_deg)
 
 
 def _homography_loss(
@@ -465,7 +459,7 @@ def compute_losses(
     road = road_normal_loss(normal_pred, road_normal)
     total = total + cfg.w_norm * norm + cfg.w_road_normal * road + cfg.w_smooth * smooth
     gamma_full = _upsample(gamma[0], target)
-    mask = _road(gamma_full, K, normal_pred, camera_height, cfg).mask
+    mask = _road_weights(gamma_full, K, normal_pred, camera_height, cfg)
     homo = torch.zeros((), dtype=total.dtype, device=total.device)
     if cfg.use_homography_loss:
         homo = _homography_loss(target, sources, K, normal_pred, camera_height, mask, cfg)
