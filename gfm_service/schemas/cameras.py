@@ -6,10 +6,12 @@ import math
 from typing import Annotated
 
 import numpy as np
+import torch
 from pydantic import BaseModel, Field, model_validator
 
 from adaptation.clips import scale_intrinsics
 from gfm_service.schemas.common import MAX_DIM, FiniteFloat, Strict
+from models.geometry import normal_from_pitch_roll
 
 __all__ = ["Intrinsics", "Mounting", "CameraCreate", "CameraPublic", "CAMERA_ID_PATTERN", "LIMITS"]
 
@@ -100,9 +102,9 @@ class Mounting(Strict):
         if self.normal is not None:
             norm = math.sqrt(sum(v * v for v in self.normal))
             return [v / norm for v in self.normal]
-        p = math.radians(self.pitch_deg or 0.0)
-        r = math.radians(self.roll_deg or 0.0)
-        return [-math.sin(r) * math.cos(p), -math.cos(r) * math.cos(p), -math.sin(p)]
+        # the library's one formula, in float64: `gfm adapt` gets the same bits for a clip
+        n = normal_from_pitch_roll(self.pitch_deg or 0.0, self.roll_deg or 0.0, dtype=torch.float64)
+        return [float(v) for v in n[0]]
 
 
 class CameraCreate(Strict):

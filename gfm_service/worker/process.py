@@ -26,11 +26,10 @@ import torch
 from adaptation.adapt import AdaptConfig, adapt, weights_digest
 from adaptation.losses import LossConfig
 from adaptation.training import StepLog, TrainConfig
-from adaptation.triplets import ClipFrames, SourceConfig, StaticClipError, TripletSource, mounting_normal
+from adaptation.triplets import ClipFrames, SourceConfig, StaticClipError, TripletSource
 from adaptation.triplets import PoseMode as TripletPoseMode
 from gfm_service.logs import configure_logging
 from gfm_service.schemas.adaptations import JobPublic, JobSpec, JobState, PoseMode
-from gfm_service.schemas.cameras import Mounting
 from gfm_service.services import jobs as job_states
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService, motion_config
@@ -54,13 +53,6 @@ def with_gamma_range(model: GfM, gamma_min: float | None, gamma_max: float | Non
     ranged = GfM(dataclasses.replace(model.config, gamma_min=gamma_min, gamma_max=gamma_max))
     ranged.load_state_dict(model.state_dict())
     return ranged
-
-
-def _mounting_normal(mounting: Mounting) -> np.ndarray:
-    """The camera's reference normal, computed as ``gfm adapt`` computes a clip's (bit-equal)."""
-    if mounting.normal is not None:
-        return np.asarray(mounting.reference_normal(), dtype=np.float64)
-    return mounting_normal(mounting.pitch_deg or 0.0, mounting.roll_deg or 0.0)
 
 
 class _Stop(Exception):
@@ -127,7 +119,7 @@ def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None 
         parent = with_gamma_range(load_weights(base_bytes).model, camera.gamma_min, camera.gamma_max)
         # the checkpoint's own input size unless the settings override it
         size = (settings.model_width or parent.config.width, settings.model_height or parent.config.height)
-        K, normal_ref = np.array(camera.intrinsics.matrix(), dtype=np.float64), _mounting_normal(camera.mounting)
+        K, normal_ref = np.array(camera.intrinsics.matrix(), dtype=np.float64), np.asarray(camera.mounting.reference_normal(), dtype=np.float64)
         decoded = [clips.load(cid) for cid in spec.clip_ids]
         frames = [ClipFrames(frames=d.frames, K=K, camera_height=camera.camera_height, normal_ref=normal_ref,
                              poses=d.poses, name=f"clip {cid}") for cid, d in zip(spec.clip_ids, decoded)]
