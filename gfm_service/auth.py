@@ -14,7 +14,7 @@ from enum import Enum
 from gfm_service.errors import Forbidden, Unauthorized
 from gfm_service.settings import Settings
 
-__all__ = ["Scope", "authorize", "has_scope"]
+__all__ = ["Scope", "authorize", "caller_scope", "has_scope"]
 
 
 class Scope(str, Enum):
@@ -49,3 +49,10 @@ def has_scope(settings: Settings, authorization: str | None, scope: Scope) -> bo
     except (Unauthorized, Forbidden):
         return False
     return True
+
+
+def caller_scope(settings: Settings, authorization: str | None) -> Scope:
+    """The strongest scope this header holds (401 for a missing or unknown token); with
+    auth off every caller is admin, as :func:`authorize` lets every request through."""
+    authorize(settings, authorization, Scope.infer)
+    return Scope.admin if has_scope(settings, authorization, Scope.admin) else Scope.infer

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, File, Form, UploadFile
+from fastapi import APIRouter, Depends, File, Form, Path, Response, UploadFile
 
 from gfm_service.deps import EngineDep, JobsDep, SettingsDep, StreamsDep, require_admin, require_infer
-from gfm_service.schemas.common import ERROR_RESPONSES, MAX_TIMESTAMP, ListPublic
-from gfm_service.schemas.streams import FrameAppendPublic, FramePublic
+from gfm_service.schemas.common import ERROR_RESPONSES, MAX_ID, MAX_TIMESTAMP
+from gfm_service.schemas.streams import FrameAppendPublic, FrameListPublic
 from gfm_service.services.ingest import ingest_frame
 from gfm_service.services.uploads import read_limited
 
@@ -33,7 +33,15 @@ def post_frame(
     return ingest_frame(streams, jobs, engine, camera_id, data, timestamp, pose, infer)
 
 
-@router.get("/{camera_id}/frames", response_model=ListPublic[FramePublic])
-def list_frames(camera_id: str, streams: StreamsDep) -> ListPublic[FramePublic]:
+@router.get("/{camera_id}/frames", response_model=FrameListPublic)
+def list_frames(camera_id: str, streams: StreamsDep, settings: SettingsDep) -> FrameListPublic:
     data = streams.list(camera_id)
-    return ListPublic[FramePublic](data=data, count=len(data))
+    return FrameListPublic(data=data, count=len(data), capacity=settings.stream_buffer_size)
+
+
+@router.get("/{camera_id}/frames/{frame_id}/image", response_class=Response,
+            responses={200: {"content": {"image/png": {}, "image/jpeg": {}}}})
+def get_frame_image(camera_id: str, frame_id: Annotated[int, Path(ge=1, le=MAX_ID)], streams: StreamsDep) -> Response:
+    """A buffered frame as it was posted (404 once the buffer has evicted it)."""
+    data, media_type = streams.image(camera_id, frame_id)
+    return Response(data, media_type=media_type, headers={"Cache-Control": "private, max-age=3600"})

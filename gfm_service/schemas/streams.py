@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from pydantic import BaseModel
 
+from gfm_service.schemas.common import ListPublic
 from gfm_service.schemas.inference import InferencePublic
 
-__all__ = ["FramePublic", "FrameAppendPublic"]
+__all__ = ["FramePublic", "FrameListPublic", "FrameAppendPublic"]
 
 
 class FramePublic(BaseModel):
@@ -16,6 +17,13 @@ class FramePublic(BaseModel):
     has_pose: bool
     sha256: str
     created: float
+
+
+class FrameListPublic(ListPublic[FramePublic]):
+    """Response of ``GET /v1/cameras/{camera_id}/frames``: the buffer, oldest first, and
+    how many frames it holds at most (``count / capacity`` is its fill)."""
+
+    capacity: int
 
 
 class FrameAppendPublic(BaseModel):

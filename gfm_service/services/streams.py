@@ -86,6 +86,15 @@ class StreamService:
         return FramePublic(id=r["id"], camera_id=r["camera_id"], timestamp=r["timestamp"], has_pose=r["pose"] is not None,
                            sha256=r["sha256"], created=r["created"])
 
+    def image(self, camera_id: str, frame_id: int) -> tuple[bytes, str]:
+        """A buffered frame's stored bytes (PNG or JPEG, as uploaded) and their media type."""
+        self.cameras.spec(camera_id)
+        frame = self.frame(frame_id)
+        if frame.camera_id != camera_id:
+            raise NotFound(f"frame {frame_id} is not in camera {camera_id!r}'s buffer", code="frame_not_found")
+        data = self.store.blobs.get(frame.sha256)
+        return data, "image/png" if data.startswith(b"\x89PNG") else "image/jpeg"
+
     def list(self, camera_id: str) -> list[FramePublic]:
         self.cameras.spec(camera_id)
         rows = self.db.query("SELECT * FROM stream_frames WHERE camera_id = ? ORDER BY id", (camera_id,))
