@@ -1,4 +1,5 @@
-"""Fixtures of the service tests: a TestClient per module and a rendered synthetic clip.
+"""Fixtures of the service tests: a TestClient per module (the synthetic clip is in
+``tests/conftest.py``).
 
 Models run at 128x64 (a settings override) and the base model is the shipped base weights
 (the real model), so every app starts in a few seconds and no test downloads anything.
@@ -11,21 +12,8 @@ from collections.abc import Iterator
 import pytest
 from fastapi.testclient import TestClient
 
-from adaptation.synthetic.domains import render_clip
 from gfm_service.app import create_app
-from service_support import H, W, SyntheticClip, make_settings
-
-
-@pytest.fixture(scope="session")
-def synthetic_clip() -> SyntheticClip:
-    frames = render_clip("kitti-like", 8, seed=0, width=W, height=H)
-    return SyntheticClip(
-        images=[f.image for f in frames],
-        poses=[f.pose.tolist() for f in frames],
-        K=frames[0].K,
-        camera_height=float(frames[0].camera_height),
-        normal=[float(v) for v in frames[0].normal],
-    )
+from service_support import SyntheticClip, make_settings
 
 
 @pytest.fixture(scope="module")

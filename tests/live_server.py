@@ -15,7 +15,7 @@ from pathlib import Path
 
 import httpx
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[1]
 
 FAST_ENV = {
     "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "GFM_MODEL_WIDTH": "128", "GFM_MODEL_HEIGHT": "64",
