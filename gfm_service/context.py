@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from gfm_service.metrics import ServiceMetrics
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService
+from gfm_service.services.heldout import HeldoutRenderer
 from gfm_service.services.inference import InferenceEngine
 from gfm_service.services.jobs import JobService
 from gfm_service.services.model_cache import ModelCache
@@ -30,6 +31,7 @@ class AppContext:
     clips: ClipService
     jobs: JobService
     streams: StreamService
+    heldout: HeldoutRenderer
     runner: Runner
     metrics: ServiceMetrics
 
@@ -45,7 +47,8 @@ def build_context(settings: Settings) -> AppContext:
     clips = ClipService(store, cameras, settings)
     streams = StreamService(store, cameras, settings)
     jobs = JobService(store.db, cameras, clips, streams, registry, settings)
+    heldout = HeldoutRenderer(registry, cache, clips, cameras, settings.model_width, settings.model_height)
     runner = JobRunner(store.db, settings)
     return AppContext(settings=settings, store=store, cameras=cameras, registry=registry, cache=cache,
-                      engine=engine, clips=clips, jobs=jobs, streams=streams, runner=runner,
+                      engine=engine, clips=clips, jobs=jobs, streams=streams, heldout=heldout, runner=runner,
                       metrics=ServiceMetrics())

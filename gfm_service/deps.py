@@ -14,6 +14,7 @@ from gfm_service.auth import Scope, authorize, has_scope
 from gfm_service.context import AppContext
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService
+from gfm_service.services.heldout import HeldoutRenderer
 from gfm_service.services.inference import InferenceEngine
 from gfm_service.services.jobs import JobService
 from gfm_service.services.registry import ModelRegistry
@@ -22,7 +23,7 @@ from gfm_service.settings import Settings
 
 __all__ = [
     "ContextDep", "SettingsDep", "CamerasDep", "RegistryDep", "EngineDep", "ClipsDep", "JobsDep",
-    "StreamsDep", "require_infer", "require_admin", "CallerIsAdminDep",
+    "StreamsDep", "HeldoutDep", "require_infer", "require_admin", "CallerIsAdminDep",
 ]
 
 
@@ -61,6 +62,10 @@ async def _streams(ctx: ContextDep) -> StreamService:
     return ctx.streams
 
 
+async def _heldout(ctx: ContextDep) -> HeldoutRenderer:
+    return ctx.heldout
+
+
 SettingsDep = Annotated[Settings, Depends(_settings)]
 CamerasDep = Annotated[CameraService, Depends(_cameras)]
 RegistryDep = Annotated[ModelRegistry, Depends(_registry)]
@@ -68,6 +73,7 @@ EngineDep = Annotated[InferenceEngine, Depends(_engine)]
 ClipsDep = Annotated[ClipService, Depends(_clips)]
 JobsDep = Annotated[JobService, Depends(_jobs)]
 StreamsDep = Annotated[StreamService, Depends(_streams)]
+HeldoutDep = Annotated[HeldoutRenderer, Depends(_heldout)]
 
 
 async def require_infer(settings: SettingsDep, authorization: Annotated[str | None, Header()] = None) -> None:

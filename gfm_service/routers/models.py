@@ -7,8 +7,9 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, File, Form, Header, Path, Query, Response, UploadFile
 from fastapi.responses import FileResponse
 
-from gfm_service.deps import RegistryDep, SettingsDep, require_admin, require_infer
+from gfm_service.deps import HeldoutDep, RegistryDep, SettingsDep, require_admin, require_infer
 from gfm_service.schemas.common import ERROR_RESPONSES, MAX_ID, ListPublic
+from gfm_service.schemas.heldout import HeldoutPublic
 from gfm_service.schemas.models import ModelVersionPublic, VersionStatus
 from gfm_service.services.uploads import read_limited
 
@@ -39,6 +40,12 @@ def get_weights(version: VersionId, registry: RegistryDep,
         return Response(status_code=304, headers={"ETag": etag})
     return FileResponse(path, media_type="application/octet-stream", filename=f"gfm-v{v.id}.safetensors",
                         headers={"ETag": etag, "X-GfM-SHA256": v.sha256})
+
+
+@router.get("/{version}/heldout", response_model=HeldoutPublic)
+def get_heldout(version: VersionId, heldout: HeldoutDep) -> HeldoutPublic:
+    """Parent and candidate on the held-out frames the gate judged an adapted version on."""
+    return heldout.render(version)
 
 
 @router.post("", response_model=ModelVersionPublic, status_code=201, dependencies=[Depends(require_admin)])

@@ -11,7 +11,9 @@ import io
 
 import numpy as np
 
-__all__ = ["npy_bytes", "npy_b64", "npz_bytes", "decode_npy_b64"]
+from gfm_service.schemas.inference import EncodedMap
+
+__all__ = ["npy_bytes", "npy_b64", "npz_bytes", "decode_npy_b64", "encoded_map"]
 
 
 def npy_bytes(arr: np.ndarray) -> bytes:
@@ -32,3 +34,8 @@ def npz_bytes(maps: dict[str, np.ndarray]) -> bytes:
     buf = io.BytesIO()
     np.savez(buf, **{k: np.ascontiguousarray(v) for k, v in maps.items()})
     return buf.getvalue()
+
+
+def encoded_map(arr: np.ndarray) -> EncodedMap:
+    """A map as the JSON responses carry it (dtype, shape, base64 ``.npy``)."""
+    return EncodedMap(dtype=str(arr.dtype), shape=list(arr.shape), npy_b64=npy_b64(arr))

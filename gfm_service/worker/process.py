@@ -24,12 +24,14 @@ import numpy as np
 import torch
 
 from adaptation.adapt import AdaptConfig, adapt, weights_digest
+from adaptation.gate import GateResult
 from adaptation.losses import LossConfig
 from adaptation.training import StepLog, TrainConfig
 from adaptation.triplets import ClipFrames, SourceConfig, StaticClipError, TripletSource
 from adaptation.triplets import PoseMode as TripletPoseMode
 from gfm_service.logs import configure_logging
 from gfm_service.schemas.adaptations import JobPublic, JobSpec, JobState, PoseMode
+from gfm_service.schemas.models import GateReport, HeldoutRef, Provenance
 from gfm_service.services import jobs as job_states
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService, motion_config
@@ -53,6 +55,11 @@ def with_gamma_range(model: GfM, gamma_min: float | None, gamma_max: float | Non
     ranged = GfM(dataclasses.replace(model.config, gamma_min=gamma_min, gamma_max=gamma_max))
     ranged.load_state_dict(model.state_dict())
     return ranged
+
+
+def gate_report(gate: GateResult) -> GateReport:
+    """The gate's result in the public schema (non-finite numbers become null)."""
+    return GateReport.model_validate(gate.as_dict())
 
 
 class _Stop(Exception):
@@ -140,27 +147,29 @@ def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None 
                 reason = "; ".join(gate.reasons) + "; no new version"
             job_states.complete_job(store, job_id, token, weights=None, new_version=None, status="rejected",
                                     promote=False, state=JobState.rejected,
-                                    gate=gate.as_dict() if gate else {}, error=reason)
+                                    gate=None if gate is None else gate_report(gate), error=reason)
             return JobState.rejected
         last = summary.history[-1] if summary.history else {}
-        provenance = {
-            "trained": True, "source": "adaptation", "parent_version": spec.base_version, "job_id": job_id,
-            "camera_id": spec.camera_id, "clip_ids": spec.clip_ids, "steps": summary.steps_done,
-            "applied_steps": summary.applied_steps, "skipped_steps": summary.skipped_steps,
-            "pose_mode": spec.pose_mode.value, "learning_rate": spec.learning_rate, "seed": spec.seed,
-            "weights_digest": weights_digest(outcome.model), "triplets": outcome.source,
-            "final_terms": {k: v for k, v in last.items() if k != "step" and math.isfinite(v)},
-        }
+        provenance = Provenance(
+            trained=True, source="adaptation", parent_version=spec.base_version, job_id=job_id,
+            camera_id=spec.camera_id, clip_ids=spec.clip_ids, steps=summary.steps_done,
+            applied_steps=summary.applied_steps, skipped_steps=summary.skipped_steps,
+            pose_mode=spec.pose_mode.value, learning_rate=spec.learning_rate, seed=spec.seed,
+            weights_digest=weights_digest(outcome.model), triplets=outcome.source,
+            heldout_frames=[HeldoutRef(clip_id=spec.clip_ids[r.clip], frame=r.target) for r in source.heldout],
+            final_terms={k: v for k, v in last.items() if k != "step" and math.isfinite(v)},
+        )
+        report = gate_report(gate)
         state = JobState.succeeded if gate.passed else JobState.rejected
         version_id = job_states.complete_job(
             store, job_id, token, weights=checkpoint_to_bytes(outcome.model, provenance),
             new_version=NewVersion(
                 source="adaptation", status="candidate", config=outcome.model.config.to_dict(), provenance=provenance,
                 parent_id=spec.base_version, camera_id=spec.camera_id, clip_ids=tuple(spec.clip_ids),
-                gate=gate.as_dict(), job_id=job_id,
+                gate=report, job_id=job_id,
             ),
             status="accepted" if gate.passed else "rejected", promote=gate.passed and spec.promote, state=state,
-            gate=gate.as_dict(), error=None if gate.passed else "; ".join(gate.reasons),
+            gate=report, error=None if gate.passed else "; ".join(gate.reasons),
         )
         log.info("job finished", extra={"job": job_id, "state": state.value, "version": version_id})
         return state

@@ -25,7 +25,6 @@ let current = null; // AbortController of the page on screen
 /** Show an error: an ApiError as "code: message" exactly as the API sent them. */
 export function showError(err) {
   if (err && err.name === "AbortError") return;
-  console.error(err);
   const text = err instanceof ApiError ? err.message : String(err && err.message ? err.message : err);
   const code = err instanceof ApiError ? err.code : "console_error";
   errors.append(h("div.error", { dataset: { code } },

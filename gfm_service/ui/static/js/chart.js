@@ -17,8 +17,11 @@ export class LossChart {
     this.terms = terms;
     this.points = [];
     this.root = svg("svg", { viewBox: `0 0 ${W} ${H}`, class: "chart", role: "img", "aria-label": "loss curve" });
-    this.legend = h("ul.legend", null, terms.map((t, i) =>
-      h("li", null, h("span.swatch", { style: `background:${COLOURS[i]}` }), t)));
+    this.legend = h("ul.legend", null, terms.map((t, i) => {
+      const swatch = h("span.swatch");
+      swatch.style.background = COLOURS[i]; // CSSOM, not a style attribute: the CSP allows no inline styles
+      return h("li", null, swatch, t);
+    }));
     this.element = h("figure.lossfig", null, this.root, this.legend, h("figcaption", null, "loss by step (log scale)"));
     this.draw();
   }

@@ -1,10 +1,12 @@
-// Tiny DOM builder: h("tag.class", {attrs}, ...children). Text is always set as text,
+// Tiny DOM builder: h("tag#id.class", {attrs}, ...children). Text is always set as text,
 // never parsed as HTML, so API strings (error messages, ids) cannot inject markup.
 
-/** @param {string} spec tag with optional .class parts  @param {object|null} attrs */
+/** @param {string} spec tag with optional #id and .class parts  @param {object|null} attrs */
 export function h(spec, attrs, ...children) {
-  const [tag, ...classes] = spec.split(".");
+  const [head, ...classes] = spec.split(".");
+  const [tag, id] = head.split("#");
   const el = document.createElement(tag || "div");
+  if (id) el.id = id;
   if (classes.length) el.className = classes.join(" ");
   for (const [key, value] of Object.entries(attrs || {})) {
     if (value === undefined || value === null || value === false) continue;

@@ -62,7 +62,7 @@ export async function detail(ctx, id) {
   const k = cam.intrinsics;
   const m = cam.mounting;
   const mounting = m.normal ? `normal [${m.normal.map((v) => fmt(v, 3)).join(", ")}]`
-    : `pitch ${fmt(m.pitch_deg ?? 0, 2)}°, roll ${fmt(m.roll_deg ?? 0, 2)}°`;
+    : `pitch ${(m.pitch_deg ?? 0).toFixed(2)}°, roll ${(m.roll_deg ?? 0).toFixed(2)}°`;
   const picture = h("div.frame", null, frames.count ? h("p.loading", null, "Loading the last frame…") : h("p.empty", null, "No stream frames buffered."));
   show(ctx, heading(`Camera ${cam.id}`),
     h("div.cols", null,

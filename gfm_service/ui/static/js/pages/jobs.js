@@ -32,6 +32,7 @@ export async function detail(ctx, id) {
       ["Step", h("span", null, h("progress", { max: job.total, value: job.step, "aria-label": "steps done" }), ` ${job.step} / ${job.total}`)],
       ["ETA", TERMINAL.has(job.state) ? "–" : eta(job.eta_s)],
       ["Version", versionLink(job.version_id)],
+      ["Finished", when(job.finished)],
     ]), termsTable(job.terms));
     fill(outcome, job.error ? h("p.error-text", null, job.error) : null,
       job.gate && job.gate.checks ? h("p", null, job.gate.passed ? "The gate accepted the candidate: " : "The gate rejected the candidate: ",
@@ -48,7 +49,7 @@ export async function detail(ctx, id) {
         ["Parent version", versionLink(job.spec.base_version)],
         ["Poses", job.spec.pose_mode], ["Learning rate", fmt(job.spec.learning_rate)], ["Seed", job.spec.seed],
         ["Promote if accepted", job.spec.promote ? "yes" : "no"], ["Retry of", job.retry_of ? h("a", { href: `#/jobs/${job.retry_of}` }, `job ${job.retry_of}`) : "–"],
-        ["Created", when(job.created)], ["Finished", when(job.finished)],
+        ["Created", when(job.created)],
       ]))),
     h("section.card", { "aria-labelledby": "job-curve" }, h("h2#job-curve", null, "Loss curve"), chart.element));
   update();

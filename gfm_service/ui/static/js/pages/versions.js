@@ -42,7 +42,7 @@ export async function detail(ctx, id) {
     download(await blob(`/v1/models/${v.id}/weights`), `gfm-v${v.id}.safetensors`));
   if (ctx.signal.aborted) return;
   fill(ctx.main, heading(`Version ${v.id}`, badge(v.status)),
-    h("div.cols", null,
+    h("div", null,
       h("section.card", { "aria-labelledby": "v-facts" }, h("h2#v-facts", null, "Version"), facts([
         ["Source", v.source], ["Parent", versionLink(v.parent_id)], ["Camera", cameraLink(v.camera_id)],
         ["Job", v.job_id ? jobLink(v.job_id) : "–"], ["Clips", v.clip_ids.join(", ") || "–"],
@@ -50,8 +50,8 @@ export async function detail(ctx, id) {
         ["SHA-256", h("code.hash", null, v.sha256)], ["Size", `${(v.size / 1e6).toFixed(2)} MB`],
         ["Created", when(v.created)],
         ["Camera's production", camera ? versionLink(camera.production_version) : "–"],
-      ]), h("div.actions", null, weights, ctx.isAdmin && camera ? productionActions(ctx, v, camera) : null)),
-      h("section.card", { "aria-labelledby": "v-gate" }, h("h2#v-gate", null, "Gate report"), gateTable(v.gate))),
+      ]), h("div.actions", null, weights, ctx.isAdmin && camera ? productionActions(ctx, v, camera) : null))),
+    h("section.card", { "aria-labelledby": "v-gate" }, h("h2#v-gate", null, "Gate report"), gateTable(v.gate)),
     h("section.card", { "aria-labelledby": "v-pics" }, h("h2#v-pics", null, "Held-out frames: parent and candidate"), pictures));
   if (v.source === "adaptation") await heldout(ctx, v, pictures);
 }
@@ -91,9 +91,9 @@ async function heldout(ctx, v, into) {
   fill(into, h("p.note", null, `${out.frames.length} held-out frames of the job's clips (never trained on), at the model's ` +
     `${out.width}×${out.height}; parent v${out.parent_id} on the left, candidate v${out.version_id} on the right.`),
   out.frames.map((f) => h("figure.heldout", null,
-    h("figcaption", null, `clip ${f.clip_id}, frame ${f.frame_index}`),
+    h("figcaption", null, `clip ${f.clip_id}, frame ${f.frame}`),
     h("div.compare", null,
-      h("div.row", null, h("span.label", null, "input"), image(f.image_png_b64, `clip ${f.clip_id} frame ${f.frame_index}`), h("span")),
+      h("div.row", null, h("span.label", null, "input"), image(f.image_png_b64, `clip ${f.clip_id} frame ${f.frame}`), h("span")),
       h("div.row.head", null, h("span"), h("span", null, `parent v${out.parent_id}`), h("span", null, `candidate v${out.version_id}`)),
       MAPS.map((name) => [
         h("div.row", null, h("span.label", null, name),
