@@ -48,14 +48,14 @@ The canary (:func:`load_canary`) is a fixed set of synthetic frames with exact g
 shipped in the package (``adaptation/canary/canary.npz``, made by
 ``scripts/make_canary.py``) from the base model's training domains. Both networks run on it
 at the parent's nominal input size (``model.config.width x height``; image resized with
-:func:`adaptation.clips.resize_rgb`, intrinsics with :func:`adaptation.clips.scale_intrinsics`),
+:func:`models.images.resize_rgb`, intrinsics with :func:`models.camera.scale_intrinsics`),
 gamma is resized bilinearly to the ground-truth resolution and depth follows in closed form
-(the evaluation protocol of :mod:`adaptation.evaluation`, direct path, 80 m cap).
+(the evaluation protocol of :mod:`adaptation.evaluation.evaluate`, direct path, 80 m cap).
 
 Convention:
     METHOD.md: ``n`` up, ``gamma = h / d``, road gamma 0, z-depth, OpenCV camera frame.
     The road region of interest is the lower trapezoid :data:`ROAD_ROI` of
-    :func:`adaptation.ransac.lower_trapezoid_roi` (lower centre of the model input, where the
+    :func:`models.ransac.lower_trapezoid_roi` (lower centre of the model input, where the
     road is almost always visible).
 
 Example:
@@ -76,10 +76,11 @@ import torch
 import torch.nn.functional as F
 
 from adaptation.batch import TripletBatch
-from adaptation.clips import resize_rgb, scale_intrinsics
+from models.camera import scale_intrinsics
+from models.images import resize_rgb
 from adaptation.losses import LossConfig
-from adaptation.metrics import DEPTH_CAP, depth_metrics, evaluation_mask, gamma_metrics, mean_metrics
-from adaptation.ransac import fit_road_plane, lower_trapezoid_roi, pixel_points
+from adaptation.evaluation.metrics import DEPTH_CAP, depth_metrics, evaluation_mask, gamma_metrics, mean_metrics
+from models.ransac import fit_road_plane, lower_trapezoid_roi, pixel_points
 from adaptation.step import compute_step_losses
 from models.checks import GeometryInputError
 from models.geometry import depth_from_gamma
@@ -100,7 +101,7 @@ __all__ = [
 ]
 
 ROAD_ROI: dict[str, float] = {"top": 0.6, "top_width": 0.3, "bottom_width": 0.7}
-"""Keyword arguments of :func:`adaptation.ransac.lower_trapezoid_roi` for the road region:
+"""Keyword arguments of :func:`models.ransac.lower_trapezoid_roi` for the road region:
 rows from 0.6 H down, 0.3 W wide at the top widening to 0.7 W at the bottom, centred. Within
 ~20 m on a level KITTI-like camera, a few metres ahead on a 12-degree-pitched one; narrower
 than the paper's GT trapezoid to keep most curbs, sidewalks and parked cars out."""

@@ -53,7 +53,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from adaptation.ransac import lower_trapezoid_roi
+from models.ransac import lower_trapezoid_roi
 
 __all__ = [
     "EstimatedPoses",
@@ -88,7 +88,7 @@ class PoseEstimationConfig:
         min_inliers: essential-matrix inliers (after cheirality) below this -> ``"few_inliers"``.
         min_inlier_ratio: inliers / tracks below this -> ``"low_inlier_ratio"``.
         roi_top, roi_top_width, roi_bottom_width: lower road trapezoid
-            (:func:`adaptation.ransac.lower_trapezoid_roi` fractions).
+            (:func:`models.ransac.lower_trapezoid_roi` fractions).
         max_road_depth: road points farther than this many camera heights are not used
             (their triangulated depth is too noisy).
         min_road_points: plane inliers below this -> ``"few_road_points"``.

@@ -9,7 +9,7 @@ import math
 
 import torch
 
-from adaptation.ransac import lower_trapezoid_roi
+from models.ransac import lower_trapezoid_roi
 from models import geometry
 from models.checks import GeometryInputError, check_intrinsics, check_shape, check_unit_normal
 
@@ -32,7 +32,7 @@ def spatial_prior(
 
     The Gaussian is centred at ``u = W / 2``, ``v = 0.75 H`` (a quarter of the height above
     the bottom edge) with standard deviations ``sigma_u_frac * W`` and ``sigma_v_frac * H``
-    and a maximum of 1. The trapezoid is :func:`adaptation.ransac.lower_trapezoid_roi` (the
+    and a maximum of 1. The trapezoid is :func:`models.ransac.lower_trapezoid_roi` (the
     same region definition the RANSAC plane fit uses) with ``top=roi_top``,
     ``top_width=roi_top_width`` and ``bottom_width=roi_bottom_width``; by default it keeps the
     lower half of the image, 0.4 W wide at its top edge and the whole bottom row.

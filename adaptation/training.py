@@ -23,7 +23,8 @@ from safetensors.torch import load_file, save
 from adaptation.losses import LossConfig
 from adaptation.step import StepResult, adaptation_step, train_mode
 from adaptation.triplets import SupervisedTargets, TripletSource
-from models.checkpoint import atomic_write_bytes, save_checkpoint
+from models.checkpoint import save_checkpoint
+from models.files import atomic_write_bytes
 from models.gamma_map import GammaRange, sigmoid_from_gamma
 
 

@@ -37,7 +37,9 @@ import numpy as np
 import torch
 
 from adaptation.batch import TripletBatch
-from adaptation.clips import Clip, GroundTruth, resize_rgb, scale_intrinsics
+from adaptation.data.clips import Clip, GroundTruth
+from models.camera import scale_intrinsics
+from models.images import resize_rgb
 from adaptation.pose_estimation import PoseEstimationConfig, estimate_poses, road_plane_from_pose
 from models.checks import GeometryInputError
 from models.geometry import normal_from_pitch_roll
@@ -77,6 +79,13 @@ class PoseMode(str, enum.Enum):
     given = "given"
     estimated = "estimated"
     learned = "learned"
+
+    @classmethod
+    def default(cls, every_clip_has_poses: bool) -> PoseMode:
+        """The mode used when none is asked for: the clips' own poses when every clip has
+        them, else poses estimated from the video (``gfm adapt``/``train`` and the service's
+        ``poses=auto`` both decide here)."""
+        return cls.given if every_clip_has_poses else cls.estimated
 
 
 @dataclass(frozen=True)

@@ -28,8 +28,8 @@ import torch
 from benchmarks_common import KITTI, RESULTS, summarise, synthetic_clip, write_json
 
 from adaptation.adapt import AdaptConfig, adapt
-from adaptation.clips import Clip, read_clip
-from adaptation.evaluation import EvalConfig, evaluate_model
+from adaptation.data.clips import Clip, read_clip
+from adaptation.evaluation.evaluate import EvalConfig, evaluate_model
 from adaptation.losses import LossConfig
 from adaptation.training import TrainConfig, self_supervised_step, train
 from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, TripletSource

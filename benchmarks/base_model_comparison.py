@@ -18,8 +18,8 @@ from pathlib import Path
 import torch
 from benchmarks_common import KITTI, RESULTS, summarise, synthetic_clip, write_json
 
-from adaptation.clips import read_clip
-from adaptation.evaluation import EvalConfig, evaluate_model
+from adaptation.data.clips import read_clip
+from adaptation.evaluation.evaluate import EvalConfig, evaluate_model
 from adaptation.synthetic.domains import DOMAINS
 from models.checkpoint import load_checkpoint
 

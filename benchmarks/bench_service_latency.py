@@ -37,7 +37,7 @@ sys.path.insert(0, str(REPO))
 
 from adaptation.synthetic.domains import render_clip  # noqa: E402
 from gfm_service.client import GfMClient  # noqa: E402
-from gfm_service.services.imaging import png_bytes  # noqa: E402
+from models.images import png_bytes  # noqa: E402
 from gfm_service.services.weights import base_weights, load_weights  # noqa: E402
 from gfm_service.settings import Settings  # noqa: E402
 
@@ -78,7 +78,7 @@ def main() -> None:
     load_before = os.getloadavg()
     frames = render_clip("kitti-like", 10, seed=0, width=args.width, height=args.height)
     K = frames[0].K
-    image = png_bytes(frames[3].image)
+    image = png_bytes(frames[3].image[:, :, ::-1])
 
     data_dir = Path(tempfile.mkdtemp(prefix="gfm-bench-"))
     settings = Settings(data_dir=data_dir, model_width=args.width, model_height=args.height)
@@ -132,7 +132,7 @@ def main() -> None:
         buf = io.BytesIO()
         with zipfile.ZipFile(buf, "w") as z:
             for i, f in enumerate(frames):
-                z.writestr(f"{i:03d}.png", png_bytes(f.image))
+                z.writestr(f"{i:03d}.png", png_bytes(f.image[:, :, ::-1]))
             z.writestr("poses.json", json.dumps([f.pose.tolist() for f in frames]))
         clip = client.upload_clip("bench", buf.getvalue()).clip
         job = client.adapt("bench", [clip.id], steps=10000)

@@ -6,8 +6,8 @@ import json
 import os
 from pathlib import Path
 
-from adaptation.clips import Clip, read_clip
-from adaptation.evaluation import EvaluationReport
+from adaptation.data.clips import Clip, read_clip
+from adaptation.evaluation.evaluate import EvaluationReport
 from adaptation.synthetic.domains import write_domain_clip
 
 RESULTS = Path(__file__).resolve().parent / "results"

@@ -7,7 +7,7 @@ Per consecutive pair ``(k, k+1)`` of a clip (errors over the pairs that pass the
 - scale error: ``| |t_est| - |t_gt| | / |t_gt|`` (t in metres);
 - road-normal error (deg): the pair's road normal (frame k) vs the synthetic world's exact
   normal, or, on KITTI, vs the normal of a RANSAC plane fitted to frame k's LiDAR road points
-  (``adaptation.ransac.gamma_from_depth_ransac``, lower trapezoid ROI, 10,000 iterations, 1 cm);
+  (``models.ransac.gamma_from_depth_ransac``, lower trapezoid ROI, 10,000 iterations, 1 cm);
 - step error of the chained trajectory (all pairs, failed ones bridged): relative error of
   ``|C_{k+1} - C_k|``.
 
@@ -36,9 +36,9 @@ import numpy as np
 
 from benchmarks_common import KITTI, RESULTS, synthetic_clip, write_json
 
-from adaptation.clips import Clip, read_clip
+from adaptation.data.clips import Clip, read_clip
 from adaptation.pose_estimation import PoseEstimationConfig, estimate_poses, road_plane_from_pose
-from adaptation.ransac import gamma_from_depth_ransac
+from models.ransac import gamma_from_depth_ransac
 
 DOMAINS = ("low-pitched-bumpy", "high-wide-potholes", "kitti-like")
 

@@ -72,7 +72,7 @@ def create_app(settings: Settings, start_runner: bool = True) -> FastAPI:
             log.warning("listening beyond localhost WITHOUT auth tokens: anyone who can reach the port can write",
                         extra={"host": settings.host})
         log.info("service ready", extra={"data_dir": str(settings.data_dir), "base_version": base.id,
-                                          "base_trained": bool(base.provenance.get("trained", True)),
+                                          "base_trained": base.provenance.trained,
                                           "interrupted_jobs": interrupted})
         if start_runner:
             ctx.runner.start()

@@ -81,7 +81,7 @@ def _progress(total: int, desc: str, quiet: bool) -> Any:
 
 
 def _read_clips(paths: Sequence[str]) -> list[Any]:
-    from adaptation.clips import read_clip
+    from adaptation.data.clips import read_clip
 
     return [read_clip(p) for p in paths]
 
@@ -100,23 +100,6 @@ def _load_model(checkpoint: str | None) -> tuple[Any, str]:
         if not path.is_file():
             raise CliError(f"checkpoint {path} does not exist")
     return load_checkpoint(path).model, str(path)
-
-
-def _with_size(model: Any, width: int | None, height: int | None) -> Any:
-    """Run ``model`` at another input size (its networks are fully convolutional)."""
-    if width is None and height is None:
-        return model
-    cfg = replace(model.config, width=width or model.config.width, height=height or model.config.height)
-    model.config = cfg
-    return model
-
-
-def _mounting_normal(pitch: float, roll: float) -> np.ndarray:
-    import torch
-
-    from models.geometry import normal_from_pitch_roll
-
-    return normal_from_pitch_roll(torch.tensor([pitch], dtype=torch.float64), torch.tensor([roll], dtype=torch.float64))[0].numpy()
 
 
 def _json_dump(path: Path, data: object) -> None:
@@ -156,75 +139,29 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------- predict
 def cmd_predict(args: argparse.Namespace) -> int:
-    import cv2
-    import torch
-
-    from adaptation.clips import read_rgb, resize_rgb, scale_intrinsics
-    from adaptation.evaluation import GammaPath, image_tensor, predict_geometry
-    from adaptation.ransac import pixel_points
-    from adaptation.visualize import (
-        DEPTH_STYLE,
-        GAMMA_STYLE,
-        HEIGHT_STYLE,
-        save_map_png,
-        write_ply,
-    )
-    from models.gfm import GfM
+    from adaptation.data.clips import read_rgb
+    from models.camera import PinholeCamera, mounting_normal
+    from models.prediction_files import save_prediction
+    from models.predict import predict
 
     image_path = Path(args.image)
     if not image_path.is_file():
         raise CliError(f"image {image_path} does not exist")
-    rgb0 = read_rgb(image_path)
+    rgb = read_rgb(image_path)
     model, label = _load_model(args.checkpoint)
-    model = _with_size(model, args.width, args.height)
-    w, h = model.config.width, model.config.height
-    H0, W0 = rgb0.shape[:2]
-    K0 = np.array([[args.fx, 0.0, args.cx], [0.0, args.fy, args.cy], [0.0, 0.0, 1.0]])
+    H0, W0 = rgb.shape[:2]
     if not (-W0 <= args.cx <= 2 * W0 and -H0 <= args.cy <= 2 * H0):
         raise CliError(f"--cx/--cy ({args.cx}, {args.cy}) are far outside the {W0}x{H0} image")
-    K = scale_intrinsics(K0, (W0, H0), (w, h))
-    rgb = resize_rgb(rgb0, w, h)
-    n_ref = _mounting_normal(args.pitch, args.roll)
-    is_gfm = isinstance(model, GfM)
-    with torch.inference_mode():
-        geo = predict_geometry(
-            model, image_tensor(rgb), K, args.camera_height,
-            path=GammaPath.DIRECT if is_gfm else GammaPath.RANSAC, up=n_ref,
-        )
-
+    camera = PinholeCamera.from_matrix([[args.fx, 0.0, args.cx], [0.0, args.fy, args.cy], [0.0, 0.0, 1.0]],
+                                       W0, H0, args.camera_height)
+    size = (args.width or model.config.width, args.height or model.config.height)
+    n_ref = mounting_normal(args.pitch, args.roll)
+    pred = predict(model, rgb, camera, input_size=size, up=n_ref)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    np.save(out / "gamma.npy", geo.gamma.astype(np.float32))
-    np.save(out / "depth.npy", geo.depth.astype(np.float32))
-    np.save(out / "height.npy", geo.height.astype(np.float32))
-    np.save(out / "valid.npy", geo.valid)
-    cv2.imwrite(str(out / "input.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    save_map_png(out / "gamma.png", geo.gamma, GAMMA_STYLE)
-    save_map_png(out / "depth.png", geo.depth, replace(DEPTH_STYLE, vmax=args.max_depth), geo.valid)
-    save_map_png(out / "height.png", geo.height, HEIGHT_STYLE, geo.valid)
-    keep = geo.valid & (geo.depth <= args.max_depth)
-    points = pixel_points(geo.depth, K)[keep]
-    write_ply(out / "points.ply", points, rgb[keep])
-    cos_ref = float(np.clip(np.dot(geo.normal, n_ref), -1.0, 1.0))
-    summary = {
-        "image": str(image_path),
-        "image_size": [W0, H0],
-        "model": {"checkpoint": label, "architecture": "gfm" if is_gfm else "depth", "config": model.config.to_dict()},
-        "model_size": [w, h],
-        "intrinsics_at_model_size": K.tolist(),
-        "camera_height": geo.camera_height,
-        "normal": [float(v) for v in geo.normal],
-        "normal_source": "predicted" if is_gfm else "ransac",
-        "normal_ref": [float(v) for v in n_ref],
-        "normal_angle_to_ref_deg": math.degrees(math.acos(cos_ref)),
-        "valid_fraction": float(geo.valid.mean()),
-        "points": int(keep.sum()),
-        "ply_max_depth": args.max_depth,
-        "files": sorted(p.name for p in out.iterdir()) + ["summary.json"],
-    }
-    if geo.plane is not None:
-        summary["plane"] = geo.plane.to_dict()
-    _json_dump(out / "summary.json", summary)
+    summary = save_prediction(out, rgb, pred, max_depth=args.max_depth, normal_ref=n_ref, extra={
+        "image": str(image_path), "image_size": [W0, H0],
+        "model": {"checkpoint": label, "architecture": type(model).__name__, "config": model.config.to_dict()},
+    })
     print(f"wrote gamma/depth/height (.npy, .png), points.ply ({summary['points']} points) and summary.json to {out}")
     return 0
 
@@ -265,7 +202,9 @@ def _triplet_source(clips: list[Any], size: tuple[int, int], poses: str, *, held
 
 
 def _default_poses(args: argparse.Namespace, clips: list[Any]) -> str:
-    return args.poses or ("given" if all(c.poses is not None for c in clips) else "estimated")
+    from adaptation.triplets import PoseMode
+
+    return args.poses or PoseMode.default(all(c.poses is not None for c in clips)).value
 
 
 def _train_config(args: argparse.Namespace, *, freeze_batchnorm: bool) -> Any:
@@ -277,7 +216,7 @@ def _train_config(args: argparse.Namespace, *, freeze_batchnorm: bool) -> Any:
 
 def _finish_run(args: argparse.Namespace, summary: Any, out: Path) -> None:
     if args.plot and summary.history:
-        from adaptation.visualize import plot_loss_curves
+        from models.visualize import plot_loss_curves
 
         plot_loss_curves(summary.history, args.plot, title=f"gfm {args.command}")
     last = summary.history[-1] if summary.history else {}
@@ -400,13 +339,9 @@ def cmd_adapt(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     import torch
 
-    from adaptation.evaluation import (
-        EvalConfig,
-        GammaPath,
-        RansacOptions,
-        evaluate_model,
-    )
+    from adaptation.evaluation.evaluate import EvalConfig, evaluate_model
     from models.gfm import GfM
+    from models.predict import GammaPath, RansacOptions
 
     clips = _read_clips(args.clips)
     if not any(c.has_ground_truth for c in clips):

@@ -12,7 +12,9 @@ missing / unexpected tensor names, shape or dtype-kind mismatches and non-finite
 the saved model's outputs bit for bit.
 
 Example:
-    >>> from models.registry import build_model
+    >>> from models.files import atomic_write_bytes
+from models.files import atomic_write_bytes
+from models.registry import build_model
     >>> blob = checkpoint_bytes(build_model("posenet-resnet18"), {"trained_on": "nothing"})
     >>> read_checkpoint_meta(blob).architecture
     'pose'
@@ -24,7 +26,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Union
@@ -35,14 +36,17 @@ import torch
 from torch import nn
 
 from models.config import ConfigError, GfMConfig, ModelConfig, config_from_dict
+from models.files import atomic_write_bytes
 from models.registry import build_model
 
 __all__ = [
     "FORMAT_VERSION",
+    "ArchitectureMismatchError",
     "CheckpointError",
     "CheckpointMeta",
+    "CorruptCheckpointError",
     "LoadedCheckpoint",
-    "atomic_write_bytes",
+    "NonFiniteWeightsError",
     "checkpoint_bytes",
     "load_checkpoint",
     "read_checkpoint_meta",
@@ -60,7 +64,23 @@ Source = Union[str, os.PathLike, bytes, bytearray, memoryview]
 
 
 class CheckpointError(ValueError):
-    """A checkpoint cannot be written or is unreadable, inconsistent or corrupt."""
+    """A checkpoint cannot be written or is unreadable, inconsistent or corrupt.
+
+    Catch the subclasses to tell the failures apart (the service maps each to its own
+    error code); metadata, config and provenance problems raise this class itself.
+    """
+
+
+class CorruptCheckpointError(CheckpointError):
+    """The bytes are not a readable safetensors file: truncated, bad header, bad tensor data."""
+
+
+class ArchitectureMismatchError(CheckpointError):
+    """The tensors do not fit the architecture the metadata names (names, shapes, dtypes, size)."""
+
+
+class NonFiniteWeightsError(CheckpointError):
+    """A weight tensor holds inf or NaN (refused on save and on load)."""
 
 
 @dataclass(frozen=True)
@@ -189,7 +209,7 @@ def checkpoint_bytes(
         if value.is_floating_point():
             value = value.to(dtype)
             if not bool(torch.isfinite(value).all()):
-                raise CheckpointError(f"model: tensor {name!r} is not finite in {meta.dtype}")
+                raise NonFiniteWeightsError(f"model: tensor {name!r} is not finite in {meta.dtype}")
         tensors[name] = value.contiguous()
     return safetensors.torch.save(tensors, metadata={_META_KEY: meta.to_json()})
 
@@ -210,33 +230,6 @@ def save_checkpoint(
     return path
 
 
-def atomic_write_bytes(path: Path, data: bytes, temp_prefix: str | None = None) -> None:
-    """Replace ``path`` with ``data`` so that readers see the old file or the new one, never
-    a partial one: temp file in the same directory, fsync, rename, fsync the directory.
-
-    Args:
-        path: destination file; its directory must exist.
-        data: the new contents.
-        temp_prefix: name prefix of the temp file (default ``.<name>.``, suffix ``.tmp``).
-    """
-    prefix = f".{path.name}." if temp_prefix is None else temp_prefix
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=prefix, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-
-
 def _read(source: Source, header_only: bool) -> bytes:
     if isinstance(source, (bytes, bytearray, memoryview)):
         return bytes(source)
@@ -253,14 +246,14 @@ def _read(source: Source, header_only: bool) -> bytes:
 
 def _parse_meta(data: bytes) -> CheckpointMeta:
     if len(data) < 8:
-        raise CheckpointError("checkpoint: too short to be a safetensors file")
+        raise CorruptCheckpointError("checkpoint: too short to be a safetensors file")
     n = int.from_bytes(data[:8], "little")
     if n > min(len(data) - 8, _MAX_HEADER_BYTES):
-        raise CheckpointError("checkpoint: header length exceeds the data (truncated or corrupt)")
+        raise CorruptCheckpointError("checkpoint: header length exceeds the data (truncated or corrupt)")
     try:
         header = json.loads(data[8 : 8 + n])
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise CheckpointError(f"checkpoint: header is not valid JSON ({e})") from e
+        raise CorruptCheckpointError(f"checkpoint: header is not valid JSON ({e})") from e
     metadata = header.get("__metadata__") if isinstance(header, dict) else None
     if not isinstance(metadata, dict) or not isinstance(metadata.get(_META_KEY), str):
         raise CheckpointError(f"checkpoint: no {_META_KEY!r} metadata (not a gfm checkpoint)")
@@ -276,7 +269,7 @@ def _check_data_length(data: bytes) -> None:
             and len(v["data_offsets"]) == 2 and isinstance(v["data_offsets"][1], int)]
     need, have = max(ends, default=0), len(data) - 8 - n
     if have < need:
-        raise CheckpointError(f"checkpoint: truncated: the header describes {need} bytes of tensor data, "
+        raise CorruptCheckpointError(f"checkpoint: truncated: the header describes {need} bytes of tensor data, "
                               f"the file holds {have}")
 
 
@@ -294,7 +287,7 @@ def _check_tensors(model: nn.Module, tensors: dict[str, torch.Tensor]) -> None:
     missing = sorted(set(expected) - set(tensors))
     unexpected = sorted(set(tensors) - set(expected))
     if missing or unexpected:
-        raise CheckpointError(
+        raise ArchitectureMismatchError(
             f"checkpoint: tensors do not match the architecture: missing {missing[:5]}"
             f"{' ...' if len(missing) > 5 else ''}, unexpected {unexpected[:5]}"
             f"{' ...' if len(unexpected) > 5 else ''}"
@@ -302,13 +295,13 @@ def _check_tensors(model: nn.Module, tensors: dict[str, torch.Tensor]) -> None:
     for name, ref in expected.items():
         value = tensors[name]
         if value.shape != ref.shape:
-            raise CheckpointError(
+            raise ArchitectureMismatchError(
                 f"checkpoint: {name!r} has shape {tuple(value.shape)}, expected {tuple(ref.shape)}"
             )
         if value.is_floating_point() != ref.is_floating_point():
-            raise CheckpointError(f"checkpoint: {name!r} has dtype {value.dtype}, expected {ref.dtype}")
+            raise ArchitectureMismatchError(f"checkpoint: {name!r} has dtype {value.dtype}, expected {ref.dtype}")
         if value.is_floating_point() and not bool(torch.isfinite(value).all()):
-            raise CheckpointError(f"checkpoint: {name!r} contains inf or NaN")
+            raise NonFiniteWeightsError(f"checkpoint: {name!r} contains inf or NaN")
 
 
 def load_checkpoint(source: Source) -> LoadedCheckpoint:
@@ -327,7 +320,7 @@ def load_checkpoint(source: Source) -> LoadedCheckpoint:
     except ConfigError as e:
         raise CheckpointError(f"checkpoint: {e}") from e
     if meta.input_size != (config.height, config.width):
-        raise CheckpointError(
+        raise ArchitectureMismatchError(
             f"checkpoint: input_size {meta.input_size} disagrees with the config "
             f"({config.height}, {config.width})"
         )
@@ -335,7 +328,7 @@ def load_checkpoint(source: Source) -> LoadedCheckpoint:
     try:
         tensors = safetensors.torch.load(data)
     except (safetensors.SafetensorError, ValueError, RuntimeError) as e:
-        raise CheckpointError(f"checkpoint: corrupt tensor data ({e})") from e
+        raise CorruptCheckpointError(f"checkpoint: corrupt tensor data ({e})") from e
     model = build_model(config)
     _check_tensors(model, tensors)
     model.load_state_dict(tensors, strict=True)

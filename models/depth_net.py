@@ -70,8 +70,9 @@ class DepthNet(nn.Module):
         self.encoder = build_encoder(config.encoder)
         self.decoder = build_decoder(self.encoder, config.encoder, NUM_SCALES)
 
-    def forward(self, image: torch.Tensor) -> DepthNetOutput:
+    def forward(self, image: torch.Tensor, num_scales: int = NUM_SCALES) -> DepthNetOutput:
+        """Depth at all ``NUM_SCALES`` (training) or the finest ``num_scales`` (inference)."""
         check_image(image)
-        disparity = self.decoder(self.encoder(image))
+        disparity = self.decoder(self.encoder(image), num_scales)
         depth = [disp_to_depth(d, self.config.min_depth, self.config.max_depth) for d in disparity]
         return DepthNetOutput(disparity=disparity, depth=depth)

@@ -84,12 +84,19 @@ class SigmoidDecoder(nn.Module):
             c_prev = channels[i]
         self.heads = nn.ModuleList(conv3x3(channels[s], out_channels) for s in range(num_scales))
 
-    def forward(self, features: Sequence[torch.Tensor]) -> list[torch.Tensor]:
-        """Sigmoid maps, finest first."""
-        return [torch.sigmoid(x) for x in self.logits(features)]
+    def forward(self, features: Sequence[torch.Tensor], num_scales: int | None = None) -> list[torch.Tensor]:
+        """Sigmoid maps, finest first (see :meth:`logits` for ``num_scales``)."""
+        return [torch.sigmoid(x) for x in self.logits(features, num_scales)]
 
-    def logits(self, features: Sequence[torch.Tensor]) -> list[torch.Tensor]:
-        """The heads' pre-sigmoid outputs, finest first (for losses that must not saturate)."""
+    def logits(self, features: Sequence[torch.Tensor], num_scales: int | None = None) -> list[torch.Tensor]:
+        """The heads' pre-sigmoid outputs, finest first (for losses that must not saturate).
+
+        ``num_scales`` (default: all the decoder has) runs only the finest that many heads:
+        inference needs scale 0 alone, and the coarse heads would be computed for nothing.
+        """
+        wanted = self.num_scales if num_scales is None else num_scales
+        if not 1 <= wanted <= self.num_scales:
+            raise ValueError(f"num_scales: must be in [1, {self.num_scales}], got {num_scales}")
         levels = len(self.up)
         x = features[-1]
         coarse_first: list[torch.Tensor] = []
@@ -99,6 +106,6 @@ class SigmoidDecoder(nn.Module):
             if self.skip_index[i] >= 0:
                 x = torch.cat((x, features[self.skip_index[i]]), dim=1)
             x = self.fuse[k](x)
-            if i < self.num_scales:
+            if i < wanted:
                 coarse_first.append(self.heads[i](x))
         return coarse_first[::-1]

@@ -80,10 +80,12 @@ class GfM(nn.Module):
         self.decoder = build_decoder(self.encoder, config.encoder, NUM_SCALES)
         self.normal_head = NormalHead(self.encoder.num_ch_enc[-1])
 
-    def forward(self, image: torch.Tensor) -> GfMOutput:
+    def forward(self, image: torch.Tensor, num_scales: int = NUM_SCALES) -> GfMOutput:
+        """All ``NUM_SCALES`` gamma maps (training), or only the finest ``num_scales``
+        (``1`` at inference: :func:`models.predict.predict`)."""
         check_image(image)
         features = self.encoder(image)
-        logits = self.decoder.logits(features)
+        logits = self.decoder.logits(features, num_scales)
         sigmoid = [torch.sigmoid(x) for x in logits]
         gamma_range = self.config.gamma_range
         gamma = [gamma_from_sigmoid(s, gamma_range, self.config.alpha) for s in sigmoid]

@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from adaptation.clips import read_clip
+from adaptation.data.clips import read_clip
 from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, TripletSource
 from adaptation.synthetic.domains import write_domain_clip
 from adaptation.training import (

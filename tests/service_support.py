@@ -83,8 +83,9 @@ def assert_error(r, status: int, code: str | None = None) -> dict:  # noqa: ANN0
 
 
 def check_closed_forms(meta: dict, maps: dict[str, np.ndarray]) -> None:
-    """Maps are finite and obey ``depth = h_c / (gamma - n.r)`` (where valid), ``height = gamma depth``
-    for the normal and the intrinsics (at the output size) that the response names."""
+    """Maps obey ``depth = h_c / (gamma - n.r)`` and ``height = gamma depth`` where valid, for the
+    normal and the intrinsics (at the output size) that the response names; depth and height are
+    NaN where not valid (the one rule of ``models.predict``)."""
     intr = meta["intrinsics"]
     K = torch.tensor([[[intr["fx"], 0, intr["cx"]], [0, intr["fy"], intr["cy"]], [0, 0, 1.0]]], dtype=torch.float64)
     rays = pixel_rays(K, meta["height"], meta["width"])[0].numpy()  # (3, H, W)
@@ -92,8 +93,9 @@ def check_closed_forms(meta: dict, maps: dict[str, np.ndarray]) -> None:
     gamma, depth, height = (maps[k].astype(np.float64) for k in ("gamma", "depth", "height"))
     valid = maps["valid"].astype(bool)
     for m in (gamma, depth, height):
-        assert m.shape == (meta["height"], meta["width"]) and np.isfinite(m).all()
-    assert valid.any()
+        assert m.shape == (meta["height"], meta["width"])
+    assert valid.any() and np.isfinite(gamma).all()
+    assert np.isfinite(depth[valid]).all() and np.isnan(depth[~valid]).all() and np.isnan(height[~valid]).all()
     expected = meta["camera_height"] / (gamma - n_dot_r)
     np.testing.assert_allclose(depth[valid], expected[valid], rtol=2e-4)
-    np.testing.assert_allclose(height, gamma * depth, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(maps["height"], maps["gamma"] * maps["depth"])

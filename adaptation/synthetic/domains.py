@@ -14,7 +14,8 @@ from typing import Literal
 import numpy as np
 import torch
 
-from adaptation.clips import scale_intrinsics, write_clip
+from adaptation.data.clips import write_clip
+from models.camera import scale_intrinsics
 from adaptation.synthetic.camera import CameraConfig, camera_pose
 from adaptation.synthetic.render import RenderSettings, SyntheticFrame, render_frame
 from adaptation.synthetic.world import Appearance, ReliefConfig, RoadLayout, RoadWorld, StructureConfig, WorldConfig
@@ -163,7 +164,7 @@ def iter_clip(domain: str | DomainConfig, n_frames: int, seed: int, width: int =
         n_frames: number of frames.
         seed: world seed (same seed, same clip).
         width, height: output size; the domain's intrinsics are scaled to it
-            (pixel-centre convention of adaptation.clips.scale_intrinsics).
+            (pixel-centre convention of models.camera.scale_intrinsics).
         settings: renderer settings; default the domain's.
         z_start: where along the road the drive starts, metres.
     """

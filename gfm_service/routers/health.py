@@ -59,7 +59,7 @@ def _readyz(ctx, response: Response) -> Ready:  # noqa: ANN001 - AppContext
     try:
         default = ctx.registry.default_version()
         ctx.cache.get(default.id)
-        version, loaded, trained = default.id, True, bool(default.provenance.get("trained", True))
+        version, loaded, trained = default.id, True, default.provenance.trained
     except Exception:  # noqa: BLE001 - readiness reports, it does not raise
         loaded = False
     ready = loaded and writable

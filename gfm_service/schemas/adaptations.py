@@ -8,6 +8,7 @@ from typing import Any
 from pydantic import BaseModel, Field, model_validator
 
 from gfm_service.schemas.common import MAX_STEPS, DbId, Strict
+from gfm_service.schemas.models import GateReport
 
 __all__ = ["JobState", "TERMINAL_STATES", "PoseMode", "DataSource", "AdaptationCreate", "JobSpec", "JobPublic", "JobEvent"]
 
@@ -113,7 +114,7 @@ class JobPublic(BaseModel):
     terms: dict[str, float] | None
     steps_per_s: float | None
     eta_s: float | None
-    gate: dict[str, Any] | None
+    gate: GateReport | None
     version_id: int | None
     error: str | None
     retry_of: int | None

@@ -5,13 +5,10 @@ from __future__ import annotations
 import math
 from typing import Annotated
 
-import numpy as np
-import torch
 from pydantic import BaseModel, Field, model_validator
 
-from adaptation.clips import scale_intrinsics
 from gfm_service.schemas.common import MAX_DIM, FiniteFloat, Strict
-from models.geometry import normal_from_pitch_roll
+from models.camera import PinholeCamera, mounting_normal
 
 __all__ = ["Intrinsics", "Mounting", "CameraCreate", "CameraPublic", "CAMERA_ID_PATTERN", "LIMITS"]
 
@@ -59,22 +56,26 @@ class Intrinsics(Strict):
             raise ValueError(f"cy: {self.cy} is more than one image height ({self.height}) outside the image")
         return self
 
-    def scaled(self, width: int, height: int) -> "Intrinsics":
-        """The same camera resampled to ``width`` x ``height`` (pixel-centre convention:
-        ``u' = (u + 0.5) * s - 0.5``)."""
-        K = scale_intrinsics(np.array(self.matrix()), (self.width, self.height), (width, height))
-        # derived, not input: resampling may carry fx past the input bound, so no re-validation
-        return Intrinsics.model_construct(fx=float(K[0, 0]), fy=float(K[1, 1]), cx=float(K[0, 2]), cy=float(K[1, 2]),
-                                          width=width, height=height)
-
     def matrix(self) -> list[list[float]]:
         return [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
+
+    def camera(self, camera_height: float) -> PinholeCamera:
+        """The library's form of this camera (the one conversion at the API edge)."""
+        return PinholeCamera.from_matrix(self.matrix(), self.width, self.height, camera_height)
+
+    @classmethod
+    def from_camera(cls, camera: PinholeCamera) -> "Intrinsics":
+        """The intrinsics a prediction used (e.g. resampled to the model's input size)."""
+        K = camera.K
+        # derived, not input: resampling may carry fx past the input bound, so no re-validation
+        return cls.model_construct(fx=float(K[0, 0]), fy=float(K[1, 1]), cx=float(K[0, 2]), cy=float(K[1, 2]),
+                                   width=camera.width, height=camera.height)
 
 
 class Mounting(Strict):
     """How the camera sits on the vehicle: pitch/roll in degrees, or a reference normal.
 
-    Convention (that of ``models.geometry.normal_from_pitch_roll``): ``pitch_deg > 0`` tilts
+    Convention (that of :func:`models.camera.mounting_normal`): ``pitch_deg > 0`` tilts
     the optical axis down towards the road; ``roll_deg > 0`` tips the camera's x axis (image
     right) down, i.e. turns it clockwise as seen from behind. The implied road normal in the
     camera frame (up, away from the road) is ``n = [-sin(r) cos(p), -cos(r) cos(p), -sin(p)]``;
@@ -102,9 +103,8 @@ class Mounting(Strict):
         if self.normal is not None:
             norm = math.sqrt(sum(v * v for v in self.normal))
             return [v / norm for v in self.normal]
-        # the library's one formula, in float64: `gfm adapt` gets the same bits for a clip
-        n = normal_from_pitch_roll(self.pitch_deg or 0.0, self.roll_deg or 0.0, dtype=torch.float64)
-        return [float(v) for v in n[0]]
+        # the library's one formula: `gfm adapt` gets the same bits for a clip
+        return [float(v) for v in mounting_normal(self.pitch_deg or 0.0, self.roll_deg or 0.0)]
 
 
 class CameraCreate(Strict):

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from gfm_service.schemas.common import MAX_ID, Strict
 
 __all__ = [
+    "GateCheckPublic",
+    "GateReport",
+    "Provenance",
     "VersionStatus",
     "VersionSource",
     "ModelVersionPublic",
@@ -21,6 +24,62 @@ VersionStatus = Literal["candidate", "rejected", "accepted"]
 VersionSource = Literal["base", "import", "adaptation"]
 
 
+class HeldoutRef(BaseModel):
+    """A frame the gate held out: the centre of a held-out triplet."""
+
+    clip_id: int
+    frame: int
+
+
+class Provenance(BaseModel):
+    """Where a version's weights come from. Stored with the version and inside its checkpoint.
+
+    The named fields are the ones the service writes and reads; a checkpoint trained by
+    ``gfm train`` or imported may carry more (its training options, as strings), kept as
+    extra fields so nothing recorded is lost.
+    """
+
+    model_config = ConfigDict(extra="allow")
+
+    trained: bool = Field(True, description="false only for a base that is an untrained init")
+    source: VersionSource | None = None
+    note: str | None = Field(None, description="free text given with an import")
+    base_weights_file: str | None = Field(None, description="the shipped weights file a base version was read from")
+    parent_version: int | None = None
+    job_id: int | None = None
+    camera_id: str | None = None
+    clip_ids: list[int] | None = None
+    steps: int | str | None = Field(None, description="training steps run (a string in `gfm train` checkpoints)")
+    applied_steps: int | None = None
+    skipped_steps: int | None = None
+    pose_mode: str | None = Field(None, description="given, estimated or learned")
+    learning_rate: float | None = None
+    seed: int | None = None
+    weights_digest: str | None = Field(None, description="sha256 of the float32 weights (comparable across runs)")
+    triplets: dict[str, Any] | None = Field(None, description="the triplet source's report: used and dropped triplets, pose quality")
+    heldout_frames: list[HeldoutRef] | None = Field(None, description="the gate's held-out frames (triplet centres)")
+    final_terms: dict[str, float] | None = Field(None, description="loss terms of the last step")
+
+
+class GateCheckPublic(BaseModel):
+    """One acceptance check of :mod:`adaptation.gate`: measured value against its threshold."""
+
+    name: str
+    value: float | None = Field(description="the candidate's number; null where it could not be measured")
+    threshold: float | None = Field(description="the limit; null where the check has none")
+    passed: bool
+    detail: str
+
+
+class GateReport(BaseModel):
+    """The gate's decision on a candidate (:class:`adaptation.gate.GateResult`)."""
+
+    passed: bool
+    checks: list[GateCheckPublic] = Field(default_factory=list)
+    reasons: list[str] = Field(default_factory=list, description="why it was rejected, one line per failed check")
+    metrics: dict[str, float | None] = Field(default_factory=dict, description="parent and candidate figures behind the checks")
+
+
 class ModelVersionPublic(BaseModel):
     """An immutable registered checkpoint (weights are at ``/v1/models/{id}/weights``)."""
 
@@ -31,8 +90,8 @@ class ModelVersionPublic(BaseModel):
     source: VersionSource
     status: VersionStatus
     config: dict[str, Any]
-    provenance: dict[str, Any]
-    gate: dict[str, Any] | None
+    provenance: Provenance
+    gate: GateReport | None
     sha256: str
     size: int
     job_id: int | None

@@ -39,7 +39,7 @@ def ensure_base_version(registry: ModelRegistry, settings: Settings) -> ModelVer
         data, NewVersion(source="base", status="accepted", config=config, provenance=provenance)
     )
     log.info("registered base model", extra={"version": version.id, "sha256": version.sha256,
-                                               "trained": provenance.get("trained", True)})
+                                               "trained": provenance.trained})
     return version
 
 

@@ -1,10 +1,9 @@
-"""Image decoding, resizing and colourised previews (OpenCV), at the API edge.
+"""Image decoding at the API edge: hostile bytes in, ``(H, W, 3)`` uint8 RGB out.
 
 Sizes are read from the header (Pillow's lazy open) before anything is decoded.
 
 Convention:
-    Decoded images are ``(H, W, 3)`` uint8 **RGB** numpy arrays. Tensors handed to the
-    network are ``(1, 3, H, W)`` float32 in ``[0, 1]``.
+    Decoded images are ``(H, W, 3)`` uint8 **RGB** numpy arrays, as :func:`models.predict.predict` takes them.
 """
 
 from __future__ import annotations
@@ -14,13 +13,11 @@ import warnings
 
 import cv2
 import numpy as np
-import torch
 from PIL import Image
 
-from adaptation.clips import resize_rgb  # re-exported: the library's model-input resize
 from gfm_service.errors import BadInput
 
-__all__ = ["decode_image", "image_header", "to_tensor", "resize_rgb", "png_bytes", "colourise"]
+__all__ = ["decode_image", "image_header"]
 
 _MAGIC = {b"\x89PNG\r\n\x1a\n": "png", b"\xff\xd8\xff": "jpeg"}
 _PIL_FORMATS = {"png": "PNG", "jpeg": "JPEG"}
@@ -83,36 +80,3 @@ def decode_image(data: bytes, max_pixels: int, name: str = "image",
     if img.shape[:2] != (h, w):
         raise BadInput(f"{name}: decodes to {img.shape[1]}x{img.shape[0]}, its header says {w}x{h}", code="corrupt_image")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def to_tensor(img: np.ndarray) -> torch.Tensor:
-    """``(H, W, 3)`` uint8 RGB -> ``(1, 3, H, W)`` float32 in [0, 1]."""
-    return torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
-
-
-def png_bytes(img: np.ndarray) -> bytes:
-    """Encode an ``(H, W, 3)`` RGB or ``(H, W)`` uint8 image as PNG."""
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
-    ok, buf = cv2.imencode(".png", img)
-    if not ok:
-        raise RuntimeError("PNG encoding failed")
-    return buf.tobytes()
-
-
-def colourise(values: np.ndarray, valid: np.ndarray | None = None, lo: float | None = None, hi: float | None = None) -> np.ndarray:
-    """Turbo-colourised ``(H, W, 3)`` RGB preview of a float map (invalid pixels black).
-
-    The range defaults to the 2nd..98th percentile of the valid values.
-    """
-    mask = np.isfinite(values) if valid is None else (valid & np.isfinite(values))
-    vals = values[mask]
-    if vals.size == 0:
-        return np.zeros((*values.shape, 3), dtype=np.uint8)
-    lo = float(np.percentile(vals, 2)) if lo is None else lo
-    hi = float(np.percentile(vals, 98)) if hi is None else hi
-    scaled = np.clip((values - lo) / max(hi - lo, 1e-12), 0.0, 1.0)
-    u8 = np.where(mask, scaled * 255.0, 0.0).astype(np.uint8)
-    bgr = cv2.applyColorMap(u8, cv2.COLORMAP_TURBO)
-    bgr[~mask] = 0
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)

@@ -1,12 +1,16 @@
-"""The inference engine: decode -> resize (K scaled) -> GfM forward -> closed forms -> encode.
+"""The inference engine: resolve the camera and version, decode, :func:`models.predict.predict`, encode.
+
+The service keeps only what is the service's: which camera and version a request means, the
+hostile-input rules of decoding (:mod:`gfm_service.services.imaging`) and the encodings of
+the response. The maps come from the library's one pipeline, the same function ``gfm
+predict`` and ``gfm eval`` call, so the CLI and the service return identical arrays for the
+same frame and checkpoint.
 
 Convention:
-    Maps leave the engine as ``(H, W)`` numpy arrays at the output size: gamma
-    (dimensionless), depth (m, z-depth, ``models.geometry.DEFAULT_MAX_DEPTH`` where not
-    valid), height above the road (m), valid (bool). Depth and height are computed with
-    the closed forms *at the output size* from the (resampled) gamma, the predicted normal
-    and the intrinsics at that size, so ``depth == h_c / (gamma - n . r)`` holds exactly
-    wherever ``valid``.
+    Maps are ``(H, W)`` numpy arrays at the output size (the model's input size, or the
+    image's with ``output_size=input``): gamma (dimensionless), depth (m, z-depth), height
+    above the road (m), valid (bool). Where ``valid`` is False, depth and height are NaN
+    (:mod:`models.predict`), so ``height == gamma * depth`` everywhere.
 """
 
 from __future__ import annotations
@@ -16,8 +20,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import torch
-import torch.nn.functional as F
 
 from gfm_service.errors import BadInput, Forbidden
 from gfm_service.schemas.cameras import Intrinsics
@@ -32,18 +34,14 @@ from gfm_service.schemas.inference import (
 )
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.encoding import npy_b64, npz_bytes
-from gfm_service.services.imaging import (
-    colourise,
-    decode_image,
-    png_bytes,
-    resize_rgb,
-    to_tensor,
-)
+from gfm_service.services.imaging import decode_image
 from gfm_service.services.model_cache import ModelCache
 from gfm_service.services.registry import ModelRegistry
-from models.geometry import depth_from_gamma, height_from_gamma
+from models.images import png_bytes
+from models.predict import Prediction, predict
+from models.visualize import DEPTH_STYLE, GAMMA_STYLE, HEIGHT_STYLE, colourise
 
-__all__ = ["InferenceEngine", "InferenceRequest", "InferenceResult", "InlineCamera", "Maps", "npz_body", "public", "selected_maps"]
+__all__ = ["InferenceEngine", "InferenceRequest", "InferenceResult", "InlineCamera", "npz_body", "public", "selected_maps"]
 
 
 @dataclass(frozen=True)
@@ -67,25 +65,12 @@ class InferenceRequest:
 
 
 @dataclass(frozen=True)
-class Maps:
-    """Output maps ``(H, W)``; all four are always computed, the request picks what to send."""
-
-    gamma: np.ndarray
-    depth: np.ndarray
-    height: np.ndarray
-    valid: np.ndarray
-
-
-@dataclass(frozen=True)
 class InferenceResult:
     version_id: int
     sha256: str
     trained: bool
     camera_id: str | None
-    normal: list[float]
-    camera_height: float
-    intrinsics: Intrinsics
-    maps: Maps
+    prediction: Prediction
     timings: Timings
 
 
@@ -141,49 +126,23 @@ class InferenceEngine:
             )
         version_id = self.pinned_version(req) if req.version is not None else self.registry.production_version(req.camera_id)
         loaded = self.cache.get(version_id)  # one resolve per request: hot swap never splits it
+        camera = intr.camera(h_c)
         t1 = time.perf_counter()
-
         # the checkpoint's own input size unless the settings override it
-        mw = self.model_width or loaded.model.config.width
-        mh = self.model_height or loaded.model.config.height
-        k_model = intr.scaled(mw, mh)
-        x = to_tensor(resize_rgb(rgb, mw, mh))
+        size = (self.model_width or loaded.model.config.width, self.model_height or loaded.model.config.height)
+        pred = predict(loaded.model, rgb, camera, input_size=size,
+                       output_size=camera.size if req.output_size is OutputSize.input else None)
         t2 = time.perf_counter()
-        with torch.inference_mode():
-            out = loaded.model(x.contiguous(memory_format=torch.channels_last))
-            gamma = out.gamma[0].float()  # (1, 1, Hm, Wm)
-            normal = out.normal.float()  # (1, 3)
-        t3 = time.perf_counter()
-
-        with torch.inference_mode():
-            if req.output_size is OutputSize.input and (w, h) != (mw, mh):
-                gamma = F.interpolate(gamma, size=(h, w), mode="bilinear", align_corners=False)
-                k_out = intr
-            else:
-                k_out = k_model
-            K = torch.tensor([k_out.matrix()], dtype=torch.float32)
-            hc = torch.tensor([h_c], dtype=torch.float32)
-            dres = depth_from_gamma(gamma, K, normal, hc)
-            height = height_from_gamma(gamma, dres.depth)
-        maps = Maps(
-            gamma=gamma[0, 0].numpy().astype(np.float32),
-            depth=dres.depth[0, 0].numpy().astype(np.float32),
-            height=height[0, 0].numpy().astype(np.float32),
-            valid=dres.valid[0, 0].numpy().astype(bool),
-        )
-        t4 = time.perf_counter()
         ms = lambda a, b: round((b - a) * 1000.0, 3)  # noqa: E731
         return InferenceResult(
             version_id=loaded.version.id,
             sha256=loaded.version.sha256,
-            trained=bool(loaded.version.provenance.get("trained", True)),
+            trained=loaded.version.provenance.trained,
             camera_id=req.camera_id,
-            normal=[float(v) for v in normal[0]],
-            camera_height=h_c,
-            intrinsics=k_out,
-            maps=maps,
-            timings=Timings(decode_ms=ms(t0, t1), preprocess_ms=ms(t1, t2), forward_ms=ms(t2, t3),
-                            postprocess_ms=ms(t3, t4), total_ms=ms(t0, t4)),
+            prediction=pred,
+            timings=Timings(decode_ms=ms(t0, t1), preprocess_ms=pred.timings.preprocess_ms,
+                            forward_ms=pred.timings.forward_ms, postprocess_ms=pred.timings.postprocess_ms,
+                            total_ms=ms(t0, t2)),
         )
 
 
@@ -202,19 +161,19 @@ def public(result: InferenceResult, outputs: frozenset[MapName], previews: bool,
         maps = EncodedMaps(**{name.value: _encoded(arr) for name, arr in selected_maps(result, outputs).items()})
     pv = None
     if previews:
-        m = result.maps
-        pv = Previews(gamma=_png_b64(colourise(m.gamma)), depth=_png_b64(colourise(np.log(m.depth), m.valid)),
-                      height=_png_b64(colourise(m.height, m.valid)))
+        p = result.prediction
+        pv = Previews(gamma=_png_b64(colourise(p.gamma, GAMMA_STYLE)), depth=_png_b64(colourise(p.depth, DEPTH_STYLE, p.valid)),
+                      height=_png_b64(colourise(p.height, HEIGHT_STYLE, p.valid)))
     return InferencePublic(
         model_version=result.version_id,
         model_sha256=result.sha256,
         model_trained=result.trained,
         camera_id=result.camera_id,
-        normal=result.normal,
-        camera_height=result.camera_height,
-        intrinsics=result.intrinsics,
-        width=int(result.maps.gamma.shape[1]),
-        height=int(result.maps.gamma.shape[0]),
+        normal=[float(v) for v in result.prediction.normal],
+        camera_height=result.prediction.camera_height,
+        intrinsics=Intrinsics.from_camera(result.prediction.camera),
+        width=result.prediction.camera.width,
+        height=result.prediction.camera.height,
         maps=maps,
         previews=pv,
         timings=result.timings,
@@ -223,7 +182,7 @@ def public(result: InferenceResult, outputs: frozenset[MapName], previews: bool,
 
 def selected_maps(result: InferenceResult, outputs: frozenset[MapName]) -> dict[MapName, np.ndarray]:
     """The requested maps, in a fixed order."""
-    return {name: getattr(result.maps, name.value) for name in MapName if name in outputs}
+    return {name: getattr(result.prediction, name.value) for name in MapName if name in outputs}
 
 
 def npz_body(result: InferenceResult, outputs: frozenset[MapName]) -> bytes:

@@ -24,6 +24,7 @@ import time
 import uuid
 from typing import Any
 
+from adaptation.triplets import PoseMode as TripletPoseMode
 from gfm_service.errors import BadInput, Conflict, NotFound, QueueFull
 from gfm_service.schemas.adaptations import (
     RETRYABLE_STATES,
@@ -35,6 +36,7 @@ from gfm_service.schemas.adaptations import (
     JobState,
     PoseMode,
 )
+from gfm_service.schemas.models import GateReport
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService
 from gfm_service.services.online import online_status
@@ -93,7 +95,7 @@ class JobService:
         return JobSpec(
             camera_id=req.camera_id, source=req.source, clip_ids=clip_ids,
             base_version=base, steps=steps, time_budget_s=req.time_budget_s,
-            pose_mode=(PoseMode.given if poses_known else PoseMode.estimated) if req.poses is PoseMode.auto else req.poses,
+            pose_mode=PoseMode(TripletPoseMode.default(poses_known).value) if req.poses is PoseMode.auto else req.poses,
             promote=req.promote, learning_rate=req.learning_rate or self.settings.learning_rate,
             seed=self.settings.seed_adaptation,
         )
@@ -269,21 +271,21 @@ def cancel_requested(db: Database, job_id: int, token: str) -> bool:
 
 
 def finish(db: Database, job_id: int, token: str, state: JobState, *, error: str | None = None,
-           gate: dict[str, Any] | None = None, version_id: int | None = None) -> bool:
+           gate: GateReport | None = None, version_id: int | None = None) -> bool:
     """Final write of a run (only if the job is still this worker's and running)."""
     now = time.time()
     with db.transaction() as conn:
         cur = conn.execute(
             "UPDATE jobs SET state = ?, error = ?, gate = ?, version_id = ?, finished = ?, updated = ?, eta_s = 0"
             " WHERE id = ? AND run_token = ? AND state = 'running'",
-            (state.value, error, None if gate is None else dumps(gate), version_id, now, now, job_id, token),
+            (state.value, error, None if gate is None else dumps(gate.model_dump(mode="json")), version_id, now, now, job_id, token),
         )
         return cur.rowcount == 1
 
 
 def complete_job(store: DataStore, job_id: int, token: str, *, weights: bytes | None,
                  new_version: NewVersion | None, status: str, promote: bool, state: JobState,
-                 gate: dict[str, Any] | None, error: str | None) -> int | None:
+                 gate: GateReport | None, error: str | None) -> int | None:
     """The worker's final write, all or nothing.
 
     Stores ``weights`` as a blob first (content-addressed, harmless if unused), then in ONE
@@ -325,7 +327,7 @@ def complete_job(store: DataStore, job_id: int, token: str, *, weights: bytes | 
         conn.execute(
             "UPDATE jobs SET state = ?, error = ?, gate = ?, version_id = ?, finished = ?, updated = ?, eta_s = 0"
             " WHERE id = ? AND run_token = ? AND state = 'running'",
-            (state.value, error, None if gate is None else dumps(gate), version_id, now, now, job_id, token),
+            (state.value, error, None if gate is None else dumps(gate.model_dump(mode="json")), version_id, now, now, job_id, token),
         )
     return version_id
 

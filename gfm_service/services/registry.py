@@ -17,13 +17,15 @@ from typing import Any, TypeVar
 
 from gfm_service.errors import BadInput, Conflict, NotFound, ServiceUnavailable
 from gfm_service.schemas.models import (
+    GateReport,
     ModelVersionPublic,
     ProductionEvent,
     ProductionPublic,
+    Provenance,
     VersionSource,
     VersionStatus,
 )
-from gfm_service.services.weights import load_weights_bytes
+from gfm_service.services.weights import load_weights_bytes, provenance_of
 from gfm_service.store import BlobCorrupt, BlobNotFound, DataStore, dumps, loads
 
 T = TypeVar("T")
@@ -39,11 +41,11 @@ class NewVersion:
     source: VersionSource
     status: VersionStatus
     config: dict[str, Any]
-    provenance: dict[str, Any]
+    provenance: Provenance
     parent_id: int | None = None
     camera_id: str | None = None
     clip_ids: tuple[int, ...] = ()
-    gate: dict[str, Any] | None = None
+    gate: GateReport | None = None
     job_id: int | None = None
 
 
@@ -72,7 +74,7 @@ class ModelRegistry:
         if parent_id is not None:
             self.get(parent_id)
         loaded = load_weights_bytes(data)
-        provenance = {**loaded.provenance, "source": "import", "note": note}
+        provenance = provenance_of(loaded.provenance, source="import", note=note)
         return self.register(data, NewVersion(source="import", status="accepted", config=loaded.config,
                                               provenance=provenance, parent_id=parent_id, camera_id=camera_id))
 
@@ -248,7 +250,8 @@ def insert_version(conn: Any, sha256: str, size: int, meta: NewVersion) -> int:
         "INSERT INTO model_versions (parent_id, camera_id, clip_ids, source, config, provenance,"
         " gate, status, sha256, size, job_id, created) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
         (meta.parent_id, meta.camera_id, dumps(list(meta.clip_ids)), meta.source, dumps(meta.config),
-         dumps(meta.provenance), None if meta.gate is None else dumps(meta.gate), meta.status, sha256, size,
+         dumps(meta.provenance.model_dump(mode="json", exclude_none=True)),
+         None if meta.gate is None else dumps(meta.gate.model_dump(mode="json")), meta.status, sha256, size,
          meta.job_id, time.time()),
     )
     return int(cur.lastrowid)

@@ -15,15 +15,17 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from pydantic import ValidationError
 
 from gfm_service.errors import BadInput
+from gfm_service.schemas.models import Provenance
 from gfm_service.settings import Settings
-from models.checkpoint import CheckpointError, checkpoint_bytes, load_checkpoint
+from models.checkpoint import CheckpointError, NonFiniteWeightsError, checkpoint_bytes, load_checkpoint
 from models.config import VARIANTS, GfMConfig
 from models.gfm import GfM
 from models.registry import build_model, default_weights_path
 
-__all__ = ["LoadedWeights", "base_weights", "checkpoint_to_bytes", "load_weights", "load_weights_bytes", "fresh_config"]
+__all__ = ["LoadedWeights", "base_weights", "checkpoint_to_bytes", "fresh_config", "load_weights", "load_weights_bytes", "provenance_of"]
 
 log = logging.getLogger("gfm_service.weights")
 
@@ -37,9 +39,9 @@ class LoadedWeights:
     provenance: dict[str, Any]
 
 
-def checkpoint_to_bytes(model: GfM, provenance: dict[str, Any]) -> bytes:
-    """Serialise ``model`` as a safetensors checkpoint (float32)."""
-    return checkpoint_bytes(model, provenance, dtype=torch.float32)
+def checkpoint_to_bytes(model: GfM, provenance: Provenance) -> bytes:
+    """Serialise ``model`` as a safetensors checkpoint (float32) that carries ``provenance``."""
+    return checkpoint_bytes(model, provenance.model_dump(mode="json", exclude_none=True), dtype=torch.float32)
 
 
 def load_weights(source: Path | bytes) -> LoadedWeights:
@@ -58,6 +60,20 @@ def load_weights(source: Path | bytes) -> LoadedWeights:
                          provenance=dict(loaded.meta.provenance))
 
 
+def provenance_of(recorded: dict[str, Any], **overrides: Any) -> Provenance:
+    """The typed provenance of a checkpoint's recorded dict, with ``overrides`` applied.
+
+    Raises:
+        BadInput: a recorded field has the wrong type (e.g. ``"trained": "maybe"``).
+    """
+    try:
+        return Provenance.model_validate({**recorded, **overrides})
+    except ValidationError as e:
+        first = e.errors()[0]
+        field = ".".join(str(x) for x in first["loc"])
+        raise BadInput(f"weights: checkpoint provenance field {field!r}: {first['msg']}", code="invalid_weights") from None
+
+
 def load_weights_bytes(data: bytes) -> LoadedWeights:
     """Validate uploaded checkpoint bytes: parse, rebuild (``load_checkpoint`` rejects
     mismatched and non-finite tensors).
@@ -67,13 +83,14 @@ def load_weights_bytes(data: bytes) -> LoadedWeights:
     """
     try:
         loaded = load_weights(data)
+    except NonFiniteWeightsError as e:
+        raise BadInput(f"weights: not a valid GfM checkpoint ({e})", code="nonfinite_weights") from e
     except CheckpointError as e:
-        code = "nonfinite_weights" if "inf or NaN" in str(e) else "invalid_weights"
-        raise BadInput(f"weights: not a valid GfM checkpoint ({e})", code=code) from e
+        raise BadInput(f"weights: not a valid GfM checkpoint ({e})", code="invalid_weights") from e
     return loaded
 
 
-def base_weights(settings: Settings) -> tuple[bytes, dict[str, Any]]:
+def base_weights(settings: Settings) -> tuple[bytes, Provenance]:
     """Checkpoint bytes and provenance of the base model.
 
     Order: ``settings.base_weights`` if set (must exist), else the weights ``models`` ships
@@ -88,14 +105,14 @@ def base_weights(settings: Settings) -> tuple[bytes, dict[str, Any]]:
         raise FileNotFoundError(f"base_weights: {path} does not exist")
     if path is not None:
         loaded = load_weights(Path(path))
-        prov = {**loaded.provenance, "base_weights_file": str(path), "trained": loaded.provenance.get("trained", True)}
+        prov = provenance_of(loaded.provenance, source="base", base_weights_file=str(path))
         log.info("base weights loaded", extra={"path": str(path)})
         return Path(path).read_bytes(), prov
     config = fresh_config(settings)
     torch.manual_seed(settings.seed)
     model = build_model(config)
-    prov = {"trained": False, "status": "untrained", "seed": settings.seed, "variant": settings.model_variant,
-            "note": "no base weights file found; seeded random initialisation"}
+    prov = Provenance(trained=False, source="base", seed=settings.seed, variant=settings.model_variant,
+                      note="no base weights file found; seeded random initialisation")
     log.warning("no base weights found: serving an UNTRAINED seeded model", extra={"seed": settings.seed})
     return checkpoint_to_bytes(model, prov), prov
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-from models.checkpoint import atomic_write_bytes
+from models.files import atomic_write_bytes
 
 __all__ = ["Blobs", "BlobStore", "BlobRef", "BlobNotFound", "BlobCorrupt", "sha256_hex"]
 

@@ -17,7 +17,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from adaptation.batch import TripletBatch
-from adaptation.clips import resize_rgb, scale_intrinsics
+from models.camera import scale_intrinsics
+from models.images import resize_rgb
 from adaptation.gate import CHECK_NAMES, GateConfig, evaluate_gate, load_canary
 from adaptation.losses import LossConfig
 from adaptation.synthetic.domains import DOMAINS, render_clip

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from adaptation.batch import TripletBatch
-from adaptation.clips import read_clip, write_clip
+from adaptation.data.clips import read_clip, write_clip
 from adaptation.losses import LossConfig
 from adaptation.step import adaptation_step, compute_step_losses
 from adaptation.synthetic.domains import render_clip

@@ -10,7 +10,8 @@ import cv2
 import numpy as np
 import pytest
 
-from adaptation.clips import ClipError, load_resized, read_clip, scale_intrinsics, write_clip
+from adaptation.data.clips import ClipError, load_resized, read_clip, write_clip
+from models.camera import scale_intrinsics
 from adaptation.synthetic import render_clip
 
 KITTI = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "kitti-odometry-04"

@@ -11,6 +11,7 @@ from fastapi.testclient import TestClient
 from gfm_service.app import create_app
 from gfm_service.schemas.adaptations import JobState
 from gfm_service.services import jobs as job_states
+from gfm_service.schemas.models import GateReport, Provenance
 from gfm_service.services.registry import NewVersion
 from service_support import make_settings, zip_bytes
 
@@ -95,8 +96,8 @@ def _version(c, camera_id: str = "cam") -> tuple[bytes, NewVersion]:  # noqa: AN
     reg = c.app.state.ctx.registry
     base = reg.default_version()
     data = reg.store.blobs.get(base.sha256)
-    return data, NewVersion(source="adaptation", status="candidate", config=base.config, provenance={"trained": True},
-                            parent_id=base.id, camera_id=camera_id, clip_ids=(c.clip_id,), gate={"passed": True})
+    return data, NewVersion(source="adaptation", status="candidate", config=base.config, provenance=Provenance(trained=True),
+                            parent_id=base.id, camera_id=camera_id, clip_ids=(c.clip_id,), gate=GateReport(passed=True))
 
 
 def test_complete_job_registers_promotes_and_finishes_in_one_go(ctx):
@@ -105,10 +106,10 @@ def test_complete_job_registers_promotes_and_finishes_in_one_go(ctx):
     job_id, token = job_states.claim_next(store.db)
     weights, meta = _version(ctx)
     vid = job_states.complete_job(store, job_id, token, weights=weights, new_version=meta, status="accepted",
-                                  promote=True, state=JobState.succeeded, gate={"passed": True}, error=None)
+                                  promote=True, state=JobState.succeeded, gate=GateReport(passed=True), error=None)
     assert vid is not None
     j = ctx.get(f"/v1/adaptations/{job}").json()
-    assert (j["state"], j["version_id"], j["gate"]) == ("succeeded", vid, {"passed": True})
+    assert (j["state"], j["version_id"], j["gate"]["passed"]) == ("succeeded", vid, True)
     v = ctx.get(f"/v1/models/{vid}").json()
     assert (v["status"], v["job_id"], v["camera_id"]) == ("accepted", job, "cam")
     assert ctx.get("/v1/cameras/cam/production").json()["version"] == vid
@@ -120,7 +121,7 @@ def test_complete_job_rejected_version_is_not_promoted(ctx):
     job_id, token = job_states.claim_next(store.db)
     weights, meta = _version(ctx)
     vid = job_states.complete_job(store, job_id, token, weights=weights, new_version=meta, status="rejected",
-                                  promote=False, state=JobState.rejected, gate={"passed": False}, error="worse")
+                                  promote=False, state=JobState.rejected, gate=GateReport(passed=False), error="worse")
     assert ctx.get(f"/v1/models/{vid}").json()["status"] == "rejected"
     assert ctx.get("/v1/cameras/cam/production").json()["is_default"] is True
     with pytest.raises(ValueError):
@@ -137,7 +138,7 @@ def test_complete_job_of_a_job_no_longer_ours_registers_nothing(ctx):
     n_versions = len(ctx.get("/v1/models").json()["data"])
     weights, meta = _version(ctx)
     vid = job_states.complete_job(store, job_id, token, weights=weights, new_version=meta, status="accepted",
-                                  promote=True, state=JobState.succeeded, gate={"passed": True}, error=None)
+                                  promote=True, state=JobState.succeeded, gate=GateReport(passed=True), error=None)
     assert vid is None
     assert len(ctx.get("/v1/models").json()["data"]) == n_versions
     assert ctx.get("/v1/cameras/cam/production").json()["is_default"] is True
@@ -149,6 +150,6 @@ def test_complete_job_without_a_version(ctx):
     job = _submit(ctx)
     job_id, token = job_states.claim_next(store.db)
     assert job_states.complete_job(store, job_id, token, weights=None, new_version=None, status="rejected",
-                                   promote=False, state=JobState.rejected, gate={"nonfinite": 1},
+                                   promote=False, state=JobState.rejected, gate=GateReport(passed=False, metrics={"nonfinite_tensors": 1.0}),
                                    error="non-finite weights") is None
     assert ctx.get(f"/v1/adaptations/{job}").json()["state"] == "rejected"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from adaptation.ransac import (
+from models.ransac import (
     fit_road_plane,
     gamma_from_depth_ransac,
     lower_trapezoid_roi,

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from adaptation.clips import read_clip
+from adaptation.data.clips import read_clip
 from adaptation.synthetic.domains import write_domain_clip
 from gfm_service.app import create_app
 from gfm_service.schemas.adaptations import JobState

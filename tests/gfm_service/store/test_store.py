@@ -7,6 +7,7 @@ import pytest
 from gfm_service.errors import Conflict, NotFound
 from gfm_service.schemas.cameras import CameraCreate
 from gfm_service.services.cameras import CameraService
+from gfm_service.schemas.models import Provenance
 from gfm_service.services.registry import ModelRegistry, NewVersion
 from gfm_service.store import BlobNotFound, DataStore, sha256_hex
 
@@ -33,14 +34,14 @@ def test_database_is_wal(tmp_path):
 
 
 def _version(registry: ModelRegistry, payload: bytes, status: str = "accepted", camera: str | None = None):  # noqa: ANN202
-    return registry.register(payload, NewVersion(source="import", status=status, config={}, provenance={},
+    return registry.register(payload, NewVersion(source="import", status=status, config={}, provenance=Provenance(),
                                                  camera_id=camera))
 
 
 def test_versions_monotonic_and_pointer_stack(tmp_path):
     store = DataStore.open(tmp_path)
     reg = ModelRegistry(store)
-    base = reg.register(b"base", NewVersion(source="base", status="accepted", config={}, provenance={}))
+    base = reg.register(b"base", NewVersion(source="base", status="accepted", config={}, provenance=Provenance()))
     CameraService(store.db).put("c", CameraCreate.model_validate(CAMERA))
     v2, v3 = _version(reg, b"two"), _version(reg, b"three")
     assert (base.id, v2.id, v3.id) == (1, 2, 3)

@@ -53,7 +53,7 @@ def wide_clip(work: Path) -> Path:
 
 
 def test_synth_writes_a_readable_clip(work: Path) -> None:
-    from adaptation.clips import read_clip
+    from adaptation.data.clips import read_clip
 
     clip = read_clip(work / "clip")
     assert len(clip) == 4 and clip.size == (W, H)
@@ -77,17 +77,17 @@ def test_predict_writes_every_output(work: Path, capsys: pytest.CaptureFixture[s
     # Intrinsics given at the image size (here the model size); kitti-like at 128x64.
     assert _gfm("predict", str(img), "--fx", "74.4", "--fy", "74.4", "--cx", "62.8", "--cy", "29.3",
                 "--camera-height", "1.65", "--checkpoint", str(work / "base.safetensors"), "--out", str(out)) == 0
+    valid = np.load(out / "valid.npy")
+    assert valid.shape == (H, W) and valid.dtype == bool and valid.any()
     for name in ("gamma", "depth", "height"):
         arr = np.load(out / f"{name}.npy")
-        assert arr.shape == (H, W) and arr.dtype == np.float32 and np.isfinite(arr).all(), name
+        assert arr.shape == (H, W) and arr.dtype == np.float32 and np.isfinite(arr[valid]).all(), name
         png = cv2.imread(str(out / f"{name}.png"))
         assert png is not None and png.shape == (H + 16, W + 76, 3), name
-    valid = np.load(out / "valid.npy")
-    assert valid.shape == (H, W) and valid.dtype == bool
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["model_size"] == [W, H]
-    assert np.allclose(summary["intrinsics_at_model_size"], [[74.4, 0, 62.8], [0, 74.4, 29.3], [0, 0, 1]])
-    assert summary["normal_source"] == "predicted"
+    assert summary["model_size"] == summary["output_size"] == [W, H]
+    assert np.allclose(summary["intrinsics"], [[74.4, 0, 62.8], [0, 74.4, 29.3], [0, 0, 1]])
+    assert summary["gamma_path"] == "direct"
     assert np.linalg.norm(summary["normal"]) == pytest.approx(1.0, abs=1e-4)
     assert np.isfinite(summary["normal_angle_to_ref_deg"])
     # PLY: header names the vertex count, body holds 15 bytes (3 float32 + 3 uchar) per point.

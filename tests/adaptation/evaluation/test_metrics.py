@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from adaptation.metrics import (
+from adaptation.evaluation.metrics import (
     DepthMetrics,
     GammaMetrics,
     depth_metrics,

@@ -1,14 +1,8 @@
 """Evaluate a GfM or depth-only model on clips with ground truth (the paper's protocol).
 
-Two ways from a network to gamma and depth (:class:`GammaPath`):
-
-- ``direct`` (GfM): the predicted gamma map is resized (bilinear) to the ground-truth
-  resolution; depth follows in closed form at that resolution,
-  ``d = h_c / (gamma - n . r)`` (:func:`models.geometry.depth_from_gamma`), with the
-  predicted normal, the clip's camera height and the intrinsics scaled to the GT size.
-- ``ransac`` (depth-only baselines, or a GfM's own depth as an ablation): the predicted
-  depth is resized to the GT resolution (bilinear on inverse depth) and turned into gamma
-  by the RANSAC road-plane fit of :mod:`adaptation.ransac`.
+Predictions come from the library's one pipeline, :func:`models.predict.predict`, at the
+ground-truth resolution: ``direct`` gamma and closed-form depth for a GfM, ``ransac`` gamma
+from the predicted depth for depth-only baselines (:class:`models.predict.GammaPath`).
 
 Ground truth: synthetic clips carry exact depth and gamma. Clips with depth only (KITTI
 LiDAR) get their gamma from a RANSAC plane fit on the ground-truth points.
@@ -26,20 +20,15 @@ Example:
 
 from __future__ import annotations
 
-import enum
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
-import torch.nn.functional as F
 
-from adaptation.clips import Clip, load_resized, scale_intrinsics
-from adaptation.triplets import reference_normal
-from adaptation.metrics import (
-    DEPTH_CAP,
+from adaptation.data.clips import Clip
+from adaptation.evaluation.metrics import (
     RANGE_BINS,
     DepthMetrics,
     GammaMetrics,
@@ -48,163 +37,24 @@ from adaptation.metrics import (
     mean_metrics,
     metrics_by_range,
 )
-from adaptation.ransac import RANSAC_ITERATIONS, RANSAC_THRESHOLD, UP, PlaneFit, gamma_from_depth_ransac
+from adaptation.triplets import reference_normal
+from models.camera import PinholeCamera
 from models.checks import GeometryInputError
 from models.checkpoint import load_checkpoint
 from models.config import DepthNetConfig, GfMConfig
 from models.depth_net import DepthNet
-from models.geometry import DEFAULT_MAX_DEPTH, depth_from_gamma
+from models.geometry import DEFAULT_MAX_DEPTH
 from models.gfm import GfM
+from models.predict import GammaPath, RansacOptions, predict
+from models.ransac import gamma_from_depth_ransac
 
 __all__ = [
     "BinReport",
     "EvalConfig",
     "EvaluationReport",
-    "GammaPath",
-    "Geometry",
-    "RansacOptions",
     "evaluate_checkpoint",
     "evaluate_model",
-    "image_tensor",
-    "predict_geometry",
 ]
-
-
-class GammaPath(str, enum.Enum):
-    """How a model's output becomes gamma (see the module docstring)."""
-
-    DIRECT = "direct"
-    RANSAC = "ransac"
-
-
-@dataclass(frozen=True)
-class RansacOptions:
-    """RANSAC settings (paper: 10,000 hypotheses, 0.01 m, points within 80 m)."""
-
-    iterations: int = RANSAC_ITERATIONS
-    threshold: float = RANSAC_THRESHOLD
-    max_depth: float = DEPTH_CAP
-    seed: int = 0
-
-
-@dataclass(frozen=True)
-class Geometry:
-    """Road geometry of one image at one resolution (numpy, float32 maps).
-
-    Attributes:
-        gamma: ``(H, W)`` gamma (dimensionless); NaN only on the ransac path where the
-            predicted depth is unusable.
-        depth: ``(H, W)`` z-depth (m), finite; where ``valid`` is False (sky, horizon) it is
-            :data:`models.geometry.DEFAULT_MAX_DEPTH`.
-        height: ``(H, W)`` height above the road ``gamma * depth`` (m); 0 where not valid.
-        valid: ``(H, W)`` bool, pixels with a finite road-relative depth.
-        normal: ``(3,)`` unit road normal (camera frame, up): predicted (direct) or fitted.
-        camera_height: ``h_c`` (m) used for depth: the given one (direct) or the fitted one.
-        K: ``(3, 3)`` intrinsics of these maps (px).
-        plane: the RANSAC fit on the ransac path, else None.
-    """
-
-    gamma: np.ndarray
-    depth: np.ndarray
-    height: np.ndarray
-    valid: np.ndarray
-    normal: np.ndarray
-    camera_height: float
-    K: np.ndarray
-    plane: PlaneFit | None = None
-
-
-def image_tensor(image: np.ndarray) -> torch.Tensor:
-    """``(H, W, 3)`` uint8 RGB -> ``(1, 3, H, W)`` float32 in ``[0, 1]``."""
-    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-        raise GeometryInputError(f"image: expected (H, W, 3) uint8 RGB, got {image.dtype} {image.shape}")
-    return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float().div(255.0)[None]
-
-
-def _resize(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    if tuple(x.shape[-2:]) == size:
-        return x
-    return F.interpolate(x, size=size, mode="bilinear", align_corners=False)
-
-
-def _np(x: torch.Tensor) -> np.ndarray:
-    return x.detach().cpu().numpy()[0, 0]
-
-
-@torch.no_grad()
-def predict_geometry(
-    model: torch.nn.Module,
-    image: torch.Tensor,
-    K: np.ndarray,
-    camera_height: float,
-    *,
-    out_size: tuple[int, int] | None = None,
-    path: GammaPath = GammaPath.DIRECT,
-    ransac: RansacOptions = RansacOptions(),
-    up: np.ndarray | Sequence[float] = UP,
-) -> Geometry:
-    """Run a GfM or DepthNet on one image and derive gamma, depth, height and the normal.
-
-    Args:
-        model: a :class:`~models.gfm.GfM` or :class:`~models.depth_net.DepthNet` (put in eval mode).
-        image: ``(1, 3, h, w)`` float RGB in ``[0, 1]`` at the model's input size.
-        K: ``(3, 3)`` intrinsics of ``image`` (px).
-        camera_height: ``h_c`` (m), > 0 (used on the direct path).
-        out_size: ``(H, W)`` of the outputs; default the input size. Intrinsics are scaled
-            to it (pixel-centre convention of :func:`adaptation.clips.scale_intrinsics`).
-        path: :class:`GammaPath`; a DepthNet only supports ``ransac``.
-        ransac: RANSAC settings of the ransac path.
-        up: reference "up" the fitted normal is oriented to (ransac path).
-
-    Return:
-        :class:`Geometry` at ``out_size``.
-    """
-    if not camera_height > 0:
-        raise GeometryInputError(f"camera_height: must be > 0, got {camera_height}")
-    h, w = image.shape[-2:]
-    size = (h, w) if out_size is None else (int(out_size[0]), int(out_size[1]))
-    K_out = scale_intrinsics(np.asarray(K, dtype=np.float64), (w, h), (size[1], size[0]))
-    K_t = torch.from_numpy(K_out).float()[None]
-    model.eval()
-    if isinstance(model, GfM):
-        out = model(image)
-        gamma = _resize(out.gamma[0], size)
-        normal = out.normal
-        if path is GammaPath.DIRECT:
-            res = depth_from_gamma(gamma, K_t, normal, torch.tensor([float(camera_height)]))
-            valid = _np(res.valid).astype(bool)
-            g, d = _np(gamma), _np(res.depth)
-            return Geometry(
-                gamma=g, depth=d, height=np.where(valid, g * d, 0.0).astype(np.float32), valid=valid,
-                normal=normal[0].numpy().astype(np.float64), camera_height=float(camera_height), K=K_out,
-            )
-        res = depth_from_gamma(gamma, K_t, normal, torch.tensor([float(camera_height)]))
-        depth = np.where(_np(res.valid), _np(res.depth), np.nan)
-    elif isinstance(model, DepthNet):
-        if path is not GammaPath.RANSAC:
-            raise GeometryInputError("path: a depth-only model has no gamma output; use GammaPath.RANSAC")
-        disparity = _resize(1.0 / model(image).depth[0], size)  # resize inverse depth
-        depth = _np(1.0 / disparity)
-    else:
-        raise GeometryInputError(f"model: expected GfM or DepthNet, got {type(model).__name__}")
-    return _ransac_geometry(depth.astype(np.float64), K_out, ransac, up)
-
-
-def _ransac_geometry(depth: np.ndarray, K: np.ndarray, opts: RansacOptions, up: np.ndarray | Sequence[float]) -> Geometry:
-    """Gamma of a predicted ``(H, W)`` depth map (NaN = unknown) through the RANSAC plane."""
-    fit = gamma_from_depth_ransac(
-        depth, K, max_depth=opts.max_depth, iterations=opts.iterations, threshold=opts.threshold, seed=opts.seed, up=up
-    )
-    return Geometry(
-        gamma=fit.gamma.astype(np.float32),
-        depth=np.where(fit.valid, depth, DEFAULT_MAX_DEPTH).astype(np.float32),
-        height=np.where(fit.valid, fit.gamma * depth, 0.0).astype(np.float32),
-        valid=fit.valid,
-        normal=fit.plane.normal,
-        camera_height=fit.plane.camera_height,
-        K=K,
-        plane=fit.plane,
-    )
 
 
 @dataclass(frozen=True)
@@ -357,16 +207,13 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
-def _evaluate_frame(model: torch.nn.Module, clip: Clip, i: int, size: tuple[int, int], path: GammaPath, cfg: EvalConfig) -> _FrameResult | None:
+def _evaluate_frame(model: GfM | DepthNet, clip: Clip, i: int, path: GammaPath, cfg: EvalConfig) -> _FrameResult | None:
     gt = clip.load_ground_truth(i)
     if gt is None:
         return None
-    image, K_model = load_resized(clip, i, size[1], size[0])
     up = reference_normal(clip)
-    pred = predict_geometry(
-        model, image_tensor(image), K_model, clip.camera_height,
-        out_size=(clip.height, clip.width), path=path, ransac=cfg.ransac, up=up,
-    )
+    camera = PinholeCamera(clip.K, clip.width, clip.height, clip.camera_height)
+    pred = predict(model, clip.load_image(i), camera, output_size=camera.size, gamma_path=path, ransac=cfg.ransac, up=up)
     mask = gt.valid & evaluation_mask(gt.depth, max_depth=cfg.bins[-1])
     if cfg.eigen_crop:
         mask &= eigen_crop_mask(clip.height, clip.width)
@@ -380,8 +227,11 @@ def _evaluate_frame(model: torch.nn.Module, clip: Clip, i: int, size: tuple[int,
             iterations=cfg.ransac.iterations, threshold=cfg.ransac.threshold, seed=cfg.ransac.seed, up=up,
         )
         gt_gamma, gt_normal = fit.gamma, fit.plane.normal  # the LiDAR road plane's normal
-    metric = metrics_by_range(pred.depth, gt.depth, mask, pred_gamma=pred.gamma, gt_gamma=gt_gamma, bins=cfg.bins)
-    scaled = metrics_by_range(pred.depth, gt.depth, mask, bins=cfg.bins, median_scaling=True)
+    # a pixel the model leaves without depth (sky, horizon) is scored as "far", as the
+    # metrics' cap scores any depth beyond it
+    depth = np.where(pred.valid, pred.depth, DEFAULT_MAX_DEPTH)
+    metric = metrics_by_range(depth, gt.depth, mask, pred_gamma=pred.gamma, gt_gamma=gt_gamma, bins=cfg.bins)
+    scaled = metrics_by_range(depth, gt.depth, mask, bins=cfg.bins, median_scaling=True)
     return _FrameResult(
         depth=[b.depth for b in metric],
         depth_median=[b.depth for b in scaled],
@@ -428,7 +278,7 @@ def evaluate_model(
     t0 = time.perf_counter()
     results: list[_FrameResult] = []
     for done, (clip, i) in enumerate(work, start=1):
-        r = _evaluate_frame(model, clip, i, size, path, cfg)
+        r = _evaluate_frame(model, clip, i, path, cfg)
         if r is not None:
             results.append(r)
         if progress is not None:

@@ -7,7 +7,8 @@ import hashlib
 import torch
 
 from service_support import assert_error, png
-from gfm_service.services.weights import checkpoint_to_bytes, load_weights
+from gfm_service.schemas.models import Provenance
+from gfm_service.services.weights import checkpoint_to_bytes, load_weights, provenance_of
 
 
 def test_list_get_and_download_with_etag(app_client):
@@ -26,7 +27,7 @@ def test_import_validates_then_promote_and_rollback(app_client, camera):
     model = load_weights(base).model
     with torch.no_grad():
         next(model.parameters()).add_(0.01)
-    data = checkpoint_to_bytes(model, {"trained": True, "note": "test"})
+    data = checkpoint_to_bytes(model, Provenance(trained=True, note="test"))
     r = app_client.post("/v1/models", files={"weights": ("m.safetensors", data)}, data={"camera_id": camera, "parent_id": "1"})
     assert r.status_code == 201, r.text
     new = r.json()
@@ -62,9 +63,9 @@ def test_hot_swap_request_in_flight_keeps_its_version(app_client, camera, synthe
     old_model = ctx.cache.get(1).model
     original = old_model.forward
 
-    def forward_then_promote(image):  # noqa: ANN001, ANN202
+    def forward_then_promote(image, **kwargs):  # noqa: ANN001, ANN003, ANN202
         ctx.registry.promote(camera, new["id"])
-        return original(image)
+        return original(image, **kwargs)
 
     old_model.forward = forward_then_promote
     try:

@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 import torch
 
-from adaptation.clips import Clip, read_clip, write_clip
-from adaptation.evaluation import EvalConfig, GammaPath, RansacOptions, evaluate_model, predict_geometry
+from adaptation.data.clips import Clip, read_clip, write_clip
+from adaptation.evaluation.evaluate import EvalConfig, evaluate_model
 from adaptation.synthetic import render_clip
 from models.config import DepthNetConfig, GfMConfig
 from models.depth_net import DepthNet, DepthNetOutput
 from models.gfm import GfM, GfMOutput
+from models.predict import RansacOptions
 
 W, H = 128, 64
 FAST = RansacOptions(iterations=300)
@@ -36,7 +37,7 @@ def _oracle_gfm(clip: Clip, size: tuple[int, int]) -> GfM:
     model = GfM(GfMConfig(height=size[0], width=size[1]))
     gts, calls = _frames(clip), iter(range(len(clip)))
 
-    def forward(image: torch.Tensor) -> GfMOutput:
+    def forward(image: torch.Tensor, num_scales: int = 4) -> GfMOutput:
         gt = gts[next(calls)]
         g = torch.from_numpy(gt.gamma)[None, None]
         g = torch.nn.functional.interpolate(g, size=size, mode="nearest")
@@ -50,7 +51,7 @@ def _oracle_depth(clip: Clip) -> DepthNet:
     model = DepthNet(DepthNetConfig(height=H, width=W))
     gts, calls = _frames(clip), iter(range(len(clip)))
 
-    def forward(image: torch.Tensor) -> DepthNetOutput:
+    def forward(image: torch.Tensor, num_scales: int = 4) -> DepthNetOutput:
         gt = gts[next(calls)]
         d = torch.from_numpy(np.where(gt.valid, gt.depth, 300.0).astype(np.float32))[None, None]
         return DepthNetOutput(disparity=[1.0 / d], depth=[d])
@@ -90,19 +91,3 @@ def test_predictions_are_resized_to_gt_resolution(clip: Clip) -> None:
     assert "resized to the ground-truth resolution" in report.resolution
     assert report.overall.gamma.count == sum(int((gt.valid & (gt.depth <= 80)).sum()) for gt in _frames(clip))
     assert report.overall.depth.abs_rel < 0.1
-
-
-def test_predict_geometry_outputs(clip: Clip) -> None:
-    model = GfM(GfMConfig(height=H, width=W)).eval()
-    image = torch.rand(1, 3, H, W)
-    geo = predict_geometry(model, image, clip.K, 1.65)
-    assert geo.gamma.shape == geo.depth.shape == geo.height.shape == geo.valid.shape == (H, W)
-    assert np.isfinite(geo.depth).all() and np.isfinite(geo.height).all()
-    assert np.allclose(geo.height[geo.valid], (geo.gamma * geo.depth)[geo.valid], rtol=1e-5)
-    big = predict_geometry(model, image, clip.K, 1.65, out_size=(2 * H, 2 * W))
-    assert big.gamma.shape == (2 * H, 2 * W)
-    assert big.K[0, 0] == pytest.approx(2 * clip.K[0, 0])
-    with pytest.raises(ValueError, match="camera_height"):
-        predict_geometry(model, image, clip.K, 0.0)
-    with pytest.raises(ValueError, match="RANSAC"):
-        predict_geometry(DepthNet(DepthNetConfig(height=H, width=W)), image, clip.K, 1.65, path=GammaPath.DIRECT)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from fastapi.testclient import TestClient
 
 from service_support import assert_error, make_settings, png
+from gfm_service.schemas.models import GateReport
 from gfm_service.app import create_app
 
 
@@ -86,7 +87,7 @@ def test_online_cadence_backs_off_after_rejected_stream_jobs(tmp_path, synthetic
         def finish(state: JobState) -> None:
             job_id, token = job_states.claim_next(store.db)
             job_states.complete_job(store, job_id, token, weights=None, new_version=None, status="rejected",
-                                    promote=False, state=state, gate={}, error="gate said no")
+                                    promote=False, state=state, gate=GateReport(passed=False, reasons=["gate said no"]), error="gate said no")
 
         assert len(post(4)) == 1
         finish(JobState.rejected)

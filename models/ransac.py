@@ -30,11 +30,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from adaptation.metrics import DEPTH_CAP
 from models.checks import GeometryInputError
 
 __all__ = [
     "RANSAC_ITERATIONS",
+    "RANSAC_MAX_DEPTH",
     "RANSAC_THRESHOLD",
     "UP",
     "PlaneFit",
@@ -49,6 +49,8 @@ RANSAC_ITERATIONS = 10_000
 """Number of three-point hypotheses (paper)."""
 RANSAC_THRESHOLD = 0.01
 """Inlier distance to the plane (m, paper)."""
+RANSAC_MAX_DEPTH = 80.0
+"""Points farther than this (m) are left out of the fit (paper: within 80 m)."""
 UP: tuple[float, float, float] = (0.0, -1.0, 0.0)
 """Reference "up" in the OpenCV camera frame of a level camera."""
 _MAX_CHUNK_ELEMENTS = 4_000_000
@@ -272,7 +274,7 @@ def gamma_from_depth_ransac(
     valid: np.ndarray | None = None,
     roi: np.ndarray | None = None,
     *,
-    max_depth: float = DEPTH_CAP,
+    max_depth: float = RANSAC_MAX_DEPTH,
     iterations: int = RANSAC_ITERATIONS,
     threshold: float = RANSAC_THRESHOLD,
     seed: int = 0,

@@ -29,6 +29,9 @@ from typing import Protocol, Sequence
 import cv2
 import numpy as np
 
+from models.camera import scale_intrinsics
+from models.images import resize_rgb
+
 CLIP_FORMAT = "gfm-clip/1"
 KITTI_CAMERA_HEIGHT = 1.65
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp")
@@ -170,58 +173,6 @@ def read_rgb(path: str | os.PathLike) -> np.ndarray:
     if img is None:
         raise ClipError(f"cannot decode image {path}")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def scale_intrinsics(K: np.ndarray, from_size: tuple[int, int], to_size: tuple[int, int]) -> np.ndarray:
-    """Intrinsics of an image resized from ``from_size`` to ``to_size`` (both (width, height)).
-
-    Convention:
-        Pixel centres at integer coordinates, the mapping cv2.resize uses (INTER_LINEAR,
-        INTER_AREA): ``u' = (u + 0.5) * sx - 0.5`` with ``sx = W' / W``. Hence
-        ``fx' = fx * sx`` and ``cx' = (cx + 0.5) * sx - 0.5`` (same for y).
-
-    Args:
-        K: (..., 3, 3) intrinsics.
-        from_size, to_size: (width, height), pixels.
-
-    Return:
-        (..., 3, 3) float64 intrinsics.
-
-    Example:
-        >>> scale_intrinsics(np.eye(3), (4, 2), (2, 1))[0]
-        array([ 0.5 ,  0.  , -0.25])
-    """
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape[-2:] != (3, 3):
-        raise ClipError(f"K must have shape (..., 3, 3), got {K.shape}")
-    (w0, h0), (w1, h1) = from_size, to_size
-    if min(w0, h0, w1, h1) <= 0:
-        raise ClipError(f"image sizes must be positive, got {from_size} -> {to_size}")
-    sx, sy = w1 / w0, h1 / h0
-    out = K.copy()
-    out[..., 0, 0] *= sx
-    out[..., 0, 1] *= sx
-    out[..., 1, 1] *= sy
-    out[..., 0, 2] = (K[..., 0, 2] + 0.5) * sx - 0.5
-    out[..., 1, 2] = (K[..., 1, 2] + 0.5) * sy - 0.5
-    return out
-
-
-def resize_rgb(img: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Resize an ``(H, W, 3)`` image to ``(height, width, 3)``, the one resize used to feed a
-    model (training, evaluation, ``gfm predict`` and the service).
-
-    Area filter when either side shrinks, bilinear otherwise; returns ``img`` itself when the
-    size already matches. Pair it with :func:`scale_intrinsics` (same pixel-centre mapping).
-
-    Example:
-        >>> resize_rgb(np.zeros((4, 8, 3), np.uint8), 4, 2).shape
-        (2, 4, 3)
-    """
-    if img.shape[1] == width and img.shape[0] == height:
-        return img
-    down = width < img.shape[1] or height < img.shape[0]
-    return cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA if down else cv2.INTER_LINEAR)
 
 
 def load_resized(clip: Clip, i: int, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:

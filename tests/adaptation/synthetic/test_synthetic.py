@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from adaptation.clips import read_clip
+from adaptation.data.clips import read_clip
 from adaptation.synthetic import DOMAINS, RenderSettings, get_domain, render_clip, write_domain_clip
 from adaptation.synthetic.camera import CameraConfig, camera_pose
 from adaptation.synthetic.render import render_frame

@@ -26,7 +26,8 @@ from fastapi.testclient import TestClient
 
 from gfm_service.app import create_app
 from gfm_service.services.registry import NewVersion
-from gfm_service.services.weights import checkpoint_to_bytes, load_weights
+from gfm_service.schemas.models import Provenance
+from gfm_service.services.weights import checkpoint_to_bytes, load_weights, provenance_of
 from service_support import H, W, assert_error, make_settings, png, zip_bytes
 
 BIG = 2**64 + 1
@@ -221,7 +222,7 @@ def test_streamed_tar_still_reads_a_good_clip(client, cam, synthetic_clip):
 def _import_copy(client, note: str, camera_id: str | None = None) -> dict:  # noqa: ANN001
     base_path = client.app.state.ctx.store.blobs.path(client.app.state.ctx.registry.default_version().sha256)
     loaded = load_weights(base_path)
-    data = checkpoint_to_bytes(loaded.model, {**loaded.provenance, "note": note})
+    data = checkpoint_to_bytes(loaded.model, provenance_of(loaded.provenance, note=note))
     form = {"note": note} if camera_id is None else {"note": note, "camera_id": camera_id}
     r = client.post("/v1/models", files={"weights": ("w.safetensors", data)}, data=form)
     assert r.status_code == 201, r.text
@@ -282,9 +283,9 @@ def test_infer_tokens_pin_only_accepted_versions_of_their_camera(tmp_path, synth
         base = reg.default_version()
         data = reg.store.blobs.get(base.sha256)
         meta = dict(source="adaptation", config=base.config, parent_id=base.id, clip_ids=())
-        rejected = reg.register(data, NewVersion(status="rejected", provenance={"n": 1}, camera_id="a", **meta))
-        other = reg.register(data, NewVersion(status="accepted", provenance={"n": 2}, camera_id="b", **meta))
-        own = reg.register(data, NewVersion(status="accepted", provenance={"n": 3}, camera_id="a", **meta))
+        rejected = reg.register(data, NewVersion(status="rejected", provenance=Provenance(note="1"), camera_id="a", **meta))
+        other = reg.register(data, NewVersion(status="accepted", provenance=Provenance(note="2"), camera_id="b", **meta))
+        own = reg.register(data, NewVersion(status="accepted", provenance=Provenance(note="3"), camera_id="a", **meta))
         img = png(synthetic_clip.images[0])
 
         def infer_as(headers, version):  # noqa: ANN001, ANN202

@@ -1,0 +1,1 @@
+"""Clips on disk and in memory: the gfm clip format, KITTI odometry and image folders."""
