@@ -89,6 +89,7 @@ def _read_clips(paths: Sequence[str]) -> list[Any]:
 def _load_model(checkpoint: str | None) -> tuple[Any, str]:
     """The model of ``checkpoint`` (default: the shipped base weights) and its label."""
     from models.checkpoint import load_checkpoint
+    from models.predict import for_inference
     from models.registry import default_weights_path
 
     if checkpoint is None:
@@ -99,7 +100,7 @@ def _load_model(checkpoint: str | None) -> tuple[Any, str]:
         path = Path(checkpoint)
         if not path.is_file():
             raise CliError(f"checkpoint {path} does not exist")
-    return load_checkpoint(path).model, str(path)
+    return for_inference(load_checkpoint(path).model), str(path)
 
 
 def _json_dump(path: Path, data: object) -> None:

@@ -52,7 +52,7 @@ from models.gfm import GfM
 from models.images import check_rgb, image_tensor, resize_rgb
 from models.ransac import RANSAC_ITERATIONS, RANSAC_MAX_DEPTH, RANSAC_THRESHOLD, UP, PlaneFit, gamma_from_depth_ransac
 
-__all__ = ["GammaPath", "Prediction", "PredictTimings", "RansacOptions", "predict"]
+__all__ = ["GammaPath", "Prediction", "PredictTimings", "RansacOptions", "for_inference", "predict"]
 
 
 class GammaPath(str, enum.Enum):
@@ -115,6 +115,14 @@ class Prediction:
     def camera_height(self) -> float:
         """The camera height (m) behind ``depth``: the given one, or the fitted plane's (ransac)."""
         return self.camera.camera_height if self.plane is None else float(self.plane.camera_height)
+
+
+def for_inference(model: GfM | DepthNet) -> GfM | DepthNet:
+    """Put a network in its serving form, in place: eval mode, channels-last weights (faster
+    convolutions on CPU). Everything that serves maps (``gfm predict``, ``gfm eval``, the
+    service's model cache) prepares its model with this one function, so that their outputs
+    agree bit for bit; a model not prepared gives maps that differ in the last float bits."""
+    return model.eval().to(memory_format=torch.channels_last)
 
 
 def _resize(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:

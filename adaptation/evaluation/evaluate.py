@@ -45,7 +45,7 @@ from models.config import DepthNetConfig, GfMConfig
 from models.depth_net import DepthNet
 from models.geometry import DEFAULT_MAX_DEPTH
 from models.gfm import GfM
-from models.predict import GammaPath, RansacOptions, predict
+from models.predict import GammaPath, RansacOptions, for_inference, predict
 from models.ransac import gamma_from_depth_ransac
 
 __all__ = [
@@ -320,4 +320,4 @@ def evaluate_checkpoint(
 ) -> EvaluationReport:
     """Load a checkpoint (:func:`models.checkpoint.load_checkpoint`) and :func:`evaluate_model` it."""
     loaded = load_checkpoint(checkpoint)
-    return evaluate_model(loaded.model, clips, cfg, name=str(checkpoint), progress=progress)
+    return evaluate_model(for_inference(loaded.model), clips, cfg, name=str(checkpoint), progress=progress)

@@ -1,4 +1,5 @@
-"""Lossless float-map encoding: ``.npy`` bytes (base64 in JSON) or one ``.npz`` archive.
+"""Response encodings: lossless float maps as ``.npy`` bytes (base64 in JSON) or one ``.npz``
+archive, and pictures as base64 PNG.
 
 A client reads a map in one call: ``np.load(io.BytesIO(base64.b64decode(s)))`` for JSON,
 ``np.load(io.BytesIO(body))[name]`` for the npz response.
@@ -12,8 +13,9 @@ import io
 import numpy as np
 
 from gfm_service.schemas.inference import EncodedMap
+from models.images import png_bytes
 
-__all__ = ["npy_bytes", "npy_b64", "npz_bytes", "decode_npy_b64", "encoded_map"]
+__all__ = ["decode_npy_b64", "encoded_map", "npy_b64", "npy_bytes", "npz_bytes", "png_b64"]
 
 
 def npy_bytes(arr: np.ndarray) -> bytes:
@@ -34,6 +36,11 @@ def npz_bytes(maps: dict[str, np.ndarray]) -> bytes:
     buf = io.BytesIO()
     np.savez(buf, **{k: np.ascontiguousarray(v) for k, v in maps.items()})
     return buf.getvalue()
+
+
+def png_b64(img: np.ndarray) -> str:
+    """An OpenCV-order (BGR) or grey uint8 image as base64 PNG, as the JSON responses carry pictures."""
+    return base64.b64encode(png_bytes(img)).decode("ascii")
 
 
 def encoded_map(arr: np.ndarray) -> EncodedMap:

@@ -9,7 +9,6 @@ and height. Versions are immutable, so a rendering is kept (a few, least recentl
 
 from __future__ import annotations
 
-import base64
 import collections
 import threading
 
@@ -20,10 +19,10 @@ from gfm_service.schemas.inference import EncodedMaps
 from gfm_service.schemas.heldout import HeldoutFrame, HeldoutPublic
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService
-from gfm_service.services.encoding import encoded_map
+from gfm_service.services.encoding import encoded_map, png_b64
 from gfm_service.services.model_cache import ModelCache
 from gfm_service.services.registry import ModelRegistry
-from models.images import png_bytes, resize_rgb
+from models.images import resize_rgb
 from models.predict import Prediction, predict
 
 __all__ = ["HeldoutRenderer", "MAX_FRAMES"]
@@ -73,9 +72,9 @@ class HeldoutRenderer:
                 decoded[clip_id] = self.clips.load(clip_id).frames
             rgb = decoded[clip_id][index]
             before, after = (predict(m.model, rgb, camera, input_size=size) for m in (parent, candidate))
-            bgr = np.ascontiguousarray(resize_rgb(rgb, *size)[:, :, ::-1])  # png_bytes takes OpenCV's BGR
+            bgr = np.ascontiguousarray(resize_rgb(rgb, *size)[:, :, ::-1])  # PNGs take OpenCV's BGR
             frames.append(HeldoutFrame(clip_id=clip_id, frame=index, parent=_maps(before), candidate=_maps(after),
-                                       image_png_b64=base64.b64encode(png_bytes(bgr)).decode("ascii")))
+                                       image_png_b64=png_b64(bgr)))
         out = HeldoutPublic(version_id=version_id, parent_id=version.parent_id, camera_id=version.camera_id,
                             width=size[0], height=size[1], frames=frames)
         with self._lock:

@@ -15,7 +15,6 @@ Convention:
 
 from __future__ import annotations
 
-import base64
 import time
 from dataclasses import dataclass
 
@@ -24,7 +23,6 @@ import numpy as np
 from gfm_service.errors import BadInput, Forbidden
 from gfm_service.schemas.cameras import Intrinsics
 from gfm_service.schemas.inference import (
-    EncodedMap,
     EncodedMaps,
     InferencePublic,
     MapName,
@@ -33,11 +31,10 @@ from gfm_service.schemas.inference import (
     Timings,
 )
 from gfm_service.services.cameras import CameraService
-from gfm_service.services.encoding import npy_b64, npz_bytes
+from gfm_service.services.encoding import encoded_map, npz_bytes, png_b64
 from gfm_service.services.imaging import decode_image
 from gfm_service.services.model_cache import ModelCache
 from gfm_service.services.registry import ModelRegistry
-from models.images import png_bytes
 from models.predict import Prediction, predict
 from models.visualize import DEPTH_STYLE, GAMMA_STYLE, HEIGHT_STYLE, colourise
 
@@ -146,24 +143,16 @@ class InferenceEngine:
         )
 
 
-def _encoded(arr: np.ndarray) -> EncodedMap:
-    return EncodedMap(dtype=str(arr.dtype), shape=list(arr.shape), npy_b64=npy_b64(arr))
-
-
-def _png_b64(img: np.ndarray) -> str:
-    return base64.b64encode(png_bytes(img)).decode("ascii")
-
-
 def public(result: InferenceResult, outputs: frozenset[MapName], previews: bool, include_maps: bool) -> InferencePublic:
     """The JSON response for a result (maps as base64 .npy when ``include_maps``)."""
     maps = None
     if include_maps:
-        maps = EncodedMaps(**{name.value: _encoded(arr) for name, arr in selected_maps(result, outputs).items()})
+        maps = EncodedMaps(**{name.value: encoded_map(arr) for name, arr in selected_maps(result, outputs).items()})
     pv = None
     if previews:
         p = result.prediction
-        pv = Previews(gamma=_png_b64(colourise(p.gamma, GAMMA_STYLE)), depth=_png_b64(colourise(p.depth, DEPTH_STYLE, p.valid)),
-                      height=_png_b64(colourise(p.height, HEIGHT_STYLE, p.valid)))
+        pv = Previews(gamma=png_b64(colourise(p.gamma, GAMMA_STYLE)), depth=png_b64(colourise(p.depth, DEPTH_STYLE, p.valid)),
+                      height=png_b64(colourise(p.height, HEIGHT_STYLE, p.valid)))
     return InferencePublic(
         model_version=result.version_id,
         model_sha256=result.sha256,

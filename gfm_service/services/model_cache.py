@@ -17,6 +17,7 @@ import torch
 from gfm_service.schemas.models import ModelVersionPublic
 from gfm_service.services.registry import ModelRegistry
 from gfm_service.services.weights import load_weights
+from models.predict import for_inference
 from models.gfm import GfM
 
 __all__ = ["LoadedVersion", "ModelCache"]
@@ -55,7 +56,7 @@ class ModelCache:
                 p.requires_grad_(False)
             # channels-last: 10-25 % faster on this CPU, gamma within 5e-7 of the
             # reference layout (benchmarks/results/speed.json)
-            item = LoadedVersion(version=version, model=loaded.model.to(memory_format=torch.channels_last))
+            item = LoadedVersion(version=version, model=for_inference(loaded.model))
             with self._lock:
                 self._items[version_id] = item
                 self._items.move_to_end(version_id)
