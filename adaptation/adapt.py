@@ -74,6 +74,19 @@ class AdaptOutcome:
         """True when at least one update was applied (otherwise it is no new model)."""
         return self.summary.applied_steps > 0
 
+    def no_model_reason(self) -> str | None:
+        """Why this run leaves no model to keep (None when it has a candidate, accepted or not):
+        no update applied, no held-out triplets to judge it on, or non-finite weights.
+        ``gfm adapt`` and the service's worker both decide with this."""
+        if not self.changed:
+            return (f"no update was applied ({self.summary.skipped_steps} of {self.summary.steps_done} steps skipped: "
+                    "non-finite loss or gradient)")
+        if self.gate is None:
+            return "no held-out triplets to gate the candidate with"
+        if self.gate.metrics.get("nonfinite_tensors"):
+            return "; ".join(self.gate.reasons)
+        return None
+
 
 def build_posenet(size: tuple[int, int]) -> torch.nn.Module:
     """The PoseNet of learned-pose mode at model ``size`` (w, h): EfficientNet-Lite0 from

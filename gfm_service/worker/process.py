@@ -19,18 +19,19 @@ import os
 import sys
 import time
 import traceback
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from adaptation.adapt import AdaptConfig, adapt, weights_digest
+from adaptation.adapt import AdaptConfig, AdaptOutcome, adapt, weights_digest
 from adaptation.gate import GateResult
 from adaptation.losses import LossConfig
 from adaptation.training import StepLog, TrainConfig
 from adaptation.triplets import ClipFrames, SourceConfig, StaticClipError, TripletSource
 from adaptation.triplets import PoseMode as TripletPoseMode
 from gfm_service.logs import configure_logging
-from gfm_service.schemas.adaptations import JobPublic, JobSpec, JobState, PoseMode
+from gfm_service.schemas.adaptations import JobSpec, JobState, PoseMode
 from gfm_service.schemas.models import GateReport, HeldoutRef, Provenance
 from gfm_service.services import jobs as job_states
 from gfm_service.services.cameras import CameraService
@@ -42,7 +43,7 @@ from gfm_service.store import Database, DataStore
 from models.checks import GeometryInputError
 from models.gfm import GfM
 
-__all__ = ["adapt_config", "main", "run_job", "source_config"]
+__all__ = ["JobInputs", "adapt_config", "load_inputs", "main", "provenance", "record_outcome", "run_job", "source_config"]
 
 log = logging.getLogger("gfm_service.worker")
 
@@ -107,72 +108,95 @@ class _Progress:
         return False
 
 
+@dataclass(frozen=True)
+class JobInputs:
+    """What one job adapts: the parent network (with the camera's gamma range) and the
+    camera's triplets."""
+
+    parent: GfM
+    source: TripletSource
+
+
+def load_inputs(settings: Settings, store: DataStore, spec: JobSpec) -> JobInputs:
+    """The parent's weights (sha256-checked) and the clips, as the library's triplet source."""
+    cameras = CameraService(store.db)
+    camera = cameras.spec(spec.camera_id)
+    _, base_bytes = ModelRegistry(store).verified_weights(spec.base_version)
+    parent = with_gamma_range(load_weights(base_bytes).model, camera.gamma_min, camera.gamma_max)
+    # the checkpoint's own input size unless the settings override it
+    size = (settings.model_width or parent.config.width, settings.model_height or parent.config.height)
+    K = np.array(camera.intrinsics.matrix(), dtype=np.float64)
+    normal_ref = np.asarray(camera.mounting.reference_normal(), dtype=np.float64)
+    clips = ClipService(store, cameras, settings)
+    frames = [ClipFrames(frames=d.frames, K=K, camera_height=camera.camera_height, normal_ref=normal_ref,
+                         poses=d.poses, name=f"clip {cid}")
+              for cid, d in ((cid, clips.load(cid)) for cid in spec.clip_ids)]
+    return JobInputs(parent=parent, source=TripletSource(frames, size, source_config(settings, spec.pose_mode)))
+
+
+def provenance(job_id: int, spec: JobSpec, outcome: AdaptOutcome, source: TripletSource) -> Provenance:
+    """What an adapted version records about how it was made."""
+    summary = outcome.summary
+    last = summary.history[-1] if summary.history else {}
+    return Provenance(
+        trained=True, source="adaptation", parent_version=spec.base_version, job_id=job_id,
+        camera_id=spec.camera_id, clip_ids=spec.clip_ids, steps=summary.steps_done,
+        applied_steps=summary.applied_steps, skipped_steps=summary.skipped_steps,
+        pose_mode=spec.pose_mode.value, learning_rate=spec.learning_rate, seed=spec.seed,
+        weights_digest=weights_digest(outcome.model), triplets=outcome.source,
+        heldout_frames=[HeldoutRef(clip_id=spec.clip_ids[r.clip], frame=r.target) for r in source.heldout],
+        final_terms={k: v for k, v in last.items() if k != "step" and math.isfinite(v)},
+    )
+
+
+def record_outcome(store: DataStore, job_id: int, token: str, spec: JobSpec, outcome: AdaptOutcome,
+                   source: TripletSource) -> JobState:
+    """The job's one final write (:func:`gfm_service.services.jobs.complete_job`): a candidate
+    version, accepted or rejected by the gate and promoted when asked and accepted, or no
+    version with the reason."""
+    reason = outcome.no_model_reason()
+    gate = None if outcome.gate is None else gate_report(outcome.gate)
+    if reason is not None or gate is None:
+        job_states.complete_job(store, job_id, token, weights=None, new_version=None, status="rejected",
+                                promote=False, state=JobState.rejected, gate=gate,
+                                error=f"{reason}; no new version")
+        return JobState.rejected
+    prov = provenance(job_id, spec, outcome, source)
+    state = JobState.succeeded if gate.passed else JobState.rejected
+    version_id = job_states.complete_job(
+        store, job_id, token, weights=checkpoint_to_bytes(outcome.model, prov),
+        new_version=NewVersion(
+            source="adaptation", status="candidate", config=outcome.model.config.to_dict(), provenance=prov,
+            parent_id=spec.base_version, camera_id=spec.camera_id, clip_ids=tuple(spec.clip_ids),
+            gate=gate, job_id=job_id,
+        ),
+        status="accepted" if gate.passed else "rejected", promote=gate.passed and spec.promote, state=state,
+        gate=gate, error=None if gate.passed else "; ".join(gate.reasons),
+    )
+    log.info("job finished", extra={"job": job_id, "state": state.value, "version": version_id})
+    return state
+
+
 def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None = None) -> JobState:
-    """Run one claimed job to a final state; returns the state written."""
+    """Run one claimed job to a final state; returns the state written.
+
+    Load the inputs, run the library's :func:`adaptation.adapt.adapt`, record the outcome;
+    cancellation, a lost lease and failures end in their own states.
+    """
     torch.set_num_threads(settings.worker_torch_threads)
     store = DataStore.open(settings.data_dir)
     db = store.db
-    cameras = CameraService(db)
-    registry = ModelRegistry(store)
-    clips = ClipService(store, cameras, settings)
     row = db.query_one("SELECT * FROM jobs WHERE id = ?", (job_id,))
     if row is None:
         raise RuntimeError(f"job {job_id} does not exist")
-    job: JobPublic = job_states.job_from_row(row)
-    spec = job.spec
+    spec = job_states.job_from_row(row).spec
     try:
-        camera = cameras.spec(spec.camera_id)
-        _, base_bytes = registry.verified_weights(spec.base_version)  # sha256-checked
-        parent = with_gamma_range(load_weights(base_bytes).model, camera.gamma_min, camera.gamma_max)
-        # the checkpoint's own input size unless the settings override it
-        size = (settings.model_width or parent.config.width, settings.model_height or parent.config.height)
-        K, normal_ref = np.array(camera.intrinsics.matrix(), dtype=np.float64), np.asarray(camera.mounting.reference_normal(), dtype=np.float64)
-        decoded = [clips.load(cid) for cid in spec.clip_ids]
-        frames = [ClipFrames(frames=d.frames, K=K, camera_height=camera.camera_height, normal_ref=normal_ref,
-                             poses=d.poses, name=f"clip {cid}") for cid, d in zip(spec.clip_ids, decoded)]
-        source = TripletSource(frames, size, source_config(settings, spec.pose_mode))
+        inputs = load_inputs(settings, store, spec)
         progress = _Progress(db, job_id, token, spec.steps, settings.progress_every_s, parent_pid)
-        outcome = adapt(parent, source, adapt_config(settings, spec), callbacks=[progress],
+        outcome = adapt(inputs.parent, inputs.source, adapt_config(settings, spec), callbacks=[progress],
                         should_stop=progress.should_stop)
         progress.should_stop()  # re-check before the gate's result is written
-        summary, gate = outcome.summary, outcome.gate
-        nonfinite = gate is not None and bool(gate.metrics.get("nonfinite_tensors"))
-        if not outcome.changed or gate is None or nonfinite:
-            if not outcome.changed:
-                reason = (f"no update was applied ({summary.skipped_steps} of {summary.steps_done} steps skipped: "
-                          "non-finite loss or gradient); no new version")
-            elif gate is None:
-                reason = "no held-out triplets to gate the candidate with; no new version"
-            else:
-                reason = "; ".join(gate.reasons) + "; no new version"
-            job_states.complete_job(store, job_id, token, weights=None, new_version=None, status="rejected",
-                                    promote=False, state=JobState.rejected,
-                                    gate=None if gate is None else gate_report(gate), error=reason)
-            return JobState.rejected
-        last = summary.history[-1] if summary.history else {}
-        provenance = Provenance(
-            trained=True, source="adaptation", parent_version=spec.base_version, job_id=job_id,
-            camera_id=spec.camera_id, clip_ids=spec.clip_ids, steps=summary.steps_done,
-            applied_steps=summary.applied_steps, skipped_steps=summary.skipped_steps,
-            pose_mode=spec.pose_mode.value, learning_rate=spec.learning_rate, seed=spec.seed,
-            weights_digest=weights_digest(outcome.model), triplets=outcome.source,
-            heldout_frames=[HeldoutRef(clip_id=spec.clip_ids[r.clip], frame=r.target) for r in source.heldout],
-            final_terms={k: v for k, v in last.items() if k != "step" and math.isfinite(v)},
-        )
-        report = gate_report(gate)
-        state = JobState.succeeded if gate.passed else JobState.rejected
-        version_id = job_states.complete_job(
-            store, job_id, token, weights=checkpoint_to_bytes(outcome.model, provenance),
-            new_version=NewVersion(
-                source="adaptation", status="candidate", config=outcome.model.config.to_dict(), provenance=provenance,
-                parent_id=spec.base_version, camera_id=spec.camera_id, clip_ids=tuple(spec.clip_ids),
-                gate=report, job_id=job_id,
-            ),
-            status="accepted" if gate.passed else "rejected", promote=gate.passed and spec.promote, state=state,
-            gate=report, error=None if gate.passed else "; ".join(gate.reasons),
-        )
-        log.info("job finished", extra={"job": job_id, "state": state.value, "version": version_id})
-        return state
+        return record_outcome(store, job_id, token, spec, outcome, inputs.source)
     except _Stop as stop:
         if str(stop) == "cancel":
             job_states.finish(db, job_id, token, JobState.cancelled, error="cancelled on request")
