@@ -12,9 +12,7 @@ missing / unexpected tensor names, shape or dtype-kind mismatches and non-finite
 the saved model's outputs bit for bit.
 
 Example:
-    >>> from models.files import atomic_write_bytes
-from models.files import atomic_write_bytes
-from models.registry import build_model
+    >>> from models.registry import build_model
     >>> blob = checkpoint_bytes(build_model("posenet-resnet18"), {"trained_on": "nothing"})
     >>> read_checkpoint_meta(blob).architecture
     'pose'

@@ -48,6 +48,7 @@ def test_dataset_batches_carry_poses_and_ground_truth(dataset: TripletSource) ->
     assert torch.all(targets.depth[targets.valid] > 0)
 
 
+@pytest.mark.slow
 def test_supervised_training_lowers_the_loss_and_resumes(dataset: TripletSource, tmp_path: Path) -> None:
     torch.manual_seed(0)
     model = build_model(GfMConfig(height=H, width=W))

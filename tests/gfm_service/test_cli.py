@@ -120,6 +120,7 @@ def test_eval_json_and_table(work: Path, capsys: pytest.CaptureFixture[str]) -> 
     assert (work / "eval.txt").read_text().strip() == text.strip()
 
 
+@pytest.mark.slow
 def test_adapt_two_steps(work: Path, wide_clip: Path, capsys: pytest.CaptureFixture[str]) -> None:
     import json
 
@@ -144,6 +145,7 @@ def test_adapt_two_steps(work: Path, wide_clip: Path, capsys: pytest.CaptureFixt
                 "--steps", "1", "--out", str(work / "base.safetensors")) == 2
 
 
+@pytest.mark.slow
 def test_train_two_steps_then_resume(work: Path) -> None:
     from models.checkpoint import load_checkpoint
 
@@ -167,6 +169,7 @@ def test_train_two_steps_then_resume(work: Path) -> None:
     assert (again.config.width, again.config.height) == (W, H) and again.meta.provenance["steps"] == "4"
 
 
+@pytest.mark.slow
 def test_train_self_supervised_with_learned_poses(work: Path, wide_clip: Path,
                                                   capsys: pytest.CaptureFixture[str]) -> None:
     from models.checkpoint import load_checkpoint
@@ -201,6 +204,7 @@ def test_user_errors_exit_2_with_one_line(work: Path, capsys: pytest.CaptureFixt
     assert "--fx: expected a number > 0" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_entry_point_error_has_no_traceback(tmp_path: Path) -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "gfm_service.cli", "eval", "--checkpoint", str(tmp_path / "none.safetensors"),

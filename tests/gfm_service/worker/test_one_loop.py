@@ -60,6 +60,7 @@ def _run(settings, client, body) -> tuple[int, JobState]:  # noqa: ANN001
     return job_id, run_job(settings, job_id, token)
 
 
+@pytest.mark.slow
 def test_gfm_adapt_and_the_service_give_the_same_weights(tmp_path: Path, textured_clip: Path) -> None:
     out = tmp_path / "cli.safetensors"
     cmd = [sys.executable, "-m", "gfm_service.cli", "adapt", "--checkpoint", str(default_weights_path()),
@@ -83,7 +84,7 @@ def test_gfm_adapt_and_the_service_give_the_same_weights(tmp_path: Path, texture
         client.__exit__(None, None, None)
 
 
-@pytest.mark.parametrize("mode", ["estimated", "learned"])
+@pytest.mark.parametrize("mode", ["estimated", pytest.param("learned", marks=pytest.mark.slow)])
 def test_clip_without_poses_adapts_with_estimated_poses(tmp_path: Path, textured_clip: Path, mode: str) -> None:
     settings, client, clip = _client(tmp_path, textured_clip, with_poses=False, batch_size=1, **RELAXED)
     try:

@@ -38,6 +38,7 @@ def _run(settings, client, body):  # noqa: ANN001, ANN202
     return job_id, run_job(settings, job_id, token)
 
 
+@pytest.mark.slow
 def test_rejected_candidate_is_kept_and_never_promoted(tmp_path, synthetic_clip):
     # one step cannot make the held-out photometric error 90 % lower: the gate must reject
     settings, client, clip = _setup(tmp_path, synthetic_clip, gate_margin=0.9)
