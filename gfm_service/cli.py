@@ -86,20 +86,28 @@ def _read_clips(paths: Sequence[str]) -> list[Any]:
     return [read_clip(p) for p in paths]
 
 
-def _load_model(checkpoint: str | None) -> tuple[Any, str]:
-    """The model of ``checkpoint`` (default: the shipped base weights) and its label."""
-    from models.checkpoint import load_checkpoint
-    from models.predict import for_inference
+def _checkpoint_path(checkpoint: str | None) -> Path:
+    """``checkpoint``, or the shipped base weights when None; it must exist."""
     from models.registry import default_weights_path
 
     if checkpoint is None:
         path = default_weights_path()
         if not path.is_file():
             raise CliError(f"no --checkpoint given and no shipped base weights at {path}")
-    else:
-        path = Path(checkpoint)
-        if not path.is_file():
-            raise CliError(f"checkpoint {path} does not exist")
+        return path
+    path = Path(checkpoint)
+    if not path.is_file():
+        raise CliError(f"checkpoint {path} does not exist")
+    return path
+
+
+def _load_model(checkpoint: str | None) -> tuple[Any, str]:
+    """The model of ``checkpoint`` (default: the shipped base weights) in its serving form
+    (:func:`models.predict.for_inference`), and its label."""
+    from models.checkpoint import load_checkpoint
+    from models.predict import for_inference
+
+    path = _checkpoint_path(checkpoint)
     return for_inference(load_checkpoint(path).model), str(path)
 
 
@@ -302,11 +310,10 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     from adaptation.training import config_dict
     from models.checkpoint import load_checkpoint, save_checkpoint
 
-    if not Path(args.checkpoint).is_file():
-        raise CliError(f"checkpoint {args.checkpoint} does not exist")
-    if Path(args.out).resolve() == Path(args.checkpoint).resolve():
+    parent_path = _checkpoint_path(args.checkpoint)
+    if Path(args.out).resolve() == parent_path.resolve():
         raise CliError("--out must differ from --checkpoint (adaptation never overwrites its parent)")
-    parent = load_checkpoint(args.checkpoint).model
+    parent, parent_label = load_checkpoint(parent_path).model, str(parent_path)
     clips = _read_clips([args.clip])
     poses = _default_poses(args, clips)
     source = _triplet_source(clips, (parent.config.width, parent.config.height), poses,
@@ -322,7 +329,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     gate = outcome.gate.as_dict() if outcome.gate is not None else None
     save_checkpoint(out, outcome.model, {
-        "command": "gfm adapt", "parent": str(args.checkpoint), "clip": str(args.clip), "poses": poses,
+        "command": "gfm adapt", "parent": parent_label, "clip": str(args.clip), "poses": poses,
         **config_dict(cfg.train), "applied_steps": str(outcome.summary.applied_steps),
         "weights_digest": weights_digest(outcome.model), "gate_passed": str(gate["passed"] if gate else None),
     })
@@ -493,7 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("adapt", parents=[common], help="self-supervised fine-tuning of a checkpoint on one clip",
                        description="Adapt a checkpoint to a camera with its own unlabeled clip, through the shared adaptation "
                                    "step (the same code the service runs). Writes a new checkpoint; never overwrites the parent.")
-    p.add_argument("--checkpoint", required=True, metavar="C", help="parent checkpoint")
+    p.add_argument("--checkpoint", default=None, metavar="C", help="parent checkpoint (default: the shipped base weights)")
     p.add_argument("--clip", required=True, metavar="DIR", help="clip directory of the target camera")
     p.add_argument("--out", required=True, metavar="C2", help="adapted checkpoint to write (and C2's .adapt.json: "
                                                               "gate report, triplets, loss history)")

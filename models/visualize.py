@@ -16,11 +16,15 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 
 from models.checks import GeometryInputError
+
+if TYPE_CHECKING:  # matplotlib loads only when a figure is drawn
+    from matplotlib.figure import Figure
 
 __all__ = [
     "DEPTH_STYLE",
@@ -29,6 +33,7 @@ __all__ = [
     "INVALID_BGR",
     "MapStyle",
     "colourise",
+    "loss_figure",
     "plot_loss_curves",
     "save_map_png",
     "write_ply",
@@ -205,34 +210,56 @@ def write_ply(path: str | os.PathLike[str], points: np.ndarray, colours: np.ndar
     return out
 
 
-def plot_loss_curves(
+def plot_loss_curves(history: Sequence[Mapping[str, float]], path: str | os.PathLike[str], **options: Any) -> Path:
+    """Write :func:`loss_figure` of ``history`` (same ``options``) as a PNG; returns the path."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    loss_figure(history, **options).savefig(out)
+    return out
+
+
+def loss_figure(
     history: Sequence[Mapping[str, float]],
-    path: str | os.PathLike[str],
     keys: Sequence[str] | None = None,
     title: str = "training losses",
-) -> Path:
-    """Plot loss terms against the step (log y axis where all values are positive).
+    fractions: Sequence[str] = ("valid_fraction",),
+) -> Figure:
+    """Plot loss terms against the step (log y axis where all values are positive), and
+    diagnostics that are fractions, not losses, in a panel of their own below.
 
     Args:
         history: one mapping per step with a ``"step"`` entry and one entry per loss term
             (the ``TrainSummary.history`` of :mod:`adaptation.training`).
-        path: output PNG.
-        keys: terms to draw (default: every key except ``"step"``).
+        keys: loss terms to draw (default: every key except ``"step"`` and ``fractions``).
         title: plot title.
+        fractions: keys in ``[0, 1]`` (e.g. the share of pixels with a valid warp) drawn in
+            the lower panel on a linear ``[0, 1]`` axis; the panel is left out when none is there.
 
     Return:
-        The path written.
+        The matplotlib figure (the loss axes first).
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     if not history:
         raise GeometryInputError("history: expected at least one step")
-    keys = list(keys) if keys is not None else [k for k in history[0] if k != "step"]
+    keys = list(keys) if keys is not None else [k for k in history[0] if k != "step" and k not in fractions]
+    shown_fractions = [k for k in fractions if k in history[0] and k not in keys]
     steps = [float(h.get("step", i + 1)) for i, h in enumerate(history)]
-    fig = Figure(figsize=(6, 4), dpi=100)
+    fig = Figure(figsize=(6, 5.5 if shown_fractions else 4), dpi=100)
     FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
+    if shown_fractions:
+        ax, ax_frac = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1))
+        for key in shown_fractions:
+            ax_frac.plot(steps, [float(h.get(key, np.nan)) for h in history], label=key)
+        ax_frac.set_ylim(0.0, 1.0)
+        ax_frac.set_ylabel("fraction")
+        ax_frac.set_xlabel("step")
+        ax_frac.grid(True, alpha=0.3)
+        ax_frac.legend(fontsize=8)
+    else:
+        ax = fig.add_subplot()
+        ax.set_xlabel("step")
     positive = True
     for key in keys:
         ys = np.array([float(h.get(key, np.nan)) for h in history])
@@ -240,13 +267,9 @@ def plot_loss_curves(
         ax.plot(steps, ys, label=key)
     if positive:
         ax.set_yscale("log")
-    ax.set_xlabel("step")
     ax.set_ylabel("loss")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(out)
-    return out
+    return fig
