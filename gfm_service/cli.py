@@ -273,7 +273,7 @@ def _run_training(
 
 def cmd_train(args: argparse.Namespace) -> int:
     from models.checkpoint import load_checkpoint
-    from models.registry import build_model, get_config
+    from models.registry import build_model, variant_config
 
     clips = _read_clips(args.clips)
     if args.resume:
@@ -290,15 +290,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.width or args.height or args.gamma_range:
             raise CliError("--width/--height/--gamma-range cannot change an --init checkpoint's architecture")
     else:
-        cfg = get_config(args.variant)
-        changes: dict[str, Any] = {}
-        if args.width:
-            changes["width"] = args.width
-        if args.height:
-            changes["height"] = args.height
-        if args.gamma_range:
-            changes["gamma_min"], changes["gamma_max"] = args.gamma_range
-        model = build_model(replace(cfg, **changes))
+        model = build_model(variant_config(args.variant, width=args.width, height=args.height,
+                                           gamma_range=tuple(args.gamma_range) if args.gamma_range else None))
     prov = {"command": "gfm train", "encoder": model.config.encoder,
             "variant": "(resumed)" if args.resume else args.variant, "init": args.init or ""}
     _run_training(model, clips, args, supervised=args.supervised, resume=args.resume, provenance=prov)

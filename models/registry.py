@@ -12,6 +12,8 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
+
 from pathlib import Path
 
 from torch import nn
@@ -59,6 +61,24 @@ def get_config(name: str) -> ModelConfig:
     if name not in VARIANTS:
         raise ConfigError(f"variant: unknown name {name!r}, expected one of {list_variants()}")
     return VARIANTS[name]
+
+
+def variant_config(name: str, *, width: int | None = None, height: int | None = None,
+                   gamma_range: tuple[float, float] | None = None) -> ModelConfig:
+    """A registered variant's config with another input size and/or gamma range
+    (``gfm train`` builds fresh models from it; None keeps the variant's value).
+
+    Raises:
+        ConfigError: unknown variant, or a size or range the config refuses.
+    """
+    changes: dict[str, object] = {}
+    if width is not None:
+        changes["width"] = width
+    if height is not None:
+        changes["height"] = height
+    if gamma_range is not None:
+        changes["gamma_min"], changes["gamma_max"] = gamma_range
+    return dataclasses.replace(get_config(name), **changes)
 
 
 def build_model(name_or_config: str | ModelConfig, *, pretrained: bool = False) -> nn.Module:
