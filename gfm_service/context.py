@@ -38,7 +38,7 @@ class AppContext:
 
 def build_context(settings: Settings) -> AppContext:
     """Open the data dir and wire the services together (does not start the runner)."""
-    store = DataStore.open(settings.data_dir)
+    store = DataStore.from_settings(settings)
     cameras = CameraService(store.db)
     registry = ModelRegistry(store)
     cache = ModelCache(registry, settings.model_cache_size)

@@ -30,6 +30,11 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="GFM_", extra="forbid", frozen=True)
 
     data_dir: Path = Field(Path("./gfm-data"), description="SQLite database and blob store")
+    # Scale-out engines (the `scale` extra; docs/SCALING.md). None: the embedded defaults in data_dir.
+    database_url: str | None = Field(None, description="postgresql://user:pass@host:port/db; None: SQLite in data_dir")
+    blob_url: str | None = Field(None, description="s3://bucket/prefix; None: local blobs in data_dir")
+    s3_endpoint_url: str | None = Field(None, description="S3-compatible endpoint (MinIO, Ceph); None: AWS")
+    s3_region: str | None = None
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
     infer_tokens: list[str] = Field(default_factory=list)
@@ -93,6 +98,20 @@ class Settings(BaseSettings):
             if len(t) < 8:
                 raise ValueError("tokens must be at least 8 characters")
         return tokens
+
+    @field_validator("database_url")
+    @classmethod
+    def _postgres_url(cls, url: str | None) -> str | None:
+        if url is not None and not url.startswith(("postgresql://", "postgres://")):
+            raise ValueError("database_url: only postgresql:// URLs (leave unset for the embedded SQLite)")
+        return url
+
+    @field_validator("blob_url")
+    @classmethod
+    def _s3_url(cls, url: str | None) -> str | None:
+        if url is not None and not url.startswith("s3://"):
+            raise ValueError("blob_url: only s3://bucket/prefix URLs (leave unset for local blobs)")
+        return url
 
     @field_validator("model_width", "model_height")
     @classmethod

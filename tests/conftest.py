@@ -6,10 +6,22 @@ import from any test directory.
 
 from __future__ import annotations
 
+import os
+from collections.abc import Callable, Iterator
+from typing import TypeVar
+
 import pytest
 
 from adaptation.synthetic.domains import render_clip
+from engines import S3_ENV, EngineUnavailable, MotoServer, PostgresServer
 from service_support import H, W, SyntheticClip
+
+E = TypeVar("E", PostgresServer, MotoServer)
+
+# The service's CPU default exports each version to ONNX in a background thread (tens of
+# seconds of a core each); service tests run on torch unless they ask for ONNX themselves
+# (tests/gfm_service/test_onnx_serving.py). Subprocess servers inherit this.
+os.environ.setdefault("GFM_RUNTIME", "torch")
 
 
 @pytest.fixture(scope="session")
@@ -23,3 +35,34 @@ def synthetic_clip() -> SyntheticClip:
         camera_height=float(frames[0].camera_height),
         normal=[float(v) for v in frames[0].normal],
     )
+
+
+def _engine(start: Callable[[], E]) -> Iterator[E]:
+    """Start a real engine for the session; skip its tests with the reason when it cannot
+    start here (CI sets ``GFM_TEST_REQUIRE_ENGINES=1``: then that is a failure)."""
+    try:
+        engine = start()
+    except EngineUnavailable as e:
+        if os.environ.get("GFM_TEST_REQUIRE_ENGINES") == "1":
+            pytest.fail(f"required engine did not start: {e}")
+        pytest.skip(f"engine not available here: {e}")
+    try:
+        yield engine
+    finally:
+        engine.stop()
+
+
+@pytest.fixture(scope="session")
+def pg_server() -> Iterator[PostgresServer]:
+    """A real PostgreSQL for the session (Debian package, temp dir, unprivileged user)."""
+    yield from _engine(lambda: PostgresServer().start())
+
+
+@pytest.fixture(scope="session")
+def s3_server() -> Iterator[MotoServer]:
+    """moto's S3-compatible server for the session; its credentials go into the environment
+    (boto3 in this process and in every worker process reads them there)."""
+    with pytest.MonkeyPatch.context() as mp:
+        for k, v in S3_ENV.items():
+            mp.setenv(k, v)
+        yield from _engine(lambda: MotoServer().start())

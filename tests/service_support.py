@@ -12,6 +12,7 @@ import tarfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -67,10 +68,16 @@ def tar_bytes(images: list[np.ndarray], names: list[str] | None = None) -> bytes
     return buf.getvalue()
 
 
-def make_settings(data_dir: Path, **overrides: object) -> Settings:
+class StoreBackend(Protocol):
+    def overrides(self, data_dir: Path) -> dict[str, object]: ...
+
+
+def make_settings(data_dir: Path, backend: StoreBackend | None = None, **overrides: object) -> Settings:
+    """Fast test settings; ``backend`` (the ``backend`` fixture) selects the database and blob store."""
     base = dict(data_dir=data_dir, model_width=W, model_height=H, api_torch_threads=1, worker_torch_threads=1,
                 log_json=False)
-    return Settings(**{**base, **overrides})
+    store = {} if backend is None else backend.overrides(data_dir)
+    return Settings(**{**base, **store, **overrides})
 
 
 def assert_error(r, status: int, code: str | None = None) -> dict:  # noqa: ANN001

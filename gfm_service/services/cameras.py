@@ -72,7 +72,7 @@ class CameraService:
         )
         return [self._public(r) for r in rows]
 
-    def _public(self, row) -> CameraPublic:  # noqa: ANN001 - sqlite3.Row
+    def _public(self, row) -> CameraPublic:  # noqa: ANN001 - a database Row
         spec = _stored_spec(row["id"], row["spec"])
         frames = self.db.query_one("SELECT arrived_since_snapshot FROM stream_state WHERE camera_id = ?", (row["id"],))
         online = online_status(self.db, row["id"], spec.online_adaptation_every,

@@ -96,14 +96,14 @@ class ClipService:
         with self.store.db.transaction() as conn:
             cur = conn.execute(
                 "INSERT INTO clips (camera_id, sha256, size, n_frames, moving_triplets, width, height, frames, poses,"
-                " timestamps, created) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+                " timestamps, created) VALUES (?,?,?,?,?,?,?,?,?,?,?) RETURNING id",
                 (camera_id, sha256_hex(data), len(data), len(refs), moving, w, h, dumps([r.sha256 for r in refs]),
                  None if poses is None else dumps(poses.tolist()), None, time.time()),
             )
-            clip_id = int(cur.lastrowid)
+            clip_id = int(cur.fetchone()[0])
         return self.get(clip_id)
 
-    def _row(self, clip_id: int):  # noqa: ANN202 - sqlite3.Row
+    def _row(self, clip_id: int):  # noqa: ANN202 - a database Row
         row = self.store.db.query_one("SELECT * FROM clips WHERE id = ?", (clip_id,))
         if row is None:
             raise NotFound(f"clip {clip_id} does not exist", code="clip_not_found")

@@ -1,4 +1,4 @@
-"""Server-sent progress events of a job, produced by polling SQLite."""
+"""Server-sent progress events of a job, produced by polling the database."""
 
 from __future__ import annotations
 

@@ -123,10 +123,11 @@ class JobService:
             if active >= self.settings.max_queue_length:
                 raise QueueFull(f"job queue is full ({active} of {self.settings.max_queue_length} queued or running)")
             cur = conn.execute(
-                "INSERT INTO jobs (camera_id, spec, state, total, retry_of, created, updated) VALUES (?,?,?,?,?,?,?)",
+                "INSERT INTO jobs (camera_id, spec, state, total, retry_of, created, updated) VALUES (?,?,?,?,?,?,?)"
+                " RETURNING id",
                 (spec.camera_id, dumps(spec.model_dump(mode="json")), JobState.queued.value, spec.steps, retry_of, now, now),
             )
-            job_id = int(cur.lastrowid)
+            job_id = int(cur.fetchone()[0])
         return self.get(job_id)
 
     def retry(self, job_id: int) -> JobPublic:
@@ -198,20 +199,33 @@ def job_from_row(row: Any) -> JobPublic:
 
 # --- state-machine writes shared by the runner (API process) and the worker ------------
 
-def claim_next(db: Database, lease_s: float = DEFAULT_LEASE_S) -> tuple[int, str] | None:
+def claim_next(db: Database, lease_s: float = DEFAULT_LEASE_S,
+               max_per_camera: int | None = None) -> tuple[int, str] | None:
     """Move the oldest queued job to ``running`` with a fresh run token and a lease of
-    ``lease_s`` seconds (renewed by :func:`heartbeat` / :func:`report_progress`)."""
+    ``lease_s`` seconds (renewed by :func:`heartbeat` / :func:`report_progress`).
+
+    With ``max_per_camera``, jobs of a camera that already runs that many are passed over
+    (fairness when many run at once). Safe with many replicas claiming at the same time:
+    the claim runs under the database's write lock, and the update is conditional on the
+    job still being queued, so a job is claimed exactly once.
+    """
     token = uuid.uuid4().hex
     now = time.time()
+    sql, params = "SELECT id FROM jobs q WHERE state = 'queued'", []
+    if max_per_camera is not None:
+        sql += (" AND (SELECT COUNT(*) FROM jobs r WHERE r.camera_id = q.camera_id AND r.state = 'running') < ?")
+        params.append(max_per_camera)
     with db.transaction() as conn:
-        row = conn.execute("SELECT id FROM jobs WHERE state = 'queued' ORDER BY id LIMIT 1").fetchone()
+        row = conn.execute(sql + " ORDER BY id LIMIT 1", tuple(params)).fetchone()
         if row is None:
             return None
-        conn.execute(
+        cur = conn.execute(
             "UPDATE jobs SET state = 'running', run_token = ?, started = ?, updated = ?, lease_s = ?,"
-            " lease_expires_at = ? WHERE id = ?",
+            " lease_expires_at = ? WHERE id = ? AND state = 'queued'",
             (token, now, now, lease_s, now + lease_s, row["id"]),
         )
+        if cur.rowcount != 1:
+            return None
     return int(row["id"]), token
 
 
@@ -289,7 +303,7 @@ def complete_job(store: DataStore, job_id: int, token: str, *, weights: bytes | 
     """The worker's final write, all or nothing.
 
     Stores ``weights`` as a blob first (content-addressed, harmless if unused), then in ONE
-    SQLite transaction, only if job ``job_id`` is still ``running`` under ``token``:
+    database transaction, only if job ``job_id`` is still ``running`` under ``token``:
     registers ``new_version`` with ``status`` (``accepted`` / ``rejected`` / ``candidate``),
     moves the camera's production pointer to it when ``promote`` (only an accepted version
     may be promoted), and finishes the job in ``state`` with ``gate``, ``error`` and the

@@ -25,7 +25,7 @@ def consecutive_rejections(db: Database, camera_id: str) -> int:
     """Stream jobs of the camera that ended rejected or failed since its last accepted one
     (other jobs, and cancelled or interrupted ones, neither count nor reset)."""
     rows = db.query(
-        "SELECT state FROM jobs WHERE camera_id = ? AND json_extract(spec, '$.source') = 'stream' "
+        f"SELECT state FROM jobs WHERE camera_id = ? AND {db.dialect.json_field('spec', 'source')} = 'stream' "
         "AND state IN ('succeeded', 'rejected', 'failed') ORDER BY id DESC LIMIT ?",
         (camera_id, _LOOKBACK),
     )

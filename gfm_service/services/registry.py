@@ -1,7 +1,7 @@
 """The model registry: immutable versions in the blob store, per-camera production pointers.
 
-Version numbers come from SQLite ``AUTOINCREMENT`` inside the registering transaction, so
-they only go up and are never reused. Weights blobs are written (atomically) before the
+Version numbers come from the database's auto-numbered key (SQLite ``AUTOINCREMENT``,
+PostgreSQL identity) inside the registering transaction, so they only go up and are never reused. Weights blobs are written (atomically) before the
 row, so a row always points at a complete blob. Deletes would be soft (``deleted`` flag).
 """
 
@@ -248,13 +248,13 @@ def insert_version(conn: Any, sha256: str, size: int, meta: NewVersion) -> int:
     """Insert a version row inside the caller's transaction; returns its new id."""
     cur = conn.execute(
         "INSERT INTO model_versions (parent_id, camera_id, clip_ids, source, config, provenance,"
-        " gate, status, sha256, size, job_id, created) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
+        " gate, status, sha256, size, job_id, created) VALUES (?,?,?,?,?,?,?,?,?,?,?,?) RETURNING id",
         (meta.parent_id, meta.camera_id, dumps(list(meta.clip_ids)), meta.source, dumps(meta.config),
          dumps(meta.provenance.model_dump(mode="json", exclude_none=True)),
          None if meta.gate is None else dumps(meta.gate.model_dump(mode="json")), meta.status, sha256, size,
          meta.job_id, time.time()),
     )
-    return int(cur.lastrowid)
+    return int(cur.fetchone()[0])
 
 
 def move_pointer(conn: Any, camera_id: str, version_id: int, action: str) -> None:

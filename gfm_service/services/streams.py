@@ -48,18 +48,19 @@ class StreamService:
         with self.db.transaction() as conn:
             cur = conn.execute(
                 "INSERT INTO stream_frames (camera_id, timestamp, pose, sha256, width, height, created)"
-                " VALUES (?,?,?,?,?,?,?)",
+                " VALUES (?,?,?,?,?,?,?) RETURNING id",
                 (camera_id, timestamp, None if pose is None else dumps(pose), ref.sha256, rgb.shape[1], rgb.shape[0], created),
             )
-            frame_id = int(cur.lastrowid)
+            frame_id = int(cur.fetchone()[0])
             conn.execute(
                 "INSERT INTO stream_state (camera_id, arrived_since_snapshot) VALUES (?, 1) ON CONFLICT(camera_id)"
-                " DO UPDATE SET arrived_since_snapshot = arrived_since_snapshot + 1",
+                " DO UPDATE SET arrived_since_snapshot = stream_state.arrived_since_snapshot + 1",
                 (camera_id,),
             )
             old = conn.execute(
-                "SELECT id, sha256 FROM stream_frames WHERE camera_id = ? ORDER BY id DESC LIMIT -1 OFFSET ?",
-                (camera_id, self.settings.stream_buffer_size),
+                "SELECT id, sha256 FROM stream_frames WHERE camera_id = ? AND id NOT IN"
+                " (SELECT id FROM stream_frames WHERE camera_id = ? ORDER BY id DESC LIMIT ?)",
+                (camera_id, camera_id, self.settings.stream_buffer_size),
             ).fetchall()
             for r in old:
                 conn.execute("DELETE FROM stream_frames WHERE id = ?", (r["id"],))
@@ -121,11 +122,11 @@ class StreamService:
         with self.db.transaction() as conn:
             cur = conn.execute(
                 "INSERT INTO clips (camera_id, sha256, size, n_frames, moving_triplets, width, height, frames, poses,"
-                " timestamps, created) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+                " timestamps, created) VALUES (?,?,?,?,?,?,?,?,?,?,?) RETURNING id",
                 (camera_id, sha256_hex("".join(digests).encode()), 0, len(rows), moving, w, h, dumps(digests),
                  None if poses is None else dumps(poses.tolist()), dumps([r["timestamp"] for r in rows]), now),
             )
-            clip_id = int(cur.lastrowid)
+            clip_id = int(cur.fetchone()[0])
             conn.execute("UPDATE stream_state SET arrived_since_snapshot = 0 WHERE camera_id = ?", (camera_id,))
         row = self.db.query_one("SELECT * FROM clips WHERE id = ?", (clip_id,))
         return ClipPublic(id=clip_id, camera_id=camera_id, sha256=row["sha256"], size=0, n_frames=len(rows), width=w,

@@ -1,4 +1,5 @@
-"""Persistence: SQLite metadata (WAL) and the content-addressed blob store, in one data dir."""
+"""Persistence: the metadata database (SQLite embedded, or PostgreSQL) and the content-addressed
+blob store (local files, or S3-compatible object storage), selected by the settings."""
 
 from gfm_service.store.blobs import BlobCorrupt, BlobNotFound, BlobRef, BlobStore, sha256_hex
 from gfm_service.store.db import Database, dumps, loads

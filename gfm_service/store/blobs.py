@@ -17,6 +17,7 @@ import os
 import re
 import tempfile
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -50,9 +51,9 @@ class BlobRef:
 
 
 class Blobs(Protocol):
-    """The blob store interface. :class:`BlobStore` is the local-disk backend; a scale-out
-    deployment would put S3-compatible object storage behind the same five calls (``path``
-    then names a local cache file)."""
+    """The blob store interface. :class:`BlobStore` is the local-disk backend;
+    :class:`~gfm_service.store.s3_blobs.S3BlobStore` puts S3-compatible object storage behind
+    the same calls (``path`` then names a file of its local read-through cache)."""
 
     def put(self, data: bytes) -> BlobRef:
         """Store atomically, return the digest (idempotent)."""
@@ -78,6 +79,9 @@ class Blobs(Protocol):
 
     def restore(self, data: bytes) -> BlobRef:
         """Store ``data`` even over a damaged blob of the same name."""
+
+    def digests(self) -> Iterator[str]:
+        """Every stored blob's digest (audits, counts)."""
 
 
 def sha256_hex(data: bytes) -> str:
@@ -176,6 +180,12 @@ class BlobStore:
     def delete(self, sha256: str) -> None:
         """Remove a blob if present (callers make sure nothing references it)."""
         self.path(sha256).unlink(missing_ok=True)
+
+    def digests(self) -> Iterator[str]:
+        """Every stored blob's digest (temp and probe files are not blobs)."""
+        for p in self.root.glob("??/??/*"):
+            if _SHA_RE.match(p.name):
+                yield p.name
 
     def writable(self) -> bool:
         """Whether a write really lands: 4 KiB written and fsynced to a temp file in the

@@ -1,142 +1,30 @@
-"""SQLite metadata database (WAL mode), one connection per thread.
+"""The metadata database interface, shared by its two engines (SQLite embedded, PostgreSQL
+for several replicas).
 
-Tables (all timestamps are UNIX seconds, JSON columns hold documents):
+The services write one SQL dialect, the common subset of both engines: ``?`` placeholders
+(translated for psycopg), ``INSERT ... RETURNING id``, ``INSERT ... ON CONFLICT ... DO
+UPDATE``, no engine functions except through :class:`Dialect`. Rows answer both ``row[0]``
+and ``row["name"]``. A write :meth:`Database.transaction` holds the database's one write
+lock from its first statement (SQLite ``BEGIN IMMEDIATE``; on PostgreSQL a transaction
+advisory lock), so a read and the write that depends on it (the queue limit, the next
+version number, a pointer's history) are atomic on both engines and across replicas.
 
-- ``cameras``: id, spec JSON, created, updated.
-- ``clips``: id, camera_id, sha256 of the upload, n_frames, moving_triplets, width, height, frames JSON
-  (list of frame blob digests), poses JSON or NULL, timestamps JSON or NULL, created.
-- ``model_versions``: id (AUTOINCREMENT: numbers only go up, never reused), parent_id,
-  camera_id, clip_ids JSON, source (base/import/adaptation), config JSON, provenance JSON,
-  gate JSON, status (candidate/rejected/accepted), sha256, size, job_id, created, deleted.
-- ``production``: one row per camera (camera_id, version_id, updated);
-  ``production_history``: every move of a pointer.
-- ``jobs``: the adaptation state machine and its progress.
-- ``stream_frames``: the bounded rolling buffer per camera; ``stream_state``: frames
-  that arrived since the last stream snapshot (for the online cadence).
-- ``probe``: one row the readiness probe rewrites (so ``/readyz`` really writes).
-
-Jobs carry a lease (``lease_s``, ``lease_expires_at``): the server running a job renews it
-with heartbeats; a ``running`` job whose lease expired is one nobody is running any more.
-Columns added after a data dir was created are added by :data:`MIGRATIONS` on open.
+Tables (all timestamps are UNIX seconds, JSON columns hold documents): the schema and its
+numbered migrations are :mod:`gfm_service.store.schema`.
 """
 
 from __future__ import annotations
 
 import json
-import sqlite3
-import threading
+import os
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
-from pathlib import Path
-from typing import Any
+from abc import ABC, abstractmethod
+from collections.abc import Iterator, Sequence
+from contextlib import AbstractContextManager
+from dataclasses import dataclass
+from typing import Any, Protocol
 
-__all__ = ["Database", "dumps", "loads"]
-
-SCHEMA = """
-CREATE TABLE IF NOT EXISTS cameras (
-    id TEXT PRIMARY KEY,
-    spec TEXT NOT NULL,
-    created REAL NOT NULL,
-    updated REAL NOT NULL
-);
-CREATE TABLE IF NOT EXISTS clips (
-    id INTEGER PRIMARY KEY AUTOINCREMENT,
-    camera_id TEXT NOT NULL REFERENCES cameras(id),
-    sha256 TEXT NOT NULL,
-    size INTEGER NOT NULL,
-    n_frames INTEGER NOT NULL,
-    moving_triplets INTEGER NOT NULL,
-    width INTEGER NOT NULL,
-    height INTEGER NOT NULL,
-    frames TEXT NOT NULL,
-    poses TEXT,
-    timestamps TEXT,
-    created REAL NOT NULL
-);
-CREATE TABLE IF NOT EXISTS model_versions (
-    id INTEGER PRIMARY KEY AUTOINCREMENT,
-    parent_id INTEGER REFERENCES model_versions(id),
-    camera_id TEXT REFERENCES cameras(id),
-    clip_ids TEXT NOT NULL,
-    source TEXT NOT NULL,
-    config TEXT NOT NULL,
-    provenance TEXT NOT NULL,
-    gate TEXT,
-    status TEXT NOT NULL CHECK (status IN ('candidate', 'rejected', 'accepted')),
-    sha256 TEXT NOT NULL,
-    size INTEGER NOT NULL,
-    job_id INTEGER,
-    created REAL NOT NULL,
-    deleted INTEGER NOT NULL DEFAULT 0
-);
-CREATE TABLE IF NOT EXISTS production (
-    camera_id TEXT PRIMARY KEY REFERENCES cameras(id),
-    version_id INTEGER NOT NULL REFERENCES model_versions(id),
-    updated REAL NOT NULL
-);
-CREATE TABLE IF NOT EXISTS production_history (
-    id INTEGER PRIMARY KEY AUTOINCREMENT,
-    camera_id TEXT NOT NULL,
-    version_id INTEGER NOT NULL,
-    previous_version_id INTEGER,
-    action TEXT NOT NULL,
-    created REAL NOT NULL
-);
-CREATE TABLE IF NOT EXISTS jobs (
-    id INTEGER PRIMARY KEY AUTOINCREMENT,
-    camera_id TEXT NOT NULL REFERENCES cameras(id),
-    spec TEXT NOT NULL,
-    state TEXT NOT NULL CHECK (state IN ('queued', 'running', 'succeeded', 'rejected',
-                                          'failed', 'cancelled', 'interrupted')),
-    step INTEGER NOT NULL DEFAULT 0,
-    total INTEGER NOT NULL,
-    terms TEXT,
-    steps_per_s REAL,
-    eta_s REAL,
-    gate TEXT,
-    version_id INTEGER,
-    error TEXT,
-    retry_of INTEGER,
-    cancel_requested INTEGER NOT NULL DEFAULT 0,
-    run_token TEXT,
-    lease_s REAL,
-    lease_expires_at REAL,
-    created REAL NOT NULL,
-    started REAL,
-    finished REAL,
-    updated REAL NOT NULL
-);
-CREATE TABLE IF NOT EXISTS stream_frames (
-    id INTEGER PRIMARY KEY AUTOINCREMENT,
-    camera_id TEXT NOT NULL REFERENCES cameras(id),
-    timestamp REAL,
-    pose TEXT,
-    sha256 TEXT NOT NULL,
-    width INTEGER NOT NULL,
-    height INTEGER NOT NULL,
-    created REAL NOT NULL
-);
-CREATE TABLE IF NOT EXISTS stream_state (
-    camera_id TEXT PRIMARY KEY REFERENCES cameras(id),
-    arrived_since_snapshot INTEGER NOT NULL
-);
-CREATE TABLE IF NOT EXISTS probe (
-    id INTEGER PRIMARY KEY CHECK (id = 1),
-    at REAL NOT NULL,
-    pad BLOB
-);
-CREATE INDEX IF NOT EXISTS jobs_state ON jobs(state);
-CREATE INDEX IF NOT EXISTS frames_camera ON stream_frames(camera_id, id);
-CREATE INDEX IF NOT EXISTS versions_camera ON model_versions(camera_id);
-"""
-
-
-MIGRATIONS: tuple[tuple[str, str, str], ...] = (
-    ("jobs", "lease_s", "ALTER TABLE jobs ADD COLUMN lease_s REAL"),
-    ("jobs", "lease_expires_at", "ALTER TABLE jobs ADD COLUMN lease_expires_at REAL"),
-)
-"""(table, column, DDL) applied when the column is missing (data dirs of older versions)."""
+__all__ = ["Connection", "Database", "Dialect", "Row", "dumps", "loads"]
 
 
 def dumps(obj: Any) -> str:
@@ -149,77 +37,91 @@ def loads(text: str | None) -> Any:
     return None if text is None else json.loads(text)
 
 
-class Database:
-    """Thread-safe access to the metadata database.
+class Row(Protocol):
+    """A result row: by position or by column name (``sqlite3.Row`` and the PostgreSQL rows)."""
 
-    Each thread gets its own connection (SQLite connections must not be shared across
-    threads); :meth:`transaction` opens ``BEGIN IMMEDIATE`` so that reads and the write
-    that depends on them (e.g. allocating a version number) happen under one write lock.
-    """
+    def __getitem__(self, key: int | str) -> Any: ...
 
-    def __init__(self, path: Path) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._local = threading.local()
-        conn = self._conn()
-        conn.executescript(SCHEMA)  # idempotent; executescript manages its own commit
-        self._migrate(conn)
+    def keys(self) -> list[str]: ...
 
-    @staticmethod
-    def _migrate(conn: sqlite3.Connection) -> None:
-        for table, column, ddl in MIGRATIONS:
-            columns = {r["name"] for r in conn.execute(f"PRAGMA table_info({table})")}
-            if column not in columns:
-                try:
-                    conn.execute(ddl)
-                except sqlite3.OperationalError as e:  # another process added it first
-                    if "duplicate column" not in str(e):
-                        raise
 
-    def _conn(self) -> sqlite3.Connection:
-        conn = getattr(self._local, "conn", None)
-        if conn is None:
-            conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
-            conn.row_factory = sqlite3.Row
-            conn.execute("PRAGMA journal_mode=WAL")
-            conn.execute("PRAGMA synchronous=FULL")
-            conn.execute("PRAGMA foreign_keys=ON")
-            conn.execute("PRAGMA busy_timeout=30000")
-            self._local.conn = conn
-        return conn
+class Cursor(Protocol):
+    rowcount: int
 
-    @contextmanager
-    def transaction(self) -> Iterator[sqlite3.Connection]:
-        """A write transaction: commits on success, rolls back on any exception."""
-        conn = self._conn()
-        conn.execute("BEGIN IMMEDIATE")
-        try:
-            yield conn
-        except BaseException:
-            conn.execute("ROLLBACK")
-            raise
-        conn.execute("COMMIT")
+    def fetchone(self) -> Any: ...
 
-    def query(self, sql: str, params: tuple[Any, ...] = ()) -> list[sqlite3.Row]:
+    def fetchall(self) -> list[Any]: ...
+
+
+class Connection(Protocol):
+    """What a transaction body gets: ``execute`` with ``?`` placeholders."""
+
+    def execute(self, sql: str, params: Sequence[Any] = ...) -> Cursor: ...
+
+
+@dataclass(frozen=True)
+class Dialect:
+    """The few places where the engines' SQL differs (DDL types, JSON field access)."""
+
+    name: str
+    id_column: str  # an auto-numbered primary key that never reuses a number
+    real: str  # a float64 column
+    blob: str
+    json_template: str  # "{column}" / "{key}" -> the text of a top-level key of a JSON text column
+
+    def json_field(self, column: str, key: str) -> str:
+        """SQL for the text value of top-level ``key`` in JSON text ``column`` (trusted names only)."""
+        return self.json_template.format(column=column, key=key)
+
+    def ddl(self, template: str) -> str:
+        """``template`` with ``{id}``, ``{real}`` and ``{blob}`` replaced by this engine's types."""
+        return template.format(id=self.id_column, real=self.real, blob=self.blob)
+
+
+class Database(ABC):
+    """Thread-safe access to the metadata database (one connection per thread)."""
+
+    dialect: Dialect
+    url: str
+    errors: tuple[type[BaseException], ...]  # the engine's error classes (readiness)
+
+    @abstractmethod
+    def transaction(self) -> AbstractContextManager[Connection]:
+        """A write transaction holding the write lock: commits on success, rolls back on any exception."""
+
+    @abstractmethod
+    def _execute(self, sql: str, params: Sequence[Any]) -> Cursor:
+        """One statement outside a transaction (autocommit)."""
+
+    @abstractmethod
+    def columns(self, table: str) -> set[str]:
+        """The column names of ``table`` (migrations of older databases)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Close this thread's connection."""
+
+    def query(self, sql: str, params: Sequence[Any] = ()) -> list[Any]:
         """Run a read and return all rows."""
-        return self._conn().execute(sql, params).fetchall()
+        return self._execute(sql, params).fetchall()
 
-    def query_one(self, sql: str, params: tuple[Any, ...] = ()) -> sqlite3.Row | None:
-        return self._conn().execute(sql, params).fetchone()
+    def query_one(self, sql: str, params: Sequence[Any] = ()) -> Any:
+        """Run a read and return the first row (or None)."""
+        return self._execute(sql, params).fetchone()
 
     def writable(self) -> bool:
-        """Whether a write commits now: rewrites the ``probe`` row (4 KiB, so a full disk
-        shows; SQLite reports it as ``SQLITE_FULL``)."""
+        """Whether a write commits now: rewrites the ``probe`` row with 4 KiB (a full disk shows)."""
         try:
             with self.transaction() as conn:
-                conn.execute("INSERT INTO probe (id, at, pad) VALUES (1, ?, randomblob(4096)) ON CONFLICT(id)"
-                             " DO UPDATE SET at = excluded.at, pad = excluded.pad", (time.time(),))
+                conn.execute("INSERT INTO probe (id, at, pad) VALUES (1, ?, ?) ON CONFLICT(id)"
+                             " DO UPDATE SET at = excluded.at, pad = excluded.pad", (time.time(), os.urandom(4096)))
             return True
-        except sqlite3.Error:
+        except self.errors:
             return False
 
-    def close(self) -> None:
-        conn = getattr(self._local, "conn", None)
-        if conn is not None:
-            conn.close()
-            self._local.conn = None
+
+def iter_statements(script: str) -> Iterator[str]:
+    """The statements of a ``;``-separated DDL script (no ``;`` inside literals there)."""
+    for part in script.split(";"):
+        if part.strip():
+            yield part.strip()

@@ -184,7 +184,7 @@ def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None 
     cancellation, a lost lease and failures end in their own states.
     """
     torch.set_num_threads(settings.worker_torch_threads)
-    store = DataStore.open(settings.data_dir)
+    store = DataStore.from_settings(settings)
     db = store.db
     row = db.query_one("SELECT * FROM jobs WHERE id = ?", (job_id,))
     if row is None:

@@ -1,5 +1,5 @@
-"""Fixtures of the service tests: a TestClient per module (the synthetic clip is in
-``tests/conftest.py``).
+"""Fixtures of the service tests: the storage backend (parametrised), a TestClient per
+module (the synthetic clip and the real engines are in ``tests/conftest.py``).
 
 Models run at 128x64 (a settings override) and the base model is the shipped base weights
 (the real model), so every app starts in a few seconds and no test downloads anything.
@@ -12,14 +12,25 @@ from collections.abc import Iterator
 import pytest
 from fastapi.testclient import TestClient
 
+from backends import BACKENDS, Backend
 from gfm_service.app import create_app
 from service_support import SyntheticClip, make_settings
 
 
+@pytest.fixture(scope="session", params=BACKENDS)
+def backend(request: pytest.FixtureRequest) -> Backend:
+    """The storage backend a test runs on: every test that takes it (directly or through
+    ``app_client``) runs on SQLite + local blobs and on PostgreSQL + S3 (moto). A test can
+    narrow it with ``@pytest.mark.parametrize("backend", [...], indirect=True)``."""
+    if request.param == "sqlite":
+        return Backend("sqlite")
+    return Backend(request.param, pg=request.getfixturevalue("pg_server"), s3=request.getfixturevalue("s3_server"))
+
+
 @pytest.fixture(scope="module")
-def app_client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
+def app_client(tmp_path_factory: pytest.TempPathFactory, backend: Backend) -> Iterator[TestClient]:
     """A module-wide app without the job runner (jobs stay queued), data dir in tmp."""
-    settings = make_settings(tmp_path_factory.mktemp("gfm-data"), max_upload_bytes=2_000_000,
+    settings = make_settings(tmp_path_factory.mktemp("gfm-data"), backend, max_upload_bytes=2_000_000,
                              max_image_pixels=300_000, max_clip_frames=12, max_queue_length=2)
     with TestClient(create_app(settings, start_runner=False)) as client:
         yield client

@@ -6,7 +6,6 @@ from __future__ import annotations
 import io
 import tarfile
 import zipfile
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -22,7 +21,7 @@ def _upload(client, camera_id: str, data: bytes, **fields):  # noqa: ANN001, ANN
 def _store_state(client) -> tuple[int, int]:  # noqa: ANN001
     ctx = client.app.state.ctx
     n_clips = ctx.store.db.query_one("SELECT COUNT(*) FROM clips")[0]
-    n_blobs = sum(1 for p in Path(ctx.store.blobs.root).rglob("*") if p.is_file())
+    n_blobs = sum(1 for _ in ctx.store.blobs.digests())
     return n_clips, n_blobs
 
 

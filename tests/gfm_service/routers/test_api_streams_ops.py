@@ -9,8 +9,8 @@ from gfm_service.schemas.models import GateReport
 from gfm_service.app import create_app
 
 
-def test_stream_buffer_is_bounded_and_cadence_starts_a_job(tmp_path, synthetic_clip):
-    settings = make_settings(tmp_path, stream_buffer_size=5)
+def test_stream_buffer_is_bounded_and_cadence_starts_a_job(tmp_path, synthetic_clip, backend):
+    settings = make_settings(tmp_path, backend, stream_buffer_size=5)
     with TestClient(create_app(settings, start_runner=False)) as c:
         body = {**synthetic_clip.camera_body(), "online_adaptation_every": 6}
         assert c.put("/v1/cameras/cam", json=body).status_code == 201
@@ -63,18 +63,18 @@ def test_without_shipped_weights_readyz_and_responses_say_untrained(tmp_path, sy
         assert r.status_code == 200 and r.json()["model_trained"] is False
 
 
-def test_online_cadence_backs_off_after_rejected_stream_jobs(tmp_path, synthetic_clip):
+def test_online_cadence_backs_off_after_rejected_stream_jobs(tmp_path, synthetic_clip, backend):
     """Each stream job in a row that the gate rejects doubles the camera's interval (visible
     in its status); an accepted one resets it."""
     from gfm_service.schemas.adaptations import JobState
     from gfm_service.services import jobs as job_states
     from gfm_service.store import DataStore
 
-    settings = make_settings(tmp_path, stream_buffer_size=8)
+    settings = make_settings(tmp_path, backend, stream_buffer_size=8)
     with TestClient(create_app(settings, start_runner=False)) as c:
         body = {**synthetic_clip.camera_body(), "online_adaptation_every": 4}
         assert c.put("/v1/cameras/cam", json=body).status_code == 201
-        store = DataStore.open(settings.data_dir)
+        store = DataStore.from_settings(settings)
 
         def post(n: int) -> list[int]:
             started = []

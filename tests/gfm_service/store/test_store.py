@@ -1,4 +1,5 @@
-"""Persistence: atomic content-addressed blobs, WAL database, registry numbering and pointers."""
+"""Persistence: atomic content-addressed blobs, WAL database, registry numbering and pointers
+(the registry on both backends)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from gfm_service.services.cameras import CameraService
 from gfm_service.schemas.models import Provenance
 from gfm_service.services.registry import ModelRegistry, NewVersion
 from gfm_service.store import BlobNotFound, DataStore, sha256_hex
+from service_support import make_settings
 
 CAMERA = {"intrinsics": {"fx": 100.0, "fy": 90.0, "cx": 63.5, "cy": 31.5, "width": 128, "height": 64},
           "camera_height": 1.5}
@@ -38,8 +40,8 @@ def _version(registry: ModelRegistry, payload: bytes, status: str = "accepted", 
                                                  camera_id=camera))
 
 
-def test_versions_monotonic_and_pointer_stack(tmp_path):
-    store = DataStore.open(tmp_path)
+def test_versions_monotonic_and_pointer_stack(tmp_path, backend):
+    store = DataStore.from_settings(make_settings(tmp_path, backend))
     reg = ModelRegistry(store)
     base = reg.register(b"base", NewVersion(source="base", status="accepted", config={}, provenance=Provenance()))
     CameraService(store.db).put("c", CameraCreate.model_validate(CAMERA))
@@ -57,8 +59,8 @@ def test_versions_monotonic_and_pointer_stack(tmp_path):
     assert history == ["promote", "promote", "rollback", "rollback"]
 
 
-def test_only_accepted_can_be_promoted_and_status_is_one_way(tmp_path):
-    store = DataStore.open(tmp_path)
+def test_only_accepted_can_be_promoted_and_status_is_one_way(tmp_path, backend):
+    store = DataStore.from_settings(make_settings(tmp_path, backend))
     reg = ModelRegistry(store)
     cand = _version(reg, b"cand", status="candidate")
     with pytest.raises(Conflict):

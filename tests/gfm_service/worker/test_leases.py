@@ -1,5 +1,5 @@
 """Job leases, heartbeats, expiry recovery and the worker's one-transaction completion
-(``complete_job``), on a real data dir (SQLite + blobs), without the runner."""
+(``complete_job``), on both backends (SQLite + local blobs, PostgreSQL + S3), without the runner."""
 
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ from service_support import make_settings, zip_bytes
 
 
 @pytest.fixture()
-def ctx(tmp_path, synthetic_clip):
-    with TestClient(create_app(make_settings(tmp_path, max_queue_length=8), start_runner=False)) as c:
+def ctx(tmp_path, synthetic_clip, backend):
+    with TestClient(create_app(make_settings(tmp_path, backend, max_queue_length=8), start_runner=False)) as c:
         c.put("/v1/cameras/cam", json=synthetic_clip.camera_body())
         clip = c.post("/v1/clips", files={"file": ("c", zip_bytes(synthetic_clip.images, synthetic_clip.poses))},
                       data={"camera_id": "cam"}).json()["clip"]["id"]
@@ -72,8 +72,8 @@ def test_recovery_touches_only_expired_leases(ctx):
     assert job_states.heartbeat(db, live, claimed[live])
 
 
-def test_restart_keeps_a_live_job_and_recovers_an_expired_one(tmp_path, synthetic_clip):
-    settings = make_settings(tmp_path)
+def test_restart_keeps_a_live_job_and_recovers_an_expired_one(tmp_path, synthetic_clip, backend):
+    settings = make_settings(tmp_path, backend)
     with TestClient(create_app(settings, start_runner=False)) as c:
         c.put("/v1/cameras/cam", json=synthetic_clip.camera_body())
         clip = c.post("/v1/clips", files={"file": ("c", zip_bytes(synthetic_clip.images))},

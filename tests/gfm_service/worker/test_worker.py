@@ -21,8 +21,8 @@ RELAXED = dict(gate_margin=-1.0, gate_max_normal_deg=180.0, gate_height_toleranc
                gate_plane_normal_tolerance_deg=90.0, gate_max_road_gamma_gradient=1e6, gate_canary=False)
 
 
-def _setup(tmp_path, synthetic_clip, **settings_overrides):  # noqa: ANN001, ANN202
-    settings = make_settings(tmp_path, batch_size=1, **settings_overrides)
+def _setup(tmp_path, synthetic_clip, backend=None, **settings_overrides):  # noqa: ANN001, ANN202
+    settings = make_settings(tmp_path, backend, batch_size=1, **settings_overrides)
     client = TestClient(create_app(settings, start_runner=False))
     client.__enter__()
     assert client.put("/v1/cameras/cam", json=synthetic_clip.camera_body()).status_code == 201
@@ -39,9 +39,10 @@ def _run(settings, client, body):  # noqa: ANN001, ANN202
 
 
 @pytest.mark.slow
-def test_rejected_candidate_is_kept_and_never_promoted(tmp_path, synthetic_clip):
+@pytest.mark.parametrize("backend", ["sqlite", pytest.param("postgres-s3", marks=pytest.mark.slow)], indirect=True)
+def test_rejected_candidate_is_kept_and_never_promoted(tmp_path, synthetic_clip, backend):
     # one step cannot make the held-out photometric error 90 % lower: the gate must reject
-    settings, client, clip = _setup(tmp_path, synthetic_clip, gate_margin=0.9)
+    settings, client, clip = _setup(tmp_path, synthetic_clip, backend, gate_margin=0.9)
     try:
         job_id, state = _run(settings, client, {"camera_id": "cam", "clip_ids": [clip], "steps": 1, "promote": True})
         assert state is JobState.rejected
@@ -79,9 +80,10 @@ def test_nan_candidate_rejected_without_a_version(tmp_path, synthetic_clip, monk
         client.__exit__(None, None, None)
 
 
-def test_cancel_is_honoured(tmp_path, synthetic_clip):
+@pytest.mark.parametrize("backend", ["sqlite", pytest.param("postgres-s3", marks=pytest.mark.slow)], indirect=True)
+def test_cancel_is_honoured(tmp_path, synthetic_clip, backend):
     """(Estimated and learned poses: tests/service/test_service_one_loop.py.)"""
-    settings, client, clip = _setup(tmp_path, synthetic_clip, **RELAXED)
+    settings, client, clip = _setup(tmp_path, synthetic_clip, backend, **RELAXED)
     try:
         job = client.post("/v1/adaptations", json={"camera_id": "cam", "clip_ids": [clip], "steps": 5}).json()
         job_id, token = job_states.claim_next(client.app.state.ctx.store.db)
