@@ -5,8 +5,9 @@ adaptation gate and the benchmarks all call :func:`predict`; nothing else runs a
 forward for outputs that leave the library.
 
 Steps: resize the RGB image to the model's input size (:func:`models.images.resize_rgb`,
-intrinsics scaled with it), one forward pass (finest scale only, channels-last), then at the
-output size either
+intrinsics scaled with it), one forward pass of the whole batch (finest scale only; a GfM's
+forward comes from a :class:`~models.runtime.GfmRuntime`: torch, channels-last, or the same
+network on ONNX Runtime, :mod:`models.onnx_runtime`), then per image at its output size either
 
 - ``direct`` (GfM): the gamma map, resized bilinearly if the output size differs, and depth
   in closed form ``d = h_c / (gamma - n . r)`` (:func:`models.geometry.depth_from_gamma`)
@@ -35,6 +36,7 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import time
 from collections.abc import Sequence
@@ -51,8 +53,9 @@ from models.geometry import depth_from_gamma
 from models.gfm import GfM
 from models.images import check_rgb, image_tensor, resize_rgb
 from models.ransac import RANSAC_ITERATIONS, RANSAC_MAX_DEPTH, RANSAC_THRESHOLD, UP, PlaneFit, gamma_from_depth_ransac
+from models.runtime import GfmRuntime, TorchRuntime
 
-__all__ = ["GammaPath", "Prediction", "PredictTimings", "RansacOptions", "for_inference", "predict"]
+__all__ = ["GammaPath", "Prediction", "PredictTimings", "RansacOptions", "for_inference", "predict", "predict_batch"]
 
 
 class GammaPath(str, enum.Enum):
@@ -133,24 +136,50 @@ def _resize(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
 
 
 def _np(x: torch.Tensor) -> np.ndarray:
+    """``(1, 1, H, W)`` tensor -> ``(H, W)`` float32 numpy."""
     return x.detach().float().cpu().numpy()[0, 0]
 
 
-def _device(model: torch.nn.Module) -> torch.device:
-    return next(model.parameters()).device
-
-
-def _model_size(model: torch.nn.Module, input_size: tuple[int, int] | None) -> tuple[int, int]:
+def _model_size(model: GfM | DepthNet | GfmRuntime, input_size: tuple[int, int] | None) -> tuple[int, int]:
+    fixed = getattr(model, "fixed_size", None)
     if input_size is not None:
-        return int(input_size[0]), int(input_size[1])
+        size = int(input_size[0]), int(input_size[1])
+        if fixed is not None and size != tuple(fixed):
+            raise GeometryInputError(f"input_size: this {model.name} runtime runs at {fixed[0]}x{fixed[1]}, "
+                                     f"got {size[0]}x{size[1]}")
+        return size
+    if fixed is not None:
+        return int(fixed[0]), int(fixed[1])
     config = getattr(model, "config", None)
     if config is None:
         raise GeometryInputError(f"model: {type(model).__name__} has no config to take its input size from")
     return int(config.width), int(config.height)
 
 
+def _gamma_path(model: GfM | DepthNet | GfmRuntime, gamma_path: GammaPath | None) -> GammaPath:
+    if isinstance(model, (GfM, GfmRuntime)):
+        return gamma_path or GammaPath.DIRECT
+    if isinstance(model, DepthNet):
+        if (gamma_path or GammaPath.RANSAC) is not GammaPath.RANSAC:
+            raise GeometryInputError("gamma_path: a depth-only model has no gamma output; use GammaPath.RANSAC")
+        return GammaPath.RANSAC
+    raise GeometryInputError(f"model: expected GfM, a GfmRuntime or DepthNet, got {type(model).__name__}")
+
+
+def _depth_forward(net: DepthNet, x: torch.Tensor) -> torch.Tensor:
+    """A depth-only network's finest depth ``(B, 1, H, W)`` (eval mode for the call, CPU out)."""
+    was_training = net.training
+    net.eval()
+    try:
+        with torch.inference_mode():
+            device = next(net.parameters()).device
+            return net(x.to(device).contiguous(memory_format=torch.channels_last), num_scales=1).depth[0].float().cpu()
+    finally:
+        net.train(was_training)
+
+
 def predict(
-    model: GfM | DepthNet,
+    model: GfM | DepthNet | GfmRuntime,
     image: np.ndarray,
     camera: PinholeCamera,
     *,
@@ -163,12 +192,14 @@ def predict(
     """Predict the road geometry of one image.
 
     Args:
-        model: a :class:`~models.gfm.GfM` or a depth-only :class:`~models.depth_net.DepthNet`;
-            it runs in eval mode (its mode is restored afterwards) on its own device.
+        model: a :class:`~models.gfm.GfM` (run by :class:`~models.runtime.TorchRuntime`: eval
+            mode for the call, its mode restored afterwards, on its own device), a
+            :class:`~models.runtime.GfmRuntime` (e.g. :class:`models.onnx_runtime.OnnxRuntime`)
+            or a depth-only :class:`~models.depth_net.DepthNet`.
         image: ``(H0, W0, 3)`` uint8 RGB.
         camera: the camera of ``image``: intrinsics stated for ``W0 x H0``, camera height (m).
         input_size: ``(width, height)`` the network runs at, multiples of 32; default the
-            model's nominal size (``model.config``).
+            runtime's fixed size or the model's nominal size (``model.config``).
         output_size: ``(width, height)`` of the maps; default ``input_size``. Pass
             ``camera.size`` for maps at the image's own resolution.
         gamma_path: default ``direct`` for a GfM, ``ransac`` for a DepthNet (its only path).
@@ -180,67 +211,112 @@ def predict(
 
     Raises:
         GeometryInputError: wrong image shape or dtype, an image that is not of the camera's
-            size, an unsupported model or path.
+            size, an unsupported model or path, an input size the runtime does not run at.
     """
-    check_rgb(image)
-    if image.shape[1] != camera.width or image.shape[0] != camera.height:
-        raise GeometryInputError(f"image: {image.shape[1]}x{image.shape[0]}, but the camera is stated for "
-                                 f"{camera.width}x{camera.height}")
-    if isinstance(model, GfM):
-        path = gamma_path or GammaPath.DIRECT
-    elif isinstance(model, DepthNet):
-        path = gamma_path or GammaPath.RANSAC
-        if path is not GammaPath.RANSAC:
-            raise GeometryInputError("gamma_path: a depth-only model has no gamma output; use GammaPath.RANSAC")
-    else:
-        raise GeometryInputError(f"model: expected GfM or DepthNet, got {type(model).__name__}")
+    return predict_batch(model, [image], [camera], input_size=input_size, output_sizes=[output_size],
+                         gamma_path=gamma_path, ransac=ransac, up=up)[0]
+
+
+def predict_batch(
+    model: GfM | DepthNet | GfmRuntime,
+    images: Sequence[np.ndarray],
+    cameras: Sequence[PinholeCamera],
+    *,
+    input_size: tuple[int, int] | None = None,
+    output_sizes: Sequence[tuple[int, int] | None] | None = None,
+    gamma_path: GammaPath | None = None,
+    ransac: RansacOptions = RansacOptions(),
+    up: np.ndarray | Sequence[float] = UP,
+) -> list[Prediction]:
+    """:func:`predict` for several images in one network forward (the service's micro-batches).
+
+    Each image keeps its own camera and output size; prediction ``i`` equals
+    ``predict(model, images[i], cameras[i], output_size=output_sizes[i], ...)`` up to the
+    float rounding of a batched forward. ``timings.preprocess_ms`` and ``forward_ms`` are the
+    whole batch's (shared by its predictions), ``postprocess_ms`` each image's own.
+
+    Args:
+        images: ``N >= 1`` images ``(H0_i, W0_i, 3)`` uint8 RGB.
+        cameras: their ``N`` cameras.
+        output_sizes: ``N`` output sizes (None entries: the input size), or None for all.
+        model, input_size, gamma_path, ransac, up: as for :func:`predict`.
+
+    Raises:
+        GeometryInputError: as :func:`predict`, or lists of different lengths or empty.
+    """
+    outs = [None] * len(images) if output_sizes is None else list(output_sizes)
+    if not images or len(cameras) != len(images) or len(outs) != len(images):
+        raise GeometryInputError(f"images: need N >= 1 images with as many cameras and output sizes, got "
+                                 f"{len(images)}, {len(cameras)}, {len(outs)}")
+    for image, camera in zip(images, cameras):
+        check_rgb(image)
+        if image.shape[1] != camera.width or image.shape[0] != camera.height:
+            raise GeometryInputError(f"image: {image.shape[1]}x{image.shape[0]}, but the camera is stated for "
+                                     f"{camera.width}x{camera.height}")
+    path = _gamma_path(model, gamma_path)
     model_size = _model_size(model, input_size)
-    out_size = model_size if output_size is None else (int(output_size[0]), int(output_size[1]))
-    out_camera = camera.resized(*out_size)
 
     t0 = time.perf_counter()
-    x = image_tensor(resize_rgb(image, *model_size)).to(_device(model)).contiguous(memory_format=torch.channels_last)
+    x = torch.cat([image_tensor(resize_rgb(image, *model_size)) for image in images])
     t1 = time.perf_counter()
-    was_training = model.training
-    model.eval()
-    try:
+    if isinstance(model, DepthNet):
+        depth_b, gamma_b, normal_b = _depth_forward(model, x), None, None
+    else:
+        gamma_b, normal_b = (TorchRuntime(model) if isinstance(model, GfM) else model).forward(x)
+    t2 = time.perf_counter()
+    predictions = []
+    for i, camera in enumerate(cameras):
+        t3 = time.perf_counter()
+        out_size = model_size if outs[i] is None else (int(outs[i][0]), int(outs[i][1]))
+        out_camera = camera.resized(*out_size)
         with torch.inference_mode():
-            out = model(x, num_scales=1)
-            if isinstance(model, GfM):
-                gamma = _resize(out.gamma[0].float(), out_size)
-                normal = out.normal.float()
-                t2 = time.perf_counter()
+            if gamma_b is None:
+                pred = _from_depth(_np(1.0 / _resize(1.0 / depth_b[i:i + 1], out_size)), None, out_camera, path,
+                                   model_size, ransac, up)  # depth resized as inverse depth
+            else:
+                gamma = _resize(gamma_b[i:i + 1], out_size)
+                normal = normal_b[i:i + 1]
                 depth_res = depth_from_gamma(gamma, out_camera.K_tensor().to(gamma.device), normal,
                                              torch.tensor([out_camera.camera_height], device=gamma.device))
-                valid = _np(depth_res.valid).astype(bool)
-                gamma_np = _np(gamma)
-                depth_np = _np(depth_res.depth)
-            else:
-                depth_np = _np(1.0 / _resize(1.0 / out.depth[0].float(), out_size))  # resize inverse depth
-                t2 = time.perf_counter()
-    finally:
-        model.train(was_training)
+                pred = _from_gamma(_np(gamma), _np(depth_res.depth), _np(depth_res.valid).astype(bool),
+                                   normal[0].cpu().numpy().astype(np.float64), out_camera, path, model_size,
+                                   ransac, up)
+        predictions.append(dataclasses.replace(pred, timings=_timings(t0, t1, t2, t3)))
+    return predictions
 
-    if path is GammaPath.DIRECT:
-        depth = np.where(valid, depth_np, np.nan).astype(np.float32)
-        return Prediction(
-            gamma=gamma_np.astype(np.float32), depth=depth, height=(gamma_np * depth).astype(np.float32), valid=valid,
-            normal=normal[0].cpu().numpy().astype(np.float64), camera=out_camera, gamma_path=path,
-            model_size=model_size, timings=_timings(t0, t1, t2),
-        )
-    if isinstance(model, GfM):
-        depth_np = np.where(valid, depth_np, np.nan)  # the GfM's own depth, unusable where not valid
-    fit = gamma_from_depth_ransac(depth_np.astype(np.float64), out_camera.K, max_depth=ransac.max_depth,
-                                  iterations=ransac.iterations, threshold=ransac.threshold, seed=ransac.seed, up=up)
-    gamma = fit.gamma.astype(np.float32)
-    depth = np.where(fit.valid, depth_np, np.nan).astype(np.float32)
+
+def _from_gamma(gamma: np.ndarray, depth: np.ndarray, valid: np.ndarray, normal: np.ndarray, camera: PinholeCamera,
+                path: GammaPath, model_size: tuple[int, int], ransac: RansacOptions,
+                up: np.ndarray | Sequence[float]) -> Prediction:
+    """A GfM's maps at the output size: the direct path, or its own depth through RANSAC."""
+    depth = np.where(valid, depth, np.nan)  # unusable where not valid
+    if path is GammaPath.RANSAC:
+        return _from_depth(depth, normal, camera, path, model_size, ransac, up)
+    depth = depth.astype(np.float32)
     return Prediction(
-        gamma=gamma, depth=depth, height=(gamma * depth).astype(np.float32), valid=fit.valid,
-        normal=np.asarray(fit.plane.normal, dtype=np.float64), camera=out_camera, gamma_path=path,
-        model_size=model_size, timings=_timings(t0, t1, t2), plane=fit.plane,
+        gamma=gamma.astype(np.float32), depth=depth, height=(gamma * depth).astype(np.float32), valid=valid,
+        normal=normal, camera=camera, gamma_path=path, model_size=model_size, timings=_NO_TIMINGS,
     )
 
 
-def _timings(t0: float, t1: float, t2: float) -> PredictTimings:
+def _from_depth(depth: np.ndarray, normal: np.ndarray | None, camera: PinholeCamera, path: GammaPath,
+                model_size: tuple[int, int], ransac: RansacOptions, up: np.ndarray | Sequence[float]) -> Prediction:
+    """The ransac path: gamma from the RANSAC road plane of a depth map at the output size."""
+    fit = gamma_from_depth_ransac(depth.astype(np.float64), camera.K, max_depth=ransac.max_depth,
+                                  iterations=ransac.iterations, threshold=ransac.threshold, seed=ransac.seed, up=up)
+    gamma = fit.gamma.astype(np.float32)
+    depth = np.where(fit.valid, depth, np.nan).astype(np.float32)
+    return Prediction(
+        gamma=gamma, depth=depth, height=(gamma * depth).astype(np.float32), valid=fit.valid,
+        normal=np.asarray(fit.plane.normal, dtype=np.float64), camera=camera, gamma_path=path,
+        model_size=model_size, timings=_NO_TIMINGS, plane=fit.plane,
+    )
+
+
+_NO_TIMINGS = PredictTimings(0.0, 0.0, 0.0)
+
+
+def _timings(t0: float, t1: float, t2: float, t3: float) -> PredictTimings:
+    """Batch preprocess ``t0 -> t1``, batch forward ``t1 -> t2``, this item's postprocess ``t3 -> now``."""
     ms = lambda a, b: round((b - a) * 1000.0, 3)  # noqa: E731
-    return PredictTimings(preprocess_ms=ms(t0, t1), forward_ms=ms(t1, t2), postprocess_ms=ms(t2, time.perf_counter()))
+    return PredictTimings(preprocess_ms=ms(t0, t1), forward_ms=ms(t1, t2), postprocess_ms=ms(t3, time.perf_counter()))

@@ -1,0 +1,129 @@
+"""A GfM exported to ONNX and run on ONNX Runtime (CPU): the :class:`~models.runtime.GfmRuntime`
+the service serves with on CPU.
+
+The graph is the inference forward of :class:`~models.gfm.GfM` (encoder, finest decoder head,
+sigmoid -> gamma map, normal head), exported with ``torch.onnx.export(dynamo=True)`` for a
+fixed ``(H, W)`` and a dynamic batch. Its maps match the torch forward to about 1e-6 in gamma
+(``tests/models/test_onnx_runtime.py`` holds them to 1e-4). Exported files are cached by a
+caller's key (the checkpoint's sha256) and the input size: :func:`cached_onnx`.
+
+Example:
+    >>> from models.config import GfMConfig
+    >>> from models.gfm import GfM
+    >>> import tempfile
+    >>> model = GfM(GfMConfig(encoder="effnet-lite0", width=64, height=32))
+    >>> path = cached_onnx(model, "doc", 64, 32, Path(tempfile.mkdtemp()))   # doctest: +SKIP
+    >>> OnnxRuntime(path, model.config).forward(torch.rand(2, 3, 32, 64))[0].shape  # doctest: +SKIP
+    torch.Size([2, 1, 32, 64])
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import threading
+import warnings
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+import torch
+from torch import nn
+
+from models.checks import GeometryInputError
+from models.config import INPUT_MULTIPLE, GfMConfig
+from models.gfm import GfM
+
+__all__ = ["OPSET", "OnnxRuntime", "cached_onnx", "export_onnx", "onnx_file_name"]
+
+OPSET = 18
+_INPUT, _OUTPUTS = "image", ("gamma", "normal")
+_EXPORT_LOCK = threading.Lock()  # torch.export is not safe to run from two threads at once
+
+
+class _InferenceForward(nn.Module):
+    """``(B, 3, H, W) -> (gamma (B, 1, H, W), normal (B, 3))``: what gets exported."""
+
+    def __init__(self, model: GfM) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out = self.model(x, num_scales=1)
+        return out.gamma[0], out.normal
+
+
+def onnx_file_name(key: str, width: int, height: int) -> str:
+    """``{key}-{width}x{height}.onnx``: one file per checkpoint and input size."""
+    return f"{key}-{width}x{height}.onnx"
+
+
+def export_onnx(model: GfM, width: int, height: int, path: Path) -> Path:
+    """Export ``model``'s inference forward at ``width x height`` (dynamic batch) to ``path``.
+
+    The model is exported as float32 on the CPU from a copy of its weights, so the caller's
+    module (mode, device, dtype) is untouched. The file appears atomically.
+
+    Raises:
+        GeometryInputError: a size that is not a positive multiple of 32.
+    """
+    if width <= 0 or height <= 0 or width % INPUT_MULTIPLE or height % INPUT_MULTIPLE:
+        raise GeometryInputError(f"size: width and height must be positive multiples of {INPUT_MULTIPLE}, "
+                                 f"got {width}x{height}")
+    copy = GfM(model.config)
+    copy.load_state_dict({k: v.detach().float().cpu() for k, v in model.state_dict().items()})
+    example = torch.rand(2, 3, height, width)  # batch 2: torch.export specialises sizes 0 and 1
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    with _EXPORT_LOCK, warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+        warnings.simplefilter("ignore")
+        torch.onnx.export(_InferenceForward(copy.eval()), (example,), str(tmp), dynamo=True, opset_version=OPSET,
+                          input_names=[_INPUT], output_names=list(_OUTPUTS), verbose=False,
+                          dynamic_shapes=({0: torch.export.Dim("batch", min=1, max=1024)},))
+    os.replace(tmp, path)
+    return path
+
+
+def cached_onnx(model: GfM, key: str, width: int, height: int, cache_dir: Path) -> Path:
+    """The exported graph of ``model`` at ``width x height`` under ``cache_dir``, exported once.
+
+    Args:
+        key: identifies the weights (the service passes the checkpoint's sha256).
+    """
+    path = cache_dir / onnx_file_name(key, width, height)
+    if not path.exists():
+        export_onnx(model, width, height, path)
+    return path
+
+
+class OnnxRuntime:
+    """An exported GfM on ONNX Runtime's CPU provider (thread-safe: sessions allow concurrent runs).
+
+    Args:
+        path: an ``.onnx`` file written by :func:`export_onnx`.
+        config: the exported model's config.
+        threads: intra-op threads (None: ONNX Runtime's default, one per core).
+    """
+
+    name = "onnx"
+
+    def __init__(self, path: Path, config: GfMConfig, threads: int | None = None) -> None:
+        options = ort.SessionOptions()
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        options.inter_op_num_threads = 1
+        if threads is not None:
+            options.intra_op_num_threads = threads
+        self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        self.config = config
+        self.path = path
+        _, _, height, width = self.session.get_inputs()[0].shape
+        self.fixed_size: tuple[int, int] | None = (int(width), int(height))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if tuple(x.shape[-2:]) != (self.fixed_size[1], self.fixed_size[0]):
+            raise GeometryInputError(f"image: this ONNX graph runs at {self.fixed_size[0]}x{self.fixed_size[1]}, "
+                                     f"got {x.shape[-1]}x{x.shape[-2]}")
+        feed = np.ascontiguousarray(x.detach().float().cpu().numpy())
+        gamma, normal = self.session.run(list(_OUTPUTS), {_INPUT: feed})
+        return torch.from_numpy(gamma), torch.from_numpy(normal)
