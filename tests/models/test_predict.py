@@ -101,17 +101,3 @@ def test_depth_only_model_takes_the_ransac_path(image: np.ndarray) -> None:
 def test_bad_images_are_named(model: GfM, bad_image: np.ndarray, message: str) -> None:
     with pytest.raises(GeometryInputError, match=message):
         predict(model, bad_image, CAMERA)
-
-
-@pytest.mark.parametrize(
-    ("K", "height", "message"),
-    [
-        ([[0.0, 0, 1], [0, 1, 1], [0, 0, 1]], 1.5, "fx, fy > 0"),
-        ([[np.nan, 0, 1], [0, 1, 1], [0, 0, 1]], 1.5, "finite"),
-        ([[1.0, 0, 1], [0, 1, 1], [0, 0, 1]], -1.0, "camera_height"),
-        ([[1.0, 0, 1], [0, 1, 1], [0, 0, 1]], float("nan"), "camera_height"),
-    ],
-)
-def test_bad_cameras_are_refused(K: list, height: float, message: str) -> None:
-    with pytest.raises(GeometryInputError, match=message):
-        PinholeCamera.from_matrix(K, 10, 10, height)

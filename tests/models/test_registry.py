@@ -7,7 +7,14 @@ from models.config import VARIANTS, ConfigError, DepthNetConfig, GfMConfig, Pose
 from models.depth_net import DepthNet
 from models.gfm import GfM
 from models.posenet import PoseNet
-from models.registry import DEFAULT_VARIANT, build_model, default_weights_path, get_config, list_variants
+from models.registry import (
+    DEFAULT_VARIANT,
+    build_model,
+    default_weights_path,
+    get_config,
+    list_variants,
+    variant_config,
+)
 
 KINDS = {GfMConfig: (GfM, "GfMOutput"), DepthNetConfig: (DepthNet, "DepthNetOutput"), PoseNetConfig: (PoseNet, "PoseOutput")}
 
@@ -51,3 +58,17 @@ def test_default_weights_path_is_in_the_package():
     path = default_weights_path()
     assert path.parent.name == "weights" and path.parent.parent.name == "models"
     assert path.stem == DEFAULT_VARIANT
+
+
+def test_variant_config_changes_only_what_is_asked():
+    base = get_config("gfm-lite-mono-8m")
+    resized = variant_config("gfm-lite-mono-8m", width=320, height=96)
+    assert (resized.width, resized.height) == (320, 96) and resized.encoder == base.encoder
+    assert resized.gamma_range == base.gamma_range and get_config("gfm-lite-mono-8m") == base
+    ranged = variant_config("gfm-lite-mono-8m", gamma_range=(-0.5, 2.0))
+    assert (ranged.gamma_min, ranged.gamma_max, ranged.width) == (-0.5, 2.0, base.width)
+    assert variant_config("posenet-resnet18") == get_config("posenet-resnet18")
+    with pytest.raises(ConfigError, match="multiple of 32"):
+        variant_config("depth-lite-mono-8m", width=100)
+    with pytest.raises(ConfigError, match="unknown name"):
+        variant_config("nope", width=320)
