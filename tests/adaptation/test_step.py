@@ -1,4 +1,4 @@
-"""Tests for adaptation/batch.py and adaptation/step.py with tiny fake networks."""
+"""adaptation/step.py: one adaptation step and its losses, with tiny fake networks."""
 
 from __future__ import annotations
 
@@ -9,11 +9,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from adaptation.batch import TripletBatch
 from adaptation.losses import LossConfig
 from adaptation.step import adaptation_step, compute_step_losses, pose_anchor_loss, source_views
 from models.checks import GeometryInputError
-from models.geometry import normal_from_pitch_roll
 
 B, H, W = 2, 32, 64
 
@@ -60,18 +58,6 @@ class FakePoseNet(torch.nn.Module):
         return FakePose(axisangle=pose[:, :3], translation=pose[:, 3:] + torch.tensor([0.0, 0.0, -0.5]))
 
 
-def make_batch(with_poses: bool = True) -> TripletBatch:
-    gen = torch.Generator().manual_seed(0)
-    coarse = torch.rand(B * 3, 3, H // 4, W // 4, generator=gen)
-    frames = F.interpolate(coarse, size=(H, W), mode="bilinear", align_corners=False).view(B, 3, 3, H, W)
-    K = torch.tensor([[40.0, 0.0, 31.5], [0.0, 45.0, 15.5], [0.0, 0.0, 1.0]]).expand(B, 3, 3)
-    poses = torch.eye(4).repeat(B, 2, 1, 1)
-    poses[:, 0, 2, 3] = 0.5   # t-1: the previous camera is behind, P_s = P_t + [0, 0, 0.5]
-    poses[:, 1, 2, 3] = -0.5  # t+1: the next camera is ahead
-    return TripletBatch(frames=frames, K=K.clone(), camera_height=torch.full((B,), 1.5),
-                        normal_ref=normal_from_pitch_roll(torch.zeros(B)), poses=poses if with_poses else None)
-
-
 def params_of(*modules: torch.nn.Module) -> list[torch.Tensor]:
     return [p.detach().clone() for m in modules for p in m.parameters()]
 
@@ -81,53 +67,15 @@ def changed(before: list[torch.Tensor], *modules: torch.nn.Module) -> bool:
     return all(not torch.equal(a, b) for a, b in zip(before, after))
 
 
-# --------------------------------------------------------------------------- TripletBatch
-
-
-def test_triplet_batch_accessors_and_to() -> None:
-    batch = make_batch()
-    assert batch.target.shape == (B, 3, H, W) and len(batch.sources) == 2
-    torch.testing.assert_close(batch.sources[1], batch.frames[:, 2])
-    R, t = batch.source_pose(1)
-    assert R.shape == (B, 3, 3) and t.tolist() == [[0.0, 0.0, -0.5]] * B
-    moved = batch.to("cpu")
-    assert isinstance(moved, TripletBatch) and torch.equal(moved.frames, batch.frames)
-    with pytest.raises(GeometryInputError, match="no poses"):
-        make_batch(with_poses=False).source_pose(0)
-
-
-@pytest.mark.parametrize(
-    ("field", "value", "message"),
-    [
-        ("frames", torch.rand(B, 3, H, W), "frames: expected shape (B, 3, 3, H, W)"),
-        ("frames", torch.zeros(B, 3, 3, H, W, dtype=torch.uint8), "frames: expected a floating-point"),
-        ("frames", torch.full((B, 3, 3, H, W), 2.0), "frames: values must lie in [0, 1]"),
-        ("K", torch.eye(3).expand(B, 3, 3) * torch.tensor([0.0, 1.0, 1.0]).view(1, 3, 1), "fx"),
-        ("camera_height", torch.tensor([1.5, -1.0]), "camera_height: must be > 0"),
-        ("normal_ref", torch.tensor([[0.0, -0.5, 0.0]] * B), "normal_ref: must be unit length"),
-        ("poses", torch.zeros(B, 2, 4, 4), "poses: must be finite rigid transforms"),
-        ("poses", torch.eye(4).repeat(B, 3, 1, 1), "poses: expected shape (B, 2, 4, 4)"),
-        ("poses", torch.eye(4).repeat(B + 1, 2, 1, 1), "batch sizes differ"),
-    ],
-)
-def test_triplet_batch_rejects_bad_fields(field: str, value: torch.Tensor, message: str) -> None:
-    good = make_batch()
-    kwargs = {name: getattr(good, name) for name in ("frames", "K", "camera_height", "normal_ref", "poses")}
-    kwargs[field] = value
-    with pytest.raises(GeometryInputError) as info:
-        TripletBatch(**kwargs)
-    assert message in str(info.value)
-
-
 # --------------------------------------------------------------------------- step
 
 
-def test_adaptation_step_with_poses_updates_parameters() -> None:
+def test_adaptation_step_with_poses_updates_parameters(make_triplet_batch) -> None:
     torch.manual_seed(0)
     model = FakeGfM()
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
     before = params_of(model)
-    result = adaptation_step(model, make_batch(), optimizer, LossConfig(use_homography_loss=False))
+    result = adaptation_step(model, make_triplet_batch(), optimizer, LossConfig(use_homography_loss=False))
     assert result.updated and result.skipped_reason is None
     assert all(math.isfinite(v) for v in result.terms.values())
     assert result.terms["homography"] == 0.0 and result.terms["photo_depth"] > 0
@@ -135,28 +83,28 @@ def test_adaptation_step_with_poses_updates_parameters() -> None:
     assert changed(before, model)
 
 
-def test_adaptation_step_with_posenet_updates_both_networks() -> None:
+def test_adaptation_step_with_posenet_updates_both_networks(make_triplet_batch) -> None:
     torch.manual_seed(0)
     model, posenet = FakeGfM(), FakePoseNet()
     optimizer = torch.optim.Adam([*model.parameters(), *posenet.parameters()], lr=1e-2)
     before = params_of(model, posenet)
-    result = adaptation_step(model, make_batch(with_poses=False), optimizer, LossConfig(), posenet=posenet,
+    result = adaptation_step(model, make_triplet_batch(with_poses=False), optimizer, LossConfig(), posenet=posenet,
                              max_grad_norm=1.0)
     assert result.updated
     assert all(math.isfinite(v) for v in result.terms.values()) and result.terms["homography"] > 0
     assert changed(before, model, posenet)
 
 
-def test_adaptation_step_needs_poses_or_posenet() -> None:
+def test_adaptation_step_needs_poses_or_posenet(make_triplet_batch) -> None:
     model = FakeGfM()
     with pytest.raises(GeometryInputError, match="no posenet"):
-        adaptation_step(model, make_batch(with_poses=False), torch.optim.SGD(model.parameters(), lr=0.1), LossConfig())
+        adaptation_step(model, make_triplet_batch(with_poses=False), torch.optim.SGD(model.parameters(), lr=0.1), LossConfig())
 
 
-def test_posenet_poses_warp_and_batch_poses_anchor_them() -> None:
+def test_posenet_poses_warp_and_batch_poses_anchor_them(make_triplet_batch) -> None:
     """Learned-pose mode: the PoseNet's poses are used, the batch's fixed poses anchor their
     translation (L_anchor = mean |t_posenet - t_fixed|, m)."""
-    batch = make_batch()
+    batch = make_triplet_batch()
     posenet = FakePoseNet()
     views = source_views(batch, posenet=posenet)
     assert not torch.allclose(views[0].t, batch.poses[:, 0, :3, 3])
@@ -172,7 +120,7 @@ def test_posenet_poses_warp_and_batch_poses_anchor_them() -> None:
     assert float((with_anchor.total - without.total).detach()) == pytest.approx(cfg.w_pose_anchor * float(expected.detach()), rel=1e-4)
 
 
-def test_posenet_batchnorm_trains_while_the_model_stays_frozen() -> None:
+def test_posenet_batchnorm_trains_while_the_model_stays_frozen(make_triplet_batch) -> None:
     """A PoseNet is trained in this run, so its BatchNorm statistics must move; the adapted
     model's (from a trained checkpoint) must not."""
     from models.config import PoseNetConfig
@@ -183,50 +131,50 @@ def test_posenet_batchnorm_trains_while_the_model_stays_frozen() -> None:
     bn = next(m for m in posenet.modules() if isinstance(m, torch.nn.BatchNorm2d))
     before = bn.running_mean.clone()
     optimizer = torch.optim.Adam([*model.parameters(), *posenet.parameters()], lr=1e-4)
-    adaptation_step(model, make_batch(), optimizer, LossConfig(), posenet=posenet)
+    adaptation_step(model, make_triplet_batch(), optimizer, LossConfig(), posenet=posenet)
     assert bn.training and not torch.equal(bn.running_mean, before)
 
 
-def test_adaptation_step_skips_non_finite_loss() -> None:
+def test_adaptation_step_skips_non_finite_loss(make_triplet_batch) -> None:
     model = FakeGfM(nan=True)
     optimizer = torch.optim.SGD(model.parameters(), lr=0.1)
     before = params_of(model)
-    result = adaptation_step(model, make_batch(), optimizer, LossConfig())
+    result = adaptation_step(model, make_triplet_batch(), optimizer, LossConfig())
     assert not result.updated and result.skipped_reason is not None
     assert all(torch.equal(a, b) for a, b in zip(before, params_of(model)))
 
 
-def test_compute_step_losses_scores_without_updating() -> None:
+def test_compute_step_losses_scores_without_updating(make_triplet_batch) -> None:
     model = FakeGfM()
     before = params_of(model)
     with torch.no_grad():
-        terms = compute_step_losses(model, make_batch(), LossConfig(automask=False))
+        terms = compute_step_losses(model, make_triplet_batch(), LossConfig(automask=False))
     assert not terms.total.requires_grad and math.isfinite(terms.as_dict()["photo_depth"])
     assert all(torch.equal(a, b) for a, b in zip(before, params_of(model)))
 
 
-def test_a_few_steps_reduce_the_loss() -> None:
+def test_a_few_steps_reduce_the_loss(make_triplet_batch) -> None:
     """The objective goes down on a fixed batch (gradients point the right way). Without
     L_homo: its road mask is detached by design (the paper's), so on these random frames a
     moving normal reshapes the mask and the term is not a descent direction."""
     torch.manual_seed(0)
     model = FakeGfM()
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-2)
-    batch, cfg = make_batch(), LossConfig(automask=False, scales=(0,), w_homo=0.0)
+    batch, cfg = make_triplet_batch(), LossConfig(automask=False, scales=(0,), w_homo=0.0)
     first = adaptation_step(model, batch, optimizer, cfg).terms["total"]
     for _ in range(5):
         last = adaptation_step(model, batch, optimizer, cfg).terms["total"]
     assert last < first
 
 
-def test_a_fresh_posenet_starts_at_the_fixed_poses() -> None:
+def test_a_fresh_posenet_starts_at_the_fixed_poses(make_triplet_batch) -> None:
     """Learned-pose mode corrects the batch's metric poses: an untrained PoseNet (outputs
     about 0.01) must not start from 'no motion' (which diverged on KITTI 04)."""
     from models.config import PoseNetConfig
     from models.registry import build_model
 
     torch.manual_seed(0)
-    batch = make_batch()
+    batch = make_triplet_batch()
     posenet = build_model(PoseNetConfig(height=H, width=W)).eval()
     with torch.no_grad():
         views = source_views(batch, posenet)
