@@ -15,7 +15,7 @@ from gfm_service.services.registry import ModelRegistry
 from gfm_service.services.streams import StreamService
 from gfm_service.settings import Settings
 from gfm_service.store import DataStore
-from gfm_service.worker.runner import JobRunner, Runner
+from gfm_service.worker.runner import Runner, make_runner
 
 __all__ = ["AppContext", "build_context"]
 
@@ -48,7 +48,7 @@ def build_context(settings: Settings) -> AppContext:
     streams = StreamService(store, cameras, settings)
     jobs = JobService(store.db, cameras, clips, streams, registry, settings)
     heldout = HeldoutRenderer(registry, cache, clips, cameras, settings.model_width, settings.model_height)
-    runner = JobRunner(store.db, settings)
+    runner = make_runner(store.db, settings)
     return AppContext(settings=settings, store=store, cameras=cameras, registry=registry, cache=cache,
                       engine=engine, clips=clips, jobs=jobs, streams=streams, heldout=heldout, runner=runner,
                       metrics=ServiceMetrics())

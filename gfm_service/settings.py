@@ -8,6 +8,7 @@ Nothing is read at import time: :func:`gfm_service.app.create_app` takes an inst
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -52,6 +53,15 @@ class Settings(BaseSettings):
     job_lease_s: float = Field(30.0, ge=1.0, le=3600.0,
                                description="a running job's lease; renewed by heartbeats, recoverable once expired")
     stream_buffer_size: int = Field(256, ge=3)
+
+    # Job runner (docs/SCALING.md): a local worker subprocess, or Ray tasks (the `scale` extra).
+    runner: Literal["local", "ray"] = Field("local", description="local: one worker subprocess at a time; ray: Ray tasks")
+    ray_address: str | None = Field(None, description="Ray cluster, e.g. 10.0.0.5:6379; None: 'auto' (a local head)")
+    ray_num_cpus: float = Field(1.0, gt=0, description="CPUs each job's Ray task declares")
+    ray_num_gpus: float = Field(0.0, ge=0, description="GPUs each job's Ray task declares (the worker trains on CPU today)")
+    ray_max_jobs: int = Field(2, ge=1, description="jobs this replica keeps running on Ray at once")
+    max_jobs_per_camera: int = Field(1, ge=1, description="running jobs per camera (Ray runner), across replicas")
+    ray_cancel_grace_s: float = Field(10.0, ge=0, description="a cancelled job's time to stop itself before ray.cancel")
 
     # Threads.
     api_torch_threads: int = Field(2, ge=1)

@@ -13,10 +13,10 @@ from typing import TypeVar
 import pytest
 
 from adaptation.synthetic.domains import render_clip
-from engines import S3_ENV, EngineUnavailable, MotoServer, PostgresServer
+from engines import S3_ENV, EngineUnavailable, MotoServer, PostgresServer, RayHead
 from service_support import H, W, SyntheticClip
 
-E = TypeVar("E", PostgresServer, MotoServer)
+E = TypeVar("E", PostgresServer, MotoServer, RayHead)
 
 # The service's CPU default exports each version to ONNX in a background thread (tens of
 # seconds of a core each); service tests run on torch unless they ask for ONNX themselves
@@ -66,3 +66,9 @@ def s3_server() -> Iterator[MotoServer]:
         for k, v in S3_ENV.items():
             mp.setenv(k, v)
         yield from _engine(lambda: MotoServer().start())
+
+
+@pytest.fixture(scope="session")
+def ray_head() -> Iterator[RayHead]:
+    """A local Ray head with two worker slots (CPUs) for the session."""
+    yield from _engine(lambda: RayHead(num_cpus=2).start())

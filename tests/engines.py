@@ -1,7 +1,7 @@
 """Real scale-out engines for the tests, started on loopback by the tests themselves:
 PostgreSQL from the Debian package (``initdb`` / ``pg_ctl`` in a temp dir, as an
 unprivileged user when we are root, since PostgreSQL refuses to run as root) and moto's
-standalone S3 server. Each ``start`` raises :class:`EngineUnavailable` with the reason
+standalone S3 server, and a local Ray head (``ray start --head --block``). Each ``start`` raises :class:`EngineUnavailable` with the reason
 when the part cannot start; the fixtures turn that into a skip (or, with
 ``GFM_TEST_REQUIRE_ENGINES=1`` as CI sets it, into a failure).
 """
@@ -20,7 +20,7 @@ import time
 import uuid
 from pathlib import Path
 
-__all__ = ["EngineUnavailable", "MotoServer", "PostgresServer", "free_port", "S3_ENV"]
+__all__ = ["EngineUnavailable", "MotoServer", "PostgresServer", "RayHead", "free_port", "S3_ENV"]
 
 S3_ENV = {"AWS_ACCESS_KEY_ID": "testing", "AWS_SECRET_ACCESS_KEY": "testing", "AWS_DEFAULT_REGION": "us-east-1"}
 """Credentials moto accepts (any); the tests put them in the environment of every process."""
@@ -157,3 +157,46 @@ class MotoServer:
 def _creds() -> dict[str, str]:
     return {"aws_access_key_id": S3_ENV["AWS_ACCESS_KEY_ID"], "aws_secret_access_key": S3_ENV["AWS_SECRET_ACCESS_KEY"],
             "region_name": S3_ENV["AWS_DEFAULT_REGION"]}
+
+
+class RayHead:
+    """A local Ray head (``ray start --head --block``) with ``num_cpus`` worker slots, in its
+    own process group so that stopping it ends exactly the processes it started."""
+
+    def __init__(self, num_cpus: int = 2) -> None:
+        self.num_cpus = num_cpus
+        self.port = 0
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.log: Path | None = None
+
+    @property
+    def address(self) -> str:
+        return f"127.0.0.1:{self.port}"
+
+    def start(self) -> "RayHead":
+        ray_cli = Path(sys.executable).parent / "ray"
+        if not ray_cli.exists():
+            raise EngineUnavailable("ray is not installed: pip install -e '.[scale]'")
+        self.port = free_port()
+        self.log = Path(tempfile.mkstemp(prefix="gfm-ray-head-", suffix=".log")[1])
+        self.proc = subprocess.Popen(
+            [str(ray_cli), "start", "--head", "--block", f"--port={self.port}", f"--num-cpus={self.num_cpus}",
+             "--num-gpus=0", "--include-dashboard=false", "--disable-usage-stats", "--node-ip-address=127.0.0.1"],
+            stdout=open(self.log, "ab"), stderr=subprocess.STDOUT, start_new_session=True,
+            env={**os.environ, **S3_ENV, "RAY_USAGE_STATS_ENABLED": "0"})  # workers reach moto as the tests do
+        _wait_port(self.port, self.proc, 120, "ray head")
+        return self
+
+    def stop(self) -> None:
+        if self.proc is not None:
+            import signal
+
+            try:
+                os.killpg(self.proc.pid, signal.SIGTERM)  # --block: SIGTERM stops the node's processes
+                self.proc.wait(timeout=30)
+            except (ProcessLookupError, subprocess.TimeoutExpired):
+                try:
+                    os.killpg(self.proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+            self.proc = None

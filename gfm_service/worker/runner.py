@@ -28,14 +28,14 @@ from gfm_service.services import jobs as job_states
 from gfm_service.settings import Settings
 from gfm_service.store import Database
 
-__all__ = ["JobRunner", "Runner"]
+__all__ = ["JobRunner", "Runner", "make_runner"]
 
 log = logging.getLogger("gfm_service.runner")
 
 
 class Runner(Protocol):
     """The job-runner interface: :class:`JobRunner` runs queued jobs in local worker
-    processes; a scale-out backend would submit them as Ray tasks instead."""
+    processes, :class:`~gfm_service.worker.ray_runner.RayRunner` as Ray tasks."""
 
     def start(self) -> None:
         """Begin taking queued jobs."""
@@ -139,3 +139,12 @@ class JobRunner:
             log.error("worker died", extra={"job": job_id, "code": code})
         else:
             log.info("worker exited", extra={"job": job_id, "code": code})
+
+
+def make_runner(db: Database, settings: Settings) -> Runner:
+    """The runner ``settings.runner`` selects (``GFM_RUNNER``: ``local`` or ``ray``)."""
+    if settings.runner == "ray":
+        from gfm_service.worker.ray_runner import RayRunner
+
+        return RayRunner(db, settings)
+    return JobRunner(db, settings)

@@ -1,0 +1,166 @@
+"""The Ray job runner (``GFM_RUNNER=ray``): every claimed job runs as one Ray task with
+declared resources (``ray_num_cpus``, ``ray_num_gpus``), several at once.
+
+The task calls the same worker entry point as the local runner
+(:func:`gfm_service.worker.process.run_job`), which reads the job and its clips through the
+configured database and blob store and writes progress, the gate's result and the
+candidate there; so on a cluster the replicas, the workers and the registry meet only in
+PostgreSQL and the bucket.
+
+This replica keeps up to ``ray_max_jobs`` tasks in flight, claiming jobs with
+``max_jobs_per_camera`` (no camera takes every slot) and renewing each job's lease while
+its task lives. Cancellation: the worker sees the job's cancel flag before every step; a
+task that has not stopped ``ray_cancel_grace_s`` after the request is cancelled by
+``ray.cancel(force=True)``. A task whose Ray worker or node died (not an error in the job)
+leaves the job ``interrupted``, which a client may retry; tasks are never retried by Ray
+itself (``max_retries=0``), because a job's state machine decides that. Ray tasks share
+their owner's fate: when this replica dies its tasks end, their leases expire, and another
+replica marks those jobs interrupted.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from gfm_service.schemas.adaptations import JobState
+from gfm_service.services import jobs as job_states
+from gfm_service.settings import Settings
+from gfm_service.store import Database
+from gfm_service.store.extras import require
+
+__all__ = ["RayRunner", "run_on_ray"]
+
+log = logging.getLogger("gfm_service.ray_runner")
+
+
+def run_on_ray(settings_json: str, job_id: int, token: str) -> str:
+    """The body of a job's Ray task: :func:`run_job` in the Ray worker; returns the final state."""
+    from gfm_service.logs import configure_logging
+    from gfm_service.worker.process import run_job
+
+    settings = Settings.model_validate_json(settings_json)
+    configure_logging(settings.log_level, settings.log_json)
+    return run_job(settings, job_id, token).value
+
+
+@dataclass
+class _InFlight:
+    job_id: int
+    token: str
+    cancel_seen_at: float | None = None
+    cancelled_by_us: bool = False
+
+
+class RayRunner:
+    """Claims queued jobs and runs them as Ray tasks (see the module docstring)."""
+
+    def __init__(self, db: Database, settings: Settings, poll_s: float = 0.2) -> None:
+        self._ray = require("ray", "GFM_RUNNER=ray")
+        self.db = db
+        # the task's settings: same store, absolute data dir (a Ray worker has its own cwd)
+        self.settings = settings.model_copy(update={"data_dir": settings.data_dir.resolve()})
+        self.poll_s = poll_s
+        self.lease_s = settings.job_lease_s
+        self._inflight: dict[Any, _InFlight] = {}  # ObjectRef -> job
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._last_beat = self._last_recovery = 0.0
+        self._task: Any = None
+
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        ray = self._ray
+        if not ray.is_initialized():
+            ray.init(address=self.settings.ray_address or "auto", namespace="gfm", log_to_driver=False,
+                     ignore_reinit_error=True)
+        self._task = ray.remote(run_on_ray).options(num_cpus=self.settings.ray_num_cpus,
+                                                    num_gpus=self.settings.ray_num_gpus, max_retries=0)
+        log.info("ray runner started", extra={"cluster": ray.cluster_resources(), "slots": self.settings.ray_max_jobs})
+        self._thread = threading.Thread(target=self._loop, name="gfm-ray-runner", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """Stop taking jobs; tasks still running are cancelled and their jobs marked interrupted."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=timeout)
+        for ref, job in list(self._inflight.items()):
+            self._ray.cancel(ref, force=True)
+            job_states.finish(self.db, job.job_id, job.token, JobState.interrupted,
+                              error="server stopped during the job")
+        self._inflight.clear()
+
+    def running_jobs(self) -> list[int]:
+        return [j.job_id for j in self._inflight.values()]
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                now = time.monotonic()
+                if now - self._last_recovery >= self.lease_s / 2:
+                    self._last_recovery = now
+                    job_states.recover_expired(self.db)
+                self._collect()
+                if now - self._last_beat >= min(self.lease_s / 4, 1.0):
+                    self._last_beat = now
+                    self._beat()
+                self._fill()
+            except Exception:  # noqa: BLE001 - the runner must outlive any one job
+                log.exception("ray runner error")
+                self._stop.wait(1.0)
+            self._stop.wait(self.poll_s)
+
+    def _fill(self) -> None:
+        while len(self._inflight) < self.settings.ray_max_jobs and not self._stop.is_set():
+            claimed = job_states.claim_next(self.db, self.lease_s, max_per_camera=self.settings.max_jobs_per_camera)
+            if claimed is None:
+                return
+            job_id, token = claimed
+            ref = self._task.remote(self.settings.model_dump_json(), job_id, token)
+            self._inflight[ref] = _InFlight(job_id, token)
+            log.info("job submitted to ray", extra={"job": job_id})
+
+    def _beat(self) -> None:
+        """Renew leases; enforce cancellation on tasks that did not stop on their own."""
+        for ref, job in list(self._inflight.items()):
+            if not job_states.heartbeat(self.db, job.job_id, job.token):
+                log.warning("job no longer ours; cancelling its task", extra={"job": job.job_id})
+                self._ray.cancel(ref, force=True)
+                continue
+            row = self.db.query_one("SELECT cancel_requested FROM jobs WHERE id = ?", (job.job_id,))
+            if row is not None and row["cancel_requested"]:
+                job.cancel_seen_at = job.cancel_seen_at or time.monotonic()
+                if not job.cancelled_by_us and time.monotonic() - job.cancel_seen_at >= self.settings.ray_cancel_grace_s:
+                    log.warning("cancelled job still running; ray.cancel", extra={"job": job.job_id})
+                    job.cancelled_by_us = True
+                    self._ray.cancel(ref, force=True)
+
+    def _collect(self) -> None:
+        if not self._inflight:
+            return
+        done, _ = self._ray.wait(list(self._inflight), num_returns=len(self._inflight), timeout=0)
+        for ref in done:
+            job = self._inflight.pop(ref)
+            self._settle(ref, job)
+
+    def _settle(self, ref: Any, job: _InFlight) -> None:
+        """Record how a finished task ended, unless the worker already wrote the final state."""
+        errors = self._ray.exceptions
+        try:
+            state = self._ray.get(ref)
+            log.info("ray task finished", extra={"job": job.job_id, "state": state})
+            outcome, error = JobState.failed, "the worker returned before finishing the job"
+        except errors.TaskCancelledError:
+            outcome, error = ((JobState.cancelled, "cancelled on request (ray.cancel)") if job.cancelled_by_us
+                              else (JobState.interrupted, "the job's Ray task was cancelled"))
+        except errors.RayTaskError as e:  # the task body raised (run_job itself records its own errors)
+            outcome, error = JobState.failed, f"ray task failed: {e}"
+        except errors.RayError as e:  # worker process or node lost: not the job's fault, retryable
+            outcome, error = JobState.interrupted, f"the Ray worker running the job was lost: {type(e).__name__}"
+        if job_states.finish(self.db, job.job_id, job.token, outcome, error=error):
+            log.warning("job ended by its ray task", extra={"job": job.job_id, "state": outcome.value, "error": error})
