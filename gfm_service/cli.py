@@ -272,6 +272,8 @@ def _run_training(
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    import torch
+
     from models.checkpoint import load_checkpoint
     from models.registry import build_model, variant_config
 
@@ -290,6 +292,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.width or args.height or args.gamma_range:
             raise CliError("--width/--height/--gamma-range cannot change an --init checkpoint's architecture")
     else:
+        torch.manual_seed(args.seed)  # a fresh model's initial weights follow --seed too
         model = build_model(variant_config(args.variant, width=args.width, height=args.height,
                                            gamma_range=tuple(args.gamma_range) if args.gamma_range else None))
     prov = {"command": "gfm train", "encoder": model.config.encoder,
