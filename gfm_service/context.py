@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from gfm_service.metrics import ServiceMetrics
+from gfm_service.services.batching import MicroBatcher
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService
 from gfm_service.services.heldout import HeldoutRenderer
@@ -12,6 +13,7 @@ from gfm_service.services.inference import InferenceEngine
 from gfm_service.services.jobs import JobService
 from gfm_service.services.model_cache import ModelCache
 from gfm_service.services.registry import ModelRegistry
+from gfm_service.services.runtimes import OnnxExports, use_onnx
 from gfm_service.services.streams import StreamService
 from gfm_service.settings import Settings
 from gfm_service.store import DataStore
@@ -41,9 +43,12 @@ def build_context(settings: Settings) -> AppContext:
     store = DataStore.from_settings(settings)
     cameras = CameraService(store.db)
     registry = ModelRegistry(store)
-    cache = ModelCache(registry, settings.model_cache_size)
+    exports = (OnnxExports(settings.onnx_dir or settings.data_dir / "onnx", settings.api_torch_threads)
+               if use_onnx(settings.runtime) else None)
+    cache = ModelCache(registry, settings.model_cache_size, exports, (settings.model_width, settings.model_height))
+    batcher = MicroBatcher(settings.batch_window_ms, settings.max_batch) if settings.batch_window_ms > 0 else None
     engine = InferenceEngine(cameras, registry, cache, settings.model_width, settings.model_height,
-                             settings.max_image_pixels)
+                             settings.max_image_pixels, batcher)
     clips = ClipService(store, cameras, settings)
     streams = StreamService(store, cameras, settings)
     jobs = JobService(store.db, cameras, clips, streams, registry, settings)

@@ -78,9 +78,10 @@ def export_onnx(model: GfM, width: int, height: int, path: Path) -> Path:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
     with _EXPORT_LOCK, warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
         warnings.simplefilter("ignore")
-        torch.onnx.export(_InferenceForward(copy.eval()), (example,), str(tmp), dynamo=True, opset_version=OPSET,
-                          input_names=[_INPUT], output_names=list(_OUTPUTS), verbose=False,
-                          dynamic_shapes=({0: torch.export.Dim("batch", min=1, max=1024)},))
+        program = torch.onnx.export(_InferenceForward(copy.eval()), (example,), dynamo=True, opset_version=OPSET,
+                                    input_names=[_INPUT], output_names=list(_OUTPUTS), verbose=False,
+                                    dynamic_shapes=({0: torch.export.Dim("batch", min=1, max=1024)},))
+    program.save(str(tmp), external_data=False)  # one self-contained file (weights inside)
     os.replace(tmp, path)
     return path
 

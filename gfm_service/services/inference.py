@@ -4,7 +4,10 @@ The service keeps only what is the service's: which camera and version a request
 hostile-input rules of decoding (:mod:`gfm_service.services.imaging`) and the encodings of
 the response. The maps come from the library's one pipeline, the same function ``gfm
 predict`` and ``gfm eval`` call, so the CLI and the service return identical arrays for the
-same frame and checkpoint.
+same frame and checkpoint with ``GFM_RUNTIME=torch``. With ONNX Runtime (the CPU default,
+:mod:`gfm_service.services.runtimes`) the network forward differs from torch's by about 1e-6
+in gamma (tested to 1e-4); the closed forms are the same code. Concurrent requests may share
+one forward (:mod:`gfm_service.services.batching`, ``GFM_BATCH_WINDOW_MS``).
 
 Convention:
     Maps are ``(H, W)`` numpy arrays at the output size (the model's input size, or the
@@ -30,11 +33,13 @@ from gfm_service.schemas.inference import (
     Previews,
     Timings,
 )
+from gfm_service.services.batching import MicroBatcher
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.encoding import encoded_map, npz_bytes, png_b64
 from gfm_service.services.imaging import decode_image
 from gfm_service.services.model_cache import ModelCache
 from gfm_service.services.registry import ModelRegistry
+from gfm_service.services.runtimes import serving_size
 from models.predict import Prediction, predict
 from models.visualize import DEPTH_STYLE, GAMMA_STYLE, HEIGHT_STYLE, colourise
 
@@ -73,13 +78,15 @@ class InferenceResult:
 
 class InferenceEngine:
     def __init__(self, cameras: CameraService, registry: ModelRegistry, cache: ModelCache,
-                 model_width: int | None, model_height: int | None, max_pixels: int) -> None:
+                 model_width: int | None, model_height: int | None, max_pixels: int,
+                 batcher: MicroBatcher | None = None) -> None:
         self.cameras = cameras
         self.registry = registry
         self.cache = cache
         self.model_width = model_width
         self.model_height = model_height
         self.max_pixels = max_pixels
+        self.batcher = batcher
 
     def resolve_camera(self, req: InferenceRequest) -> tuple[Intrinsics, float]:
         if (req.camera_id is None) == (req.inline is None):
@@ -125,10 +132,12 @@ class InferenceEngine:
         loaded = self.cache.get(version_id)  # one resolve per request: hot swap never splits it
         camera = intr.camera(h_c)
         t1 = time.perf_counter()
-        # the checkpoint's own input size unless the settings override it
-        size = (self.model_width or loaded.model.config.width, self.model_height or loaded.model.config.height)
-        pred = predict(loaded.model, rgb, camera, input_size=size,
-                       output_size=camera.size if req.output_size is OutputSize.input else None)
+        size = serving_size(loaded.model.config, self.model_width, self.model_height)
+        out_size = camera.size if req.output_size is OutputSize.input else None
+        if self.batcher is None:
+            pred = predict(loaded.runtime, rgb, camera, input_size=size, output_size=out_size)
+        else:
+            pred = self.batcher.predict(loaded.runtime, rgb, camera, size, out_size)
         t2 = time.perf_counter()
         ms = lambda a, b: round((b - a) * 1000.0, 3)  # noqa: E731
         return InferenceResult(

@@ -1,0 +1,101 @@
+"""Micro-batching of concurrent inference requests into one :func:`models.predict.predict_batch`.
+
+Request threads decode their image and resolve their version themselves, then hand the
+prediction to one inference thread: it waits up to ``window_ms`` after the first request
+for more (at most ``max_batch``), runs each group of requests that share a runtime and
+input size as one batched forward, and hands every request its own :class:`Prediction`.
+So the two cores split into the request threads (decode, encode, closed forms of other
+requests) and one forward at a time on all intra-op threads, instead of several forwards
+fighting over the same cores.
+
+``GFM_BATCH_WINDOW_MS=0`` (the default) turns it off: each request runs its own forward.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from models.camera import PinholeCamera
+from models.predict import Prediction, predict_batch
+from models.runtime import GfmRuntime
+
+__all__ = ["MicroBatcher"]
+
+
+@dataclass
+class _Pending:
+    runtime: GfmRuntime
+    image: np.ndarray
+    camera: PinholeCamera
+    input_size: tuple[int, int]
+    output_size: tuple[int, int] | None
+    future: Future[Prediction] = field(default_factory=Future)
+
+
+class MicroBatcher:
+    """Collects concurrent predictions into batches (thread-safe; one daemon thread).
+
+    Args:
+        window_ms: how long the first request of a batch waits for others (ms, > 0).
+        max_batch: most requests in one forward.
+    """
+
+    def __init__(self, window_ms: float, max_batch: int) -> None:
+        self.window_s = window_ms / 1000.0
+        self.max_batch = max_batch
+        self._queue: queue.SimpleQueue[_Pending] = queue.SimpleQueue()
+        self.batches = 0  # forwards run, and requests in them (metrics, benchmarks)
+        self.requests = 0
+        threading.Thread(target=self._loop, name="gfm-micro-batcher", daemon=True).start()
+
+    def predict(self, runtime: GfmRuntime, image: np.ndarray, camera: PinholeCamera, input_size: tuple[int, int],
+                output_size: tuple[int, int] | None) -> Prediction:
+        """What ``predict(runtime, image, camera, input_size=..., output_size=...)`` returns, batched
+        with whatever arrives in the same window; raises what that call would raise."""
+        item = _Pending(runtime, image, camera, input_size, output_size)
+        self._queue.put(item)
+        return item.future.result()
+
+    def _collect(self) -> list[_Pending]:
+        batch = [self._queue.get()]
+        deadline = time.monotonic() + self.window_s
+        while len(batch) < self.max_batch:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            try:
+                batch.append(self._queue.get(timeout=left))
+            except queue.Empty:
+                break
+        return batch
+
+    def _loop(self) -> None:
+        while True:
+            batch = self._collect()
+            groups: dict[tuple[int, tuple[int, int]], list[_Pending]] = {}
+            for item in batch:
+                groups.setdefault((id(item.runtime), item.input_size), []).append(item)
+            for items in groups.values():
+                self._run(items)
+
+    def _run(self, items: list[_Pending]) -> None:
+        try:
+            preds = predict_batch(items[0].runtime, [i.image for i in items], [i.camera for i in items],
+                                  input_size=items[0].input_size, output_sizes=[i.output_size for i in items])
+        except Exception as e:  # noqa: BLE001 - the failing request raises it, the others still get maps
+            if len(items) > 1:
+                for i in items:
+                    self._run([i])
+            else:
+                items[0].future.set_exception(e)
+            return
+        self.batches += 1
+        self.requests += len(items)
+        for i, p in zip(items, preds):
+            i.future.set_result(p)

@@ -1,0 +1,100 @@
+"""Which forward a loaded version serves with: torch, or its ONNX export on ONNX Runtime.
+
+``GFM_RUNTIME=onnx`` (the default on CPU): each version is exported once per serving input
+size to ``<onnx_dir>/<sha256>-<W>x<H>.onnx`` (:func:`models.onnx_runtime.cached_onnx`) in a
+background thread, so loading a version, and so a hot swap, never waits for an export: the
+version serves with torch until its graph is ready, then with ONNX Runtime (maps within
+1e-4 in gamma of torch: ``tests/models/test_onnx_runtime.py``). A file already on disk (an
+earlier run, or :meth:`OnnxExports.export_now` when a version is registered) is used at
+once. ``GFM_RUNTIME=torch``, or a CUDA machine, serves with torch only.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+from models.config import GfMConfig
+from models.gfm import GfM
+from models.onnx_runtime import OnnxRuntime, cached_onnx, onnx_file_name
+from models.runtime import GfmRuntime
+
+__all__ = ["OnnxExports", "serving_size", "use_onnx"]
+
+log = logging.getLogger("gfm.runtimes")
+
+def use_onnx(runtime: str) -> bool:
+    """ONNX Runtime serves when asked for and the machine has no CUDA (torch stays the GPU path)."""
+    return runtime == "onnx" and not torch.cuda.is_available()
+
+
+def serving_size(config: GfMConfig, model_width: int | None, model_height: int | None) -> tuple[int, int]:
+    """``(width, height)`` a version is served at: the settings' override, else the checkpoint's own."""
+    return model_width or config.width, model_height or config.height
+
+
+class OnnxExports:
+    """Exported graphs of loaded versions, made one at a time in a background thread.
+
+    Args:
+        directory: where the ``.onnx`` files live (the service uses ``<data_dir>/onnx``).
+        threads: ONNX Runtime intra-op threads of each session.
+    """
+
+    def __init__(self, directory: Path, threads: int) -> None:
+        self.directory = directory
+        self.threads = threads
+        self._jobs: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
+        self._pending: set[tuple[str, tuple[int, int]]] = set()
+        self._lock = threading.Lock()
+        # a daemon thread: a process that exits does not wait for an export in progress
+        threading.Thread(target=self._loop, name="onnx-export", daemon=True).start()
+
+    def _loop(self) -> None:
+        while True:
+            self._jobs.get()()
+
+    def ready(self, model: GfM, sha256: str, size: tuple[int, int]) -> GfmRuntime | None:
+        """The ONNX runtime of these weights at ``size`` if its file exists (a bad file is deleted)."""
+        path = self.directory / onnx_file_name(sha256, *size)
+        if not path.exists():
+            return None
+        try:
+            return OnnxRuntime(path, model.config, threads=self.threads)
+        except Exception:  # noqa: BLE001 - a truncated or foreign file: export again
+            log.warning("unreadable ONNX export, exporting again", extra={"path": str(path)})
+            path.unlink(missing_ok=True)
+            return None
+
+    def export_now(self, model: GfM, sha256: str, size: tuple[int, int]) -> GfmRuntime:
+        """Export (if not on disk yet) and load, in the caller's thread."""
+        cached_onnx(model, sha256, *size, self.directory)
+        runtime = self.ready(model, sha256, size)
+        assert runtime is not None
+        return runtime
+
+    def export_later(self, model: GfM, sha256: str, size: tuple[int, int],
+                     on_ready: Callable[[GfmRuntime], None]) -> None:
+        """Export in the background and call ``on_ready`` with the runtime; failures are logged and
+        leave the version on torch."""
+        key = (sha256, size)
+        with self._lock:
+            if key in self._pending:
+                return
+            self._pending.add(key)
+
+        def job() -> None:
+            try:
+                on_ready(self.export_now(model, sha256, size))
+            except Exception:  # noqa: BLE001 - serving continues on torch
+                log.exception("ONNX export failed; serving with torch", extra={"sha256": sha256})
+            finally:
+                with self._lock:
+                    self._pending.discard(key)
+
+        self._jobs.put(job)

@@ -1,0 +1,105 @@
+"""ONNX Runtime behind ``models.predict``: the shipped variants' maps match torch's at 640x192.
+
+What "match" means: gamma within 1e-4 of torch's wherever ``|gamma| <= 0.5`` (the road, its
+relief and everything within tens of metres), and everywhere at least as close (within a
+factor of 2) to the float64 forward as torch's own float32 forward is. Above that range the
+signed-log map amplifies float32 rounding: on a kitti-like frame the EfficientNet model's
+sky (gamma ~2.5) differs by 2.4e-4 between torch float32 and float64 and by 9e-5 between
+torch's contiguous and channels-last layouts, so no float32 runtime meets 1e-4 there.
+Exporting takes tens of seconds on this CPU, so the export tests are ``slow``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from adaptation.synthetic.domains import render_clip
+from models.camera import PinholeCamera
+from models.checkpoint import load_checkpoint
+from models.checks import GeometryInputError
+from models.onnx_runtime import OnnxRuntime, cached_onnx
+from models.predict import for_inference, predict, predict_batch
+from models.registry import default_weights_path
+
+W, H = 640, 192
+GAMMA_TOL = 1e-4  # the issue's bar for a runtime to serve, on |gamma| <= ROAD_RANGE
+ROAD_RANGE = 0.5
+
+
+@pytest.fixture(scope="module")
+def frames() -> list[tuple[np.ndarray, PinholeCamera]]:
+    """Two kitti-like frames at 800x240: predict resizes them to 640x192."""
+    out = []
+    for f in render_clip("kitti-like", 3, seed=2, width=800, height=240)[1:]:
+        out.append((f.image, PinholeCamera.from_matrix(f.K, 800, 240, float(f.camera_height))))
+    return out
+
+
+@pytest.fixture(scope="module", params=["gfm-effnet-lite0", "gfm-lite-mono-8m"])
+def exported(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN201
+    model = for_inference(load_checkpoint(default_weights_path(request.param)).model)
+    path = cached_onnx(model, request.param, W, H, tmp_path_factory.mktemp("onnx"))
+    exact = _Float64(load_checkpoint(default_weights_path(request.param)).model.eval().double())
+    return model, OnnxRuntime(path, model.config, threads=2), path, exact
+
+
+class _Float64:
+    """The torch model in float64: the reference both float32 runtimes are measured against."""
+
+    name, fixed_size = "torch-float64", None
+
+    def __init__(self, model: torch.nn.Module) -> None:
+        self.model, self.config = model, model.config
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.inference_mode():
+            out = self.model(x.double(), num_scales=1)
+        return out.gamma[0].float(), out.normal.float()
+
+
+
+
+@pytest.mark.slow
+def test_onnx_maps_match_torch(exported, frames) -> None:  # noqa: ANN001
+    torch.set_num_threads(2)
+    model, runtime, _, exact_runtime = exported
+    images, cameras = [f[0] for f in frames], [f[1] for f in frames]
+    outs = [None, cameras[1].size]  # one at the model size, one at the image's
+    ref = predict_batch(model, images, cameras, input_size=(W, H), output_sizes=outs)
+    got = predict_batch(runtime, images, cameras, output_sizes=outs)
+    exact = predict_batch(exact_runtime, images, cameras, input_size=(W, H), output_sizes=outs)
+    for r, g, e in zip(ref, got, exact):
+        assert g.gamma.shape == r.gamma.shape and g.model_size == (W, H)
+        road = np.abs(r.gamma) <= ROAD_RANGE
+        assert road.mean() > 0.3
+        assert float(np.abs(g.gamma - r.gamma)[road].max()) <= GAMMA_TOL
+        assert np.abs(g.gamma - e.gamma).max() <= 2 * np.abs(r.gamma - e.gamma).max()
+        np.testing.assert_allclose(g.normal, r.normal, atol=1e-5)
+        both = g.valid & r.valid
+        assert both.mean() >= 0.999 * r.valid.mean()  # the validity cut moves by at most a few pixels
+        np.testing.assert_allclose(g.depth[both], r.depth[both], rtol=1e-3)
+        np.testing.assert_array_equal(g.height, g.gamma * g.depth)
+    single = predict(runtime, images[0], cameras[0])
+    np.testing.assert_allclose(single.gamma, got[0].gamma, atol=1e-6)  # batch of one vs of two
+
+
+@pytest.mark.slow
+def test_the_graph_runs_at_its_export_size_only(exported, frames) -> None:  # noqa: ANN001
+    _, runtime, path, _ = exported
+    assert runtime.fixed_size == (W, H)
+    with pytest.raises(GeometryInputError, match="runs at 640x192"):
+        predict(runtime, frames[0][0], frames[0][1], input_size=(320, 96))
+    mtime = path.stat().st_mtime_ns
+    assert cached_onnx(None, path.name.rsplit("-", 1)[0], W, H, path.parent) == path  # type: ignore[arg-type]
+    assert path.stat().st_mtime_ns == mtime  # cached: not exported again
+
+
+def test_export_rejects_sizes_off_the_encoder_stride(tmp_path: Path) -> None:
+    from models.onnx_runtime import export_onnx
+
+    with pytest.raises(GeometryInputError, match="multiples of 32"):
+        export_onnx(None, 100, 64, tmp_path / "x.onnx")  # type: ignore[arg-type]
