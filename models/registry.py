@@ -78,7 +78,11 @@ def variant_config(name: str, *, width: int | None = None, height: int | None = 
         changes["height"] = height
     if gamma_range is not None:
         changes["gamma_min"], changes["gamma_max"] = gamma_range
-    return dataclasses.replace(get_config(name), **changes)
+    config = get_config(name)
+    unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(config)})
+    if unknown:
+        raise ConfigError(f"variant {name!r} has no {', '.join(unknown)} to change")
+    return dataclasses.replace(config, **changes)
 
 
 def build_model(name_or_config: str | ModelConfig, *, pretrained: bool = False) -> nn.Module:
