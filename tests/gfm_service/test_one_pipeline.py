@@ -37,9 +37,10 @@ def frame(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndarray, f
 @pytest.fixture(scope="module")
 def client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
     # no size override: the service runs the checkpoint at its own input size, as the CLI does;
-    # both on 2 torch threads (a float sum split over another thread count differs in its last bits)
+    # both on the torch runtime (the CLI's; the ONNX one matches to 1e-4, not bit for bit) and on
+    # 2 threads (a float sum split over another thread count differs in its last bits)
     settings = make_settings(tmp_path_factory.mktemp("gfm-data"), model_width=None, model_height=None,
-                             api_torch_threads=THREADS)
+                             api_torch_threads=THREADS, runtime="torch")
     with TestClient(create_app(settings, start_runner=False)) as c:
         yield c
 
