@@ -77,9 +77,10 @@ class Settings(BaseSettings):
     model_cache_size: int = Field(4, ge=1)
 
     # Inference runtime and batching (gfm_service/services/runtimes.py, batching.py).
-    runtime: Literal["torch", "onnx"] = Field(
-        "onnx", description="onnx: each version's ONNX export on ONNX Runtime once exported (torch until then, "
-                            "and always on CUDA); torch: the nn.Module")
+    runtime: Literal["auto", "torch", "onnx"] = Field(
+        "auto", description="onnx: each version's ONNX export on ONNX Runtime once exported (torch until then, "
+                            "and always on CUDA); auto: onnx for the encoders it is faster for, else torch; "
+                            "torch: the nn.Module")
     onnx_dir: Path | None = Field(None, description="where ONNX exports are cached; None: <data_dir>/onnx")
     batch_window_ms: float = Field(0.0, ge=0, le=1000,
                                    description="micro-batching window for concurrent requests; 0: off")

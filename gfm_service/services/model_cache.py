@@ -87,7 +87,7 @@ class ModelCache:
 
     def _runtime(self, version_id: int, version: ModelVersionPublic, model: GfM) -> GfmRuntime:
         """ONNX Runtime if the export is on disk; else torch, and the export starts in the background."""
-        if self.exports is None:
+        if self.exports is None or not self.exports.wants(model.config):
             return TorchRuntime(model)
         size = serving_size(model.config, *self.size)
         ready = self.exports.ready(model, version.sha256, size)

@@ -1,7 +1,9 @@
 """Which forward a loaded version serves with: torch, or its ONNX export on ONNX Runtime.
 
-``GFM_RUNTIME=onnx`` (the default on CPU): each version is exported once per serving input
-size to ``<onnx_dir>/<sha256>-<W>x<H>.onnx`` (:func:`models.onnx_runtime.cached_onnx`) in a
+``GFM_RUNTIME=auto`` (the default) serves with ONNX Runtime on CPU the encoders it is
+measured faster for (:data:`ONNX_FASTER_ENCODERS`) and with torch the others;
+``GFM_RUNTIME=onnx`` uses ONNX Runtime for every version. Each version is exported once per
+serving input size to ``<onnx_dir>/<sha256>-<W>x<H>.onnx`` (:func:`models.onnx_runtime.cached_onnx`) in a
 background thread, so loading a version, and so a hot swap, never waits for an export: the
 version serves with torch until its graph is ready, then with ONNX Runtime (maps within
 1e-4 in gamma of torch: ``tests/models/test_onnx_runtime.py``). A file already on disk (an
@@ -24,13 +26,19 @@ from models.gfm import GfM
 from models.onnx_runtime import OnnxRuntime, cached_onnx, onnx_file_name
 from models.runtime import GfmRuntime
 
-__all__ = ["OnnxExports", "serving_size", "use_onnx"]
+__all__ = ["ONNX_FASTER_ENCODERS", "OnnxExports", "serving_size", "use_onnx"]
 
 log = logging.getLogger("gfm.runtimes")
 
+ONNX_FASTER_ENCODERS = frozenset({"effnet-lite0"})
+"""Encoders ``auto`` serves on ONNX Runtime: faster there than torch channels-last on this CPU
+(docs/BENCHMARKS.md, Speed). Lite-Mono-8M is not: its NHWC linear layers and exact GELU
+become transposes and erf chains that ONNX Runtime runs slower than torch."""
+
+
 def use_onnx(runtime: str) -> bool:
-    """ONNX Runtime serves when asked for and the machine has no CUDA (torch stays the GPU path)."""
-    return runtime == "onnx" and not torch.cuda.is_available()
+    """ONNX Runtime may serve (``auto`` or ``onnx``) and the machine has no CUDA (torch stays the GPU path)."""
+    return runtime != "torch" and not torch.cuda.is_available()
 
 
 def serving_size(config: GfMConfig, model_width: int | None, model_height: int | None) -> tuple[int, int]:
@@ -44,11 +52,13 @@ class OnnxExports:
     Args:
         directory: where the ``.onnx`` files live (the service uses ``<data_dir>/onnx``).
         threads: ONNX Runtime intra-op threads of each session.
+        encoders: the encoders to export (None: all); versions of others serve with torch.
     """
 
-    def __init__(self, directory: Path, threads: int) -> None:
+    def __init__(self, directory: Path, threads: int, encoders: frozenset[str] | None = None) -> None:
         self.directory = directory
         self.threads = threads
+        self.encoders = encoders
         self._jobs: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
         self._pending: set[tuple[str, tuple[int, int]]] = set()
         self._lock = threading.Lock()
@@ -58,6 +68,10 @@ class OnnxExports:
     def _loop(self) -> None:
         while True:
             self._jobs.get()()
+
+    def wants(self, config: GfMConfig) -> bool:
+        """Whether versions with this config serve on ONNX Runtime."""
+        return self.encoders is None or config.encoder in self.encoders
 
     def ready(self, model: GfM, sha256: str, size: tuple[int, int]) -> GfmRuntime | None:
         """The ONNX runtime of these weights at ``size`` if its file exists (a bad file is deleted)."""
