@@ -14,7 +14,6 @@ from adaptation.batch import TripletBatch
 from models import geometry as G
 from models.geometry import normal_from_pitch_roll
 
-collect_ignore = ["conftest.py"]
 """Not collected as a doctest module: with several test directories on the command line
 (``pytest tests/models tests/adaptation``) pytest would import a second module named
 ``conftest`` and stop at "import file mismatch"."""

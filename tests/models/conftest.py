@@ -7,7 +7,6 @@ from collections.abc import Callable, Sequence
 import pytest
 import torch
 
-collect_ignore = ["conftest.py"]
 """Not collected as a doctest module: with several test directories on the command line
 (``pytest tests/models tests/adaptation``) pytest would import a second module named
 ``conftest`` and stop at "import file mismatch"."""

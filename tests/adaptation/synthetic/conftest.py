@@ -10,7 +10,6 @@ from adaptation.synthetic.camera import CameraConfig, camera_pose
 from adaptation.synthetic.render import RenderSettings, SyntheticFrame, render_frame
 from adaptation.synthetic.world import ReliefConfig, RoadLayout, RoadWorld, StructureConfig, WorldConfig
 
-collect_ignore = ["conftest.py"]
 """Not collected as a doctest module: with several test directories on the command line
 (``pytest tests/models tests/adaptation``) pytest would import a second module named
 ``conftest`` and stop at "import file mismatch"."""
