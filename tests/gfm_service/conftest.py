@@ -17,11 +17,17 @@ from gfm_service.app import create_app
 from service_support import SyntheticClip, make_settings
 
 
-@pytest.fixture(scope="session", params=BACKENDS)
+# The postgres-s3 run of every service test is part of the slow run (`-m slow`, which .ci/run
+# runs): the default run stays within a few minutes on 2 cores. The store's own tests run on
+# both engines in the default run too (tests/gfm_service/store).
+BACKEND_PARAMS = ["sqlite", pytest.param("postgres-s3", marks=pytest.mark.slow)]
+
+
+@pytest.fixture(scope="session", params=BACKEND_PARAMS)
 def backend(request: pytest.FixtureRequest) -> Backend:
     """The storage backend a test runs on: every test that takes it (directly or through
-    ``app_client``) runs on SQLite + local blobs and on PostgreSQL + S3 (moto). A test can
-    narrow it with ``@pytest.mark.parametrize("backend", [...], indirect=True)``."""
+    ``app_client``) runs on SQLite + local blobs and (slow run) on PostgreSQL + S3 (moto). A
+    test can narrow it with ``@pytest.mark.parametrize("backend", [...], indirect=True)``."""
     if request.param == "sqlite":
         return Backend("sqlite")
     return Backend(request.param, pg=request.getfixturevalue("pg_server"), s3=request.getfixturevalue("s3_server"))

@@ -11,7 +11,11 @@ from gfm_service.services.cameras import CameraService
 from gfm_service.schemas.models import Provenance
 from gfm_service.services.registry import ModelRegistry, NewVersion
 from gfm_service.store import BlobNotFound, DataStore, sha256_hex
+from backends import BACKENDS
 from service_support import make_settings
+
+# both engines in the default run: the store is what differs between them
+BOTH = pytest.mark.parametrize("backend", BACKENDS, indirect=True)
 
 CAMERA = {"intrinsics": {"fx": 100.0, "fy": 90.0, "cx": 63.5, "cy": 31.5, "width": 128, "height": 64},
           "camera_height": 1.5}
@@ -40,6 +44,7 @@ def _version(registry: ModelRegistry, payload: bytes, status: str = "accepted", 
                                                  camera_id=camera))
 
 
+@BOTH
 def test_versions_monotonic_and_pointer_stack(tmp_path, backend):
     store = DataStore.from_settings(make_settings(tmp_path, backend))
     reg = ModelRegistry(store)
@@ -59,6 +64,7 @@ def test_versions_monotonic_and_pointer_stack(tmp_path, backend):
     assert history == ["promote", "promote", "rollback", "rollback"]
 
 
+@BOTH
 def test_only_accepted_can_be_promoted_and_status_is_one_way(tmp_path, backend):
     store = DataStore.from_settings(make_settings(tmp_path, backend))
     reg = ModelRegistry(store)
