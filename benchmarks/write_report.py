@@ -754,36 +754,81 @@ def base_section(base: dict) -> list[str]:
 
 
 def speed_section(speed: dict, service: dict | None) -> list[str]:
-    peak = speed["peak_gflops"]
+    peak, after = speed["peak_gflops"], speed.get("peak_gflops_after", speed["peak_gflops"])
+    load = speed.get("load_average_1_5_15", {})
     out = ["## Speed", "",
-           f"{speed['threads']} threads of {speed['cpu_count']} cores, torch {speed['torch']}. Measured peak: "
-           f"matmul {peak['matmul_1024']:.1f} GFLOP/s, 3x3 conv {peak['conv3x3_64ch']:.1f} GFLOP/s. "
+           f"{speed['threads']} threads of {speed['cpu_count']} cores, torch {speed['torch']}, ONNX Runtime "
+           f"{speed.get('onnxruntime', '?')}. Peak measured in the same run (before / after the tables): matmul "
+           f"{peak['matmul_1024']:.1f} / {after['matmul_1024']:.1f} GFLOP/s, 3x3 conv {peak['conv3x3_64ch']:.1f} / "
+           f"{after['conv3x3_64ch']:.1f} GFLOP/s. Runtimes timed interleaved, {speed.get('rounds', '?')} rounds "
+           f"(median, p10-p90); load average before / after: {load.get('before')} / {load.get('after')} (other "
+           "work shared the cores). Gamma against torch eager: max abs difference on a random image (bar 1e-4), "
+           "max and mean on a rendered kitti-like frame, and the max distance to the float64 forward on that frame "
+           "(torch eager float32's own distance is given per model). *Matches*: random-image max <= 1e-4, frame "
+           "distance to float64 <= 2x torch float32's, frame mean <= 1e-5. "
            "Command: `python benchmarks/speed_benchmark.py`.", "",
-           "| model @ input | GFLOPs/frame | mode | ms | fps | max |d gamma| vs eager |", "|---|---|---|---|---|---|"]
+           "| model @ input | GFLOPs/frame | runtime | ms (median) | p10-p90 ms | fps | GFLOP/s | max d gamma, random | "
+           "max d gamma, frame | mean d gamma, frame | max to float64, frame | matches |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for key, entry in speed["inference"].items():
+        g = entry["gflops_per_frame"]
         for mode, m in entry["modes"].items():
             if "error" in m:
-                out.append(f"| {key} | {entry['gflops_per_frame']:.2f} | {mode} | failed: {m['error'][:60]} | | |")
-            else:
-                out.append(f"| {key} | {entry['gflops_per_frame']:.2f} | {mode} | {m['ms']:.1f} | {m['fps']:.1f} | "
-                           f"{m['max_abs_gamma_diff']:.1e} |")
-        out.append(f"| {key} | | best matching mode achieves | {entry['achieved_gflops_best']:.1f} GFLOP/s | | |")
-    out += ["", "| adaptation step | size | batch | s/step | triplets/s |", "|---|---|---|---|---|"]
+                out.append(f"| {key} | {g:.2f} | {mode} | failed: {m['error'][:60]} | | | | | | | | |")
+                continue
+            out.append(f"| {key} | {g:.2f} | {mode} | {m['ms']:.1f} | {m.get('p10_ms', m['ms']):.1f}-"
+                       f"{m.get('p90_ms', m['ms']):.1f} | {m['fps']:.1f} | {g / (m['ms'] / 1e3):.0f} | "
+                       f"{m['max_abs_gamma_diff_random']:.1e} | {m['max_abs_gamma_diff']:.1e} | "
+                       f"{m['mean_abs_gamma_diff']:.1e} | {m['max_abs_gamma_diff_to_float64']:.1e} | "
+                       f"{'yes' if m['matches_reference'] else 'no'} |")
+        out.append(f"| {key} | | fastest matching: {entry['best_matching_mode']} | | | | "
+                   f"{entry['achieved_gflops_best']:.0f} | | | | "
+                   f"torch float32: {entry['eager_max_abs_gamma_diff_to_float64']:.1e} | |")
+    out += ["", "`onnxruntime_batch4`: per frame of a batch of 4 (what micro-batching can gain). "
+            "`onnxruntime_int8_encoder`: `benchmarks/onnx_int8.py` (static QDQ, encoder convolutions only).", "",
+            "| adaptation step | size | batch | s/step (median) | p10-p90 s | triplets/s |", "|---|---|---|---|---|---|"]
     for a in speed["adaptation"]:
         out.append(f"| {a['variant']} | {a['size']} | {a['batch_size']} | {a['s_per_step']:.2f} | "
+                   f"{a.get('p10_s', a['s_per_step']):.2f}-{a.get('p90_s', a['s_per_step']):.2f} | "
                    f"{a['triplets_per_s']:.2f} |")
     out += ["", f"Peak resident memory of the speed benchmark: {speed['peak_rss_mb']:.0f} MB.", ""]
     if service:
-        fwd, http = service["forward"]["p50_ms"], service["http_json"]["p50_ms"]
-        during = service["http_json_during_adaptation"]["p50_ms"]
-        out += ["### Through the service", "",
-                f"Setup: {json.dumps(service['setup'])}", "",
-                "| path | p50 ms | p95 ms |", "|---|---|---|"]
-        for k in ("forward", "http_json", "http_npz", "http_json_during_adaptation"):
-            out.append(f"| {k} | {service[k]['p50_ms']:.1f} | {service[k]['p95_ms']:.1f} |")
-        out += ["", f"Service overhead at p50: {100 * (http - fwd) / fwd:+.0f}% over the bare forward pass "
-                f"(goal <= 25%); while an adaptation job runs: {100 * (during - fwd) / fwd:+.0f}%.", ""]
+        out += service_section(service)
     return out
+
+
+def service_section(service: dict) -> list[str]:
+    configs = service["configs"]
+    default = configs["no_batching"]
+    out = ["### Through the service", "", f"Setup: {json.dumps(service['setup'])}", "",
+           "| path | p50 ms | p95 ms |", "|---|---|---|"]
+    for name, s in service["forward"].items():
+        out.append(f"| bare forward, {name} | {s['p50_ms']:.1f} | {s['p95_ms']:.1f} |")
+    for k in ("http_json", "http_npz", "http_json_during_adaptation"):
+        out.append(f"| {k} | {default[k]['p50_ms']:.1f} | {default[k]['p95_ms']:.1f} |")
+    out += ["", "Concurrent clients (closed loop, .npz responses), requests per second and latency:", "",
+            "| configuration | adaptation job | clients | requests/s | p50 ms | p95 ms | requests |",
+            "|---|---|---|---|---|---|---|"]
+    for cname, c in configs.items():
+        for phase, label in (("concurrency_idle", "no"), ("concurrency_adapting", "running")):
+            for row in c[phase]:
+                out.append(f"| {cname} | {label} | {row['clients']} | {row['requests_per_s']:.2f} | "
+                           f"{row['p50_ms']:.0f} | {row['p95_ms']:.0f} | {row['requests']} |")
+    out += ["", "Throughput at 16 clients over 1 client (goal >= 1.5x):", ""]
+    for cname, c in configs.items():
+        for phase, label in (("concurrency_idle", "idle"), ("concurrency_adapting", "adaptation running")):
+            rows = {r["clients"]: r["requests_per_s"] for r in c[phase]}
+            out.append(f"- {cname}, {label}: {rows[16] / rows[1]:.2f}x")
+    out += ["", "Camera stream, `POST /v1/cameras/{id}/frames` with `infer=true` scheduled at 10 fps "
+            "(up to 4 uploads in flight):", "",
+            "| configuration | adaptation job | frames | achieved fps | p50 ms | p95 ms | max lag s | keeps up |",
+            "|---|---|---|---|---|---|---|---|"]
+    for cname, c in configs.items():
+        for phase, label in (("stream_idle", "no"), ("stream_adapting", "running")):
+            st = c[phase]
+            out.append(f"| {cname} | {label} | {st['frames']} | {st['achieved_fps']} | {st['latency']['p50_ms']:.0f} | "
+                       f"{st['latency']['p95_ms']:.0f} | {st['max_lag_s']} | {'yes' if st['keeps_up'] else 'no'} |")
+    return out + [""]
 
 
 def main() -> None:
