@@ -107,12 +107,12 @@ def test_full_flow_restart_and_kill9(server: Server, synthetic_clip: SyntheticCl
     assert events[-1].state.value == "succeeded", events[-1]
     assert any(e.state.value == "running" and e.step >= 1 and e.terms for e in events)
     job = client.wait_for(job.id, timeout=30)
-    assert job.step == 3 and job.gate is not None and job.gate["passed"]
+    assert job.step == 3 and job.gate is not None and job.gate.passed
 
     # the new version, downloaded with a matching sha256
     v = client.get_model(job.version_id)
     assert (v.parent_id, v.camera_id, v.clip_ids, v.status, v.source) == (1, "cam", [clip.id], "accepted", "adaptation")
-    assert v.gate["metrics"]["heldout_triplets"] >= 1
+    assert v.gate is not None and v.gate.metrics["heldout_triplets"] >= 1
     digest = client.download_weights(v.id, tmp_path / "v.safetensors")
     assert digest == v.sha256 and (tmp_path / "v.safetensors").stat().st_size == v.size
 
