@@ -55,6 +55,9 @@ def image_tensor(image: np.ndarray) -> torch.Tensor:
 def png_bytes(img: np.ndarray) -> bytes:
     """Encode an ``(H, W, 3)`` uint8 **BGR** image (as OpenCV and :mod:`models.visualize`
     make them) or an ``(H, W)`` uint8 image as PNG."""
+    if not isinstance(img, np.ndarray) or img.dtype != np.uint8 or not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3)):
+        got = f"{img.dtype} {img.shape}" if isinstance(img, np.ndarray) else type(img).__name__
+        raise GeometryInputError(f"image: expected (H, W, 3) or (H, W) uint8 to encode as PNG, got {got}")
     ok, buf = cv2.imencode(".png", img)
     if not ok:
         raise GeometryInputError(f"image: PNG encoding failed for {img.dtype} {img.shape}")

@@ -73,3 +73,9 @@ def test_png_round_trip_is_lossless(image: np.ndarray) -> None:
     np.testing.assert_array_equal(decoded, image)  # BGR in, BGR out
     grey = image[..., 0].copy()
     np.testing.assert_array_equal(cv2.imdecode(np.frombuffer(png_bytes(grey), np.uint8), cv2.IMREAD_UNCHANGED), grey)
+
+
+@pytest.mark.parametrize("bad", [np.zeros((4, 4, 2), np.uint8), np.zeros((4, 4, 3), np.float32), [[0]]])
+def test_png_bytes_refuses_what_is_not_an_image(bad: object) -> None:
+    with pytest.raises(GeometryInputError, match="to encode as PNG"):
+        png_bytes(bad)  # type: ignore[arg-type]
