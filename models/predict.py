@@ -53,7 +53,7 @@ from models.geometry import depth_from_gamma
 from models.gfm import GfM
 from models.images import check_rgb, image_tensor, resize_rgb
 from models.ransac import RANSAC_ITERATIONS, RANSAC_MAX_DEPTH, RANSAC_THRESHOLD, UP, PlaneFit, gamma_from_depth_ransac
-from models.runtime import GfmRuntime, TorchRuntime
+from models.runtime import GfmRuntime, TorchRuntime, eval_forward
 
 __all__ = ["GammaPath", "Prediction", "PredictTimings", "RansacOptions", "for_inference", "predict", "predict_batch"]
 
@@ -166,18 +166,6 @@ def _gamma_path(model: GfM | DepthNet | GfmRuntime, gamma_path: GammaPath | None
     raise GeometryInputError(f"model: expected GfM, a GfmRuntime or DepthNet, got {type(model).__name__}")
 
 
-def _depth_forward(net: DepthNet, x: torch.Tensor) -> torch.Tensor:
-    """A depth-only network's finest depth ``(B, 1, H, W)`` (eval mode for the call, CPU out)."""
-    was_training = net.training
-    net.eval()
-    try:
-        with torch.inference_mode():
-            device = next(net.parameters()).device
-            return net(x.to(device).contiguous(memory_format=torch.channels_last), num_scales=1).depth[0].float().cpu()
-    finally:
-        net.train(was_training)
-
-
 def predict(
     model: GfM | DepthNet | GfmRuntime,
     image: np.ndarray,
@@ -260,7 +248,7 @@ def predict_batch(
     x = torch.cat([image_tensor(resize_rgb(image, *model_size)) for image in images])
     t1 = time.perf_counter()
     if isinstance(model, DepthNet):
-        depth_b, gamma_b, normal_b = _depth_forward(model, x), None, None
+        depth_b, gamma_b, normal_b = eval_forward(model, x).depth[0].float().cpu(), None, None
     else:
         gamma_b, normal_b = (TorchRuntime(model) if isinstance(model, GfM) else model).forward(x)
     t2 = time.perf_counter()
@@ -271,7 +259,7 @@ def predict_batch(
         out_camera = camera.resized(*out_size)
         with torch.inference_mode():
             if gamma_b is None:
-                pred = _from_depth(_np(1.0 / _resize(1.0 / depth_b[i:i + 1], out_size)), None, out_camera, path,
+                pred = _from_depth(_np(1.0 / _resize(1.0 / depth_b[i:i + 1], out_size)), out_camera, path,
                                    model_size, ransac, up)  # depth resized as inverse depth
             else:
                 gamma = _resize(gamma_b[i:i + 1], out_size)
@@ -291,7 +279,7 @@ def _from_gamma(gamma: np.ndarray, depth: np.ndarray, valid: np.ndarray, normal:
     """A GfM's maps at the output size: the direct path, or its own depth through RANSAC."""
     depth = np.where(valid, depth, np.nan)  # unusable where not valid
     if path is GammaPath.RANSAC:
-        return _from_depth(depth, normal, camera, path, model_size, ransac, up)
+        return _from_depth(depth, camera, path, model_size, ransac, up)
     depth = depth.astype(np.float32)
     return Prediction(
         gamma=gamma.astype(np.float32), depth=depth, height=(gamma * depth).astype(np.float32), valid=valid,
@@ -299,7 +287,7 @@ def _from_gamma(gamma: np.ndarray, depth: np.ndarray, valid: np.ndarray, normal:
     )
 
 
-def _from_depth(depth: np.ndarray, normal: np.ndarray | None, camera: PinholeCamera, path: GammaPath,
+def _from_depth(depth: np.ndarray, camera: PinholeCamera, path: GammaPath,
                 model_size: tuple[int, int], ransac: RansacOptions, up: np.ndarray | Sequence[float]) -> Prediction:
     """The ransac path: gamma from the RANSAC road plane of a depth map at the output size."""
     fit = gamma_from_depth_ransac(depth.astype(np.float64), camera.K, max_depth=ransac.max_depth,

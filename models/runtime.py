@@ -23,14 +23,15 @@ Example:
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import torch
+from torch import nn
 
 from models.config import GfMConfig
 from models.gfm import GfM
 
-__all__ = ["GfmRuntime", "TorchRuntime"]
+__all__ = ["GfmRuntime", "TorchRuntime", "eval_forward"]
 
 
 @runtime_checkable
@@ -52,6 +53,20 @@ class GfmRuntime(Protocol):
         ...
 
 
+def eval_forward(model: nn.Module, x: torch.Tensor) -> Any:
+    """``model(x, num_scales=1)`` in eval and inference mode (the module's mode is restored
+    after), channels-last, on the module's own device: the serving forward of any network."""
+    device = next(model.parameters()).device
+    x = x.to(device).contiguous(memory_format=torch.channels_last)
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.inference_mode():
+            return model(x, num_scales=1)
+    finally:
+        model.train(was_training)
+
+
 class TorchRuntime:
     """The ``nn.Module`` itself: eval mode for the call (restored after), inference mode,
     channels-last input, on the model's own device (outputs come back on that device).
@@ -68,13 +83,5 @@ class TorchRuntime:
         self.config = model.config
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        device = next(self.model.parameters()).device
-        x = x.to(device).contiguous(memory_format=torch.channels_last)
-        was_training = self.model.training
-        self.model.eval()
-        try:
-            with torch.inference_mode():
-                out = self.model(x, num_scales=1)
-        finally:
-            self.model.train(was_training)
+        out = eval_forward(self.model, x)
         return out.gamma[0].float(), out.normal.float()

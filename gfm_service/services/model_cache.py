@@ -16,7 +16,6 @@ import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 
-import torch
 
 from gfm_service.schemas.models import ModelVersionPublic
 from gfm_service.services.registry import ModelRegistry

@@ -24,7 +24,7 @@ from typing import Protocol
 
 from models.files import atomic_write_bytes
 
-__all__ = ["Blobs", "BlobStore", "BlobRef", "BlobNotFound", "BlobCorrupt", "sha256_hex"]
+__all__ = ["Blobs", "BlobStore", "BlobRef", "BlobNotFound", "BlobCorrupt", "sha256_hex", "verified"]
 
 _SHA_RE = re.compile(r"^[0-9a-f]{64}$")
 
@@ -87,6 +87,14 @@ class Blobs(Protocol):
 def sha256_hex(data: bytes) -> str:
     """Hex sha256 of ``data``."""
     return hashlib.sha256(data).hexdigest()
+
+
+def verified(sha256: str, data: bytes) -> bytes:
+    """``data`` if it hashes to ``sha256``; raises :class:`BlobCorrupt` otherwise (every store's read check)."""
+    actual = sha256_hex(data)
+    if actual != sha256:
+        raise BlobCorrupt(sha256, actual)
+    return data
 
 
 class BlobStore:
@@ -163,11 +171,7 @@ class BlobStore:
 
     def get_verified(self, sha256: str) -> bytes:
         """The blob's bytes, checked against ``sha256``."""
-        data = self.get(sha256)
-        actual = sha256_hex(data)
-        if actual != sha256:
-            raise BlobCorrupt(sha256, actual)
-        return data
+        return verified(sha256, self.get(sha256))
 
     def get(self, sha256: str) -> bytes:
         """Bytes of a blob; raises :class:`BlobNotFound`."""

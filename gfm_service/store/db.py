@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Iterator, Sequence
@@ -97,9 +98,15 @@ class Database(ABC):
     def columns(self, table: str) -> set[str]:
         """The column names of ``table`` (migrations of older databases)."""
 
-    @abstractmethod
+    def __init__(self) -> None:
+        self._local = threading.local()  # one connection per thread: ``self._local.conn``
+
     def close(self) -> None:
         """Close this thread's connection."""
+        conn = getattr(self._local, "conn", None)
+        if conn is not None:
+            conn.close()
+            self._local.conn = None
 
     def query(self, sql: str, params: Sequence[Any] = ()) -> list[Any]:
         """Run a read and return all rows."""

@@ -12,7 +12,6 @@ reads take no lock.
 from __future__ import annotations
 
 import functools
-import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
@@ -84,7 +83,7 @@ class PostgresDatabase(Database):
         self.errors = (self._psycopg.Error,)
         self.url = url
         self._connect_timeout = int(max(1, connect_timeout_s))
-        self._local = threading.local()
+        super().__init__()
         migrate(self)
 
     def _conn(self) -> Any:
@@ -109,9 +108,3 @@ class PostgresDatabase(Database):
         rows = self._execute("SELECT column_name FROM information_schema.columns WHERE table_schema = current_schema()"
                              " AND table_name = ?", (table,)).fetchall()
         return {r[0] for r in rows}
-
-    def close(self) -> None:
-        conn = getattr(self._local, "conn", None)
-        if conn is not None:
-            conn.close()
-            self._local.conn = None

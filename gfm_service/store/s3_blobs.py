@@ -24,7 +24,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from urllib.parse import urlparse
 
-from gfm_service.store.blobs import BlobCorrupt, BlobNotFound, BlobRef, BlobStore, sha256_hex
+from gfm_service.store.blobs import BlobCorrupt, BlobNotFound, BlobRef, BlobStore, sha256_hex, verified
 from gfm_service.store.extras import require
 
 __all__ = ["S3BlobStore", "parse_s3_url"]
@@ -98,10 +98,7 @@ class S3BlobStore:
             data = self._s3.get_object(Bucket=self.bucket, Key=self._key(sha256))["Body"].read()
         except self._s3.exceptions.NoSuchKey:
             raise BlobNotFound(sha256) from None
-        actual = sha256_hex(data)
-        if actual != sha256:
-            raise BlobCorrupt(sha256, actual)
-        return data
+        return verified(sha256, data)
 
     def get_verified(self, sha256: str) -> bytes:
         """Same as :meth:`get`: every S3 read is verified."""

@@ -5,7 +5,6 @@ IMMEDIATE``, which takes SQLite's one write lock at once."""
 from __future__ import annotations
 
 import sqlite3
-import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -28,7 +27,7 @@ class SQLiteDatabase(Database):
         self.path = Path(path)
         self.url = f"sqlite:///{self.path}"
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._local = threading.local()
+        super().__init__()
         migrate(self)
 
     def _conn(self) -> sqlite3.Connection:
@@ -59,9 +58,3 @@ class SQLiteDatabase(Database):
 
     def columns(self, table: str) -> set[str]:
         return {r["name"] for r in self._conn().execute(f"PRAGMA table_info({table})")}
-
-    def close(self) -> None:
-        conn = getattr(self._local, "conn", None)
-        if conn is not None:
-            conn.close()
-            self._local.conn = None

@@ -37,6 +37,7 @@ from gfm_service.services import jobs as job_states
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService, motion_config
 from gfm_service.services.registry import ModelRegistry, NewVersion
+from gfm_service.services.runtimes import serving_size
 from gfm_service.services.weights import checkpoint_to_bytes, load_weights
 from gfm_service.settings import Settings
 from gfm_service.store import Database, DataStore
@@ -123,8 +124,7 @@ def load_inputs(settings: Settings, store: DataStore, spec: JobSpec) -> JobInput
     camera = cameras.spec(spec.camera_id)
     _, base_bytes = ModelRegistry(store).verified_weights(spec.base_version)
     parent = with_gamma_range(load_weights(base_bytes).model, camera.gamma_min, camera.gamma_max)
-    # the checkpoint's own input size unless the settings override it
-    size = (settings.model_width or parent.config.width, settings.model_height or parent.config.height)
+    size = serving_size(parent.config, settings.model_width, settings.model_height)
     K = np.array(camera.intrinsics.matrix(), dtype=np.float64)
     normal_ref = np.asarray(camera.mounting.reference_normal(), dtype=np.float64)
     clips = ClipService(store, cameras, settings)
