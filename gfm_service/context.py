@@ -13,7 +13,7 @@ from gfm_service.services.inference import InferenceEngine
 from gfm_service.services.jobs import JobService
 from gfm_service.services.model_cache import ModelCache
 from gfm_service.services.registry import ModelRegistry
-from gfm_service.services.runtimes import ONNX_FASTER_ENCODERS, OnnxExports, use_onnx
+from gfm_service.services.runtimes import onnx_exports
 from gfm_service.services.streams import StreamService
 from gfm_service.settings import Settings
 from gfm_service.store import DataStore
@@ -43,10 +43,7 @@ def build_context(settings: Settings) -> AppContext:
     store = DataStore.from_settings(settings)
     cameras = CameraService(store.db)
     registry = ModelRegistry(store)
-    exports = (OnnxExports(settings.onnx_dir or settings.data_dir / "onnx", settings.api_torch_threads,
-                           None if settings.runtime == "onnx" else ONNX_FASTER_ENCODERS)
-               if use_onnx(settings.runtime) else None)
-    cache = ModelCache(registry, settings.model_cache_size, exports, (settings.model_width, settings.model_height))
+    cache = ModelCache(registry, settings.model_cache_size, onnx_exports(settings), (settings.model_width, settings.model_height))
     batcher = MicroBatcher(settings.batch_window_ms, settings.max_batch) if settings.batch_window_ms > 0 else None
     engine = InferenceEngine(cameras, registry, cache, settings.model_width, settings.model_height,
                              settings.max_image_pixels, batcher)

@@ -4,11 +4,12 @@
 measured faster for (:data:`ONNX_FASTER_ENCODERS`) and with torch the others;
 ``GFM_RUNTIME=onnx`` uses ONNX Runtime for every version. Each version is exported once per
 serving input size to ``<onnx_dir>/<sha256>-<W>x<H>.onnx`` (:func:`models.onnx_runtime.cached_onnx`) in a
-background thread, so loading a version, and so a hot swap, never waits for an export: the
-version serves with torch until its graph is ready, then with ONNX Runtime (maps within
-1e-4 in gamma of torch: ``tests/models/test_onnx_runtime.py``). A file already on disk (an
-earlier run, or :meth:`OnnxExports.export_now` when a version is registered) is used at
-once. ``GFM_RUNTIME=torch``, or a CUDA machine, serves with torch only.
+background thread, so loading a version never waits for an export: the version serves with
+torch until its graph is ready, then with ONNX Runtime (maps within 1e-4 in gamma of torch:
+``tests/models/test_onnx_runtime.py``). A file already on disk is used at once: the adaptation
+worker exports each candidate before it registers it (:func:`export_for_registration`), so
+promoting an adapted version is a hot swap straight onto ONNX Runtime; an earlier run's
+export counts too. ``GFM_RUNTIME=torch``, or a CUDA machine, serves with torch only.
 """
 
 from __future__ import annotations
@@ -21,12 +22,14 @@ from pathlib import Path
 
 import torch
 
+from gfm_service.settings import Settings
 from models.config import GfMConfig
 from models.gfm import GfM
 from models.onnx_runtime import OnnxRuntime, cached_onnx, onnx_file_name
 from models.runtime import GfmRuntime
 
-__all__ = ["ONNX_FASTER_ENCODERS", "OnnxExports", "serving_size", "use_onnx"]
+__all__ = ["ONNX_FASTER_ENCODERS", "OnnxExports", "export_for_registration", "onnx_exports", "serving_size",
+           "use_onnx"]
 
 log = logging.getLogger("gfm.runtimes")
 
@@ -62,8 +65,7 @@ class OnnxExports:
         self._jobs: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
         self._pending: set[tuple[str, tuple[int, int]]] = set()
         self._lock = threading.Lock()
-        # a daemon thread: a process that exits does not wait for an export in progress
-        threading.Thread(target=self._loop, name="onnx-export", daemon=True).start()
+        self._thread: threading.Thread | None = None  # started by the first export_later
 
     def _loop(self) -> None:
         while True:
@@ -101,6 +103,10 @@ class OnnxExports:
             if key in self._pending:
                 return
             self._pending.add(key)
+            if self._thread is None:
+                # a daemon thread: a process that exits does not wait for an export in progress
+                self._thread = threading.Thread(target=self._loop, name="onnx-export", daemon=True)
+                self._thread.start()
 
         def job() -> None:
             try:
@@ -112,3 +118,26 @@ class OnnxExports:
                     self._pending.discard(key)
 
         self._jobs.put(job)
+
+
+def onnx_exports(settings: Settings) -> OnnxExports | None:
+    """The exports ``settings`` serve with (``<data_dir>/onnx`` unless ``onnx_dir`` is set), or
+    None when versions serve with torch only."""
+    if not use_onnx(settings.runtime):
+        return None
+    return OnnxExports(settings.onnx_dir or settings.data_dir / "onnx", settings.api_torch_threads,
+                       None if settings.runtime == "onnx" else ONNX_FASTER_ENCODERS)
+
+
+def export_for_registration(settings: Settings, model: GfM, sha256: str) -> Path | None:
+    """Export the weights with digest ``sha256`` (``model``) where the service will look for
+    them, before they are registered, so loading them later needs no export.
+
+    Returns:
+        The ``.onnx`` file, or None when these settings serve this version with torch.
+    """
+    exports = onnx_exports(settings)
+    if exports is None or not exports.wants(model.config):
+        return None
+    width, height = serving_size(model.config, settings.model_width, settings.model_height)
+    return cached_onnx(model, sha256, width, height, exports.directory)

@@ -37,10 +37,10 @@ from gfm_service.services import jobs as job_states
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService, motion_config
 from gfm_service.services.registry import ModelRegistry, NewVersion
-from gfm_service.services.runtimes import serving_size
+from gfm_service.services.runtimes import export_for_registration, serving_size
 from gfm_service.services.weights import checkpoint_to_bytes, load_weights
 from gfm_service.settings import Settings
-from gfm_service.store import Database, DataStore
+from gfm_service.store import Database, DataStore, sha256_hex
 from models.checks import GeometryInputError
 from models.gfm import GfM
 
@@ -149,11 +149,12 @@ def provenance(job_id: int, spec: JobSpec, outcome: AdaptOutcome, source: Triple
     )
 
 
-def record_outcome(store: DataStore, job_id: int, token: str, spec: JobSpec, outcome: AdaptOutcome,
-                   source: TripletSource) -> JobState:
+def record_outcome(settings: Settings, store: DataStore, job_id: int, token: str, spec: JobSpec,
+                   outcome: AdaptOutcome, source: TripletSource) -> JobState:
     """The job's one final write (:func:`gfm_service.services.jobs.complete_job`): a candidate
     version, accepted or rejected by the gate and promoted when asked and accepted, or no
-    version with the reason."""
+    version with the reason. An accepted candidate is first exported for the runtime the
+    service serves it with, so promoting it is an instant swap."""
     reason = outcome.no_model_reason()
     gate = None if outcome.gate is None else gate_report(outcome.gate)
     if reason is not None or gate is None:
@@ -163,8 +164,11 @@ def record_outcome(store: DataStore, job_id: int, token: str, spec: JobSpec, out
         return JobState.rejected
     prov = provenance(job_id, spec, outcome, source)
     state = JobState.succeeded if gate.passed else JobState.rejected
+    weights = checkpoint_to_bytes(outcome.model, prov)
+    if gate.passed:
+        _export(settings, outcome.model, weights)
     version_id = job_states.complete_job(
-        store, job_id, token, weights=checkpoint_to_bytes(outcome.model, prov),
+        store, job_id, token, weights=weights,
         new_version=NewVersion(
             source="adaptation", status="candidate", config=outcome.model.config.to_dict(), provenance=prov,
             parent_id=spec.base_version, camera_id=spec.camera_id, clip_ids=tuple(spec.clip_ids),
@@ -175,6 +179,17 @@ def record_outcome(store: DataStore, job_id: int, token: str, spec: JobSpec, out
     )
     log.info("job finished", extra={"job": job_id, "state": state.value, "version": version_id})
     return state
+
+
+def _export(settings: Settings, model: GfM, weights: bytes) -> None:
+    """The serving runtime's export of ``weights`` (a failure leaves the export to the first load)."""
+    try:
+        path = export_for_registration(settings, model, sha256_hex(weights))
+    except Exception:  # noqa: BLE001 - the version is still good; the service exports it on load
+        log.exception("ONNX export at registration failed; the service will export on first load")
+        return
+    if path is not None:
+        log.info("exported for serving", extra={"path": str(path)})
 
 
 def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None = None) -> JobState:
@@ -196,7 +211,7 @@ def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None 
         outcome = adapt(inputs.parent, inputs.source, adapt_config(settings, spec), callbacks=[progress],
                         should_stop=progress.should_stop)
         progress.should_stop()  # re-check before the gate's result is written
-        return record_outcome(store, job_id, token, spec, outcome, inputs.source)
+        return record_outcome(settings, store, job_id, token, spec, outcome, inputs.source)
     except _Stop as stop:
         if str(stop) == "cancel":
             job_states.finish(db, job_id, token, JobState.cancelled, error="cancelled on request")

@@ -1,6 +1,7 @@
 """The service on ONNX Runtime: a version serves with torch until its export is ready, then
 with ONNX Runtime (same maps within 1e-4 in gamma on the road range); a restart finds the
-export on disk and serves with it at once."""
+export on disk and serves with it at once; the worker exports an adapted version before it
+registers it, so it serves on ONNX Runtime from its first load."""
 
 from __future__ import annotations
 
@@ -13,8 +14,12 @@ import pytest
 from fastapi.testclient import TestClient
 
 from gfm_service.app import create_app
+from gfm_service.schemas.adaptations import JobState
+from gfm_service.services import jobs as job_states
+from gfm_service.worker.process import run_job
 from models.images import png_bytes
-from service_support import H, W, SyntheticClip, make_settings
+from models.onnx_runtime import onnx_file_name
+from service_support import H, W, SyntheticClip, make_settings, zip_bytes
 
 pytestmark = pytest.mark.slow
 
@@ -51,3 +56,22 @@ def test_versions_switch_to_their_onnx_export_and_keep_their_maps(tmp_path: Path
     with TestClient(create_app(settings, start_runner=False)) as client:
         assert _runtime_name(client) == "onnx"  # the export on disk, no waiting
         np.testing.assert_allclose(_infer(client, synthetic_clip), second, atol=1e-6)
+
+
+def test_an_adapted_version_is_exported_before_it_is_registered(tmp_path: Path,
+                                                                 synthetic_clip: SyntheticClip) -> None:
+    relaxed = dict(gate_margin=-1.0, gate_max_normal_deg=180.0, gate_height_tolerance=1000.0,
+                   gate_plane_normal_tolerance_deg=90.0, gate_max_road_gamma_gradient=1e6, gate_canary=False)
+    settings = make_settings(tmp_path, runtime="auto", batch_size=1, **relaxed)  # the default runtime
+    with TestClient(create_app(settings, start_runner=False)) as client:
+        assert client.put("/v1/cameras/cam", json=synthetic_clip.camera_body()).status_code == 201
+        clip = client.post("/v1/clips", data={"camera_id": "cam"}, files={
+            "file": ("c", zip_bytes(synthetic_clip.images, synthetic_clip.poses))}).json()["clip"]["id"]
+        client.post("/v1/adaptations", json={"camera_id": "cam", "clip_ids": [clip], "steps": 1, "promote": True})
+        job_id, token = job_states.claim_next(client.app.state.ctx.store.db)
+        assert run_job(settings, job_id, token) is JobState.succeeded
+        version = client.get(f"/v1/models/{client.get(f'/v1/adaptations/{job_id}').json()['version_id']}").json()
+    assert (tmp_path / "onnx" / onnx_file_name(version["sha256"], W, H)).is_file()
+    with TestClient(create_app(settings, start_runner=False)) as client:
+        ctx = client.app.state.ctx
+        assert ctx.cache.get(ctx.registry.production_version("cam")).runtime.name == "onnx"  # no export waited for
