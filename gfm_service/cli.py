@@ -147,6 +147,21 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 
 # ----------------------------------------------------------------------------- predict
+def _runtime(args: argparse.Namespace, model: Any, checkpoint: Path, size: tuple[int, int]) -> Any:
+    """The ONNX runtime ``--runtime`` asks for, with the service's rule and export files
+    (``<onnx-dir>/<sha256 of the checkpoint>-<W>x<H>.onnx``, exported once); None: torch."""
+    from gfm_service.services.runtimes import OnnxExports, export_encoders, use_onnx
+    from gfm_service.store import sha256_hex
+    from models.gfm import GfM
+
+    if not (isinstance(model, GfM) and use_onnx(args.runtime)):
+        return None
+    exports = OnnxExports(Path(args.onnx_dir), threads=args.threads, encoders=export_encoders(args.runtime))
+    if not exports.wants(model.config):
+        return None
+    return exports.export_now(model, sha256_hex(checkpoint.read_bytes()), size)
+
+
 def cmd_predict(args: argparse.Namespace) -> int:
     from adaptation.data.clips import read_rgb
     from models.camera import PinholeCamera, mounting_normal
@@ -165,11 +180,13 @@ def cmd_predict(args: argparse.Namespace) -> int:
                                        W0, H0, args.camera_height)
     size = (args.width or model.config.width, args.height or model.config.height)
     n_ref = mounting_normal(args.pitch, args.roll)
-    pred = predict(model, rgb, camera, input_size=size, up=n_ref)
+    runner = _runtime(args, model, Path(label), size)
+    pred = predict(model if runner is None else runner, rgb, camera, input_size=size, up=n_ref)
     out = Path(args.out)
     summary = save_prediction(out, rgb, pred, max_depth=args.max_depth, normal_ref=n_ref, extra={
         "image": str(image_path), "image_size": [W0, H0],
-        "model": {"checkpoint": label, "architecture": type(model).__name__, "config": model.config.to_dict()},
+        "model": {"checkpoint": label, "architecture": type(model).__name__, "config": model.config.to_dict(),
+                  "runtime": "torch" if runner is None else runner.name},
     })
     print(f"wrote gamma/depth/height (.npy, .png), points.ply ({summary['points']} points) and summary.json to {out}")
     return 0
@@ -471,6 +488,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--width", type=_size, default=None, help="run the model at this input width (multiple of 32; default: the checkpoint's)")
     p.add_argument("--height", type=_size, default=None, help="run the model at this input height (multiple of 32; default: the checkpoint's)")
     p.add_argument("--max-depth", type=_positive, default=80.0, help="depth colour-map maximum and farthest point in points.ply, metres (default 80)")
+    p.add_argument("--runtime", choices=("torch", "auto", "onnx"), default="torch",
+                   help="'torch' (default); 'auto' as the service's GFM_RUNTIME default (ONNX Runtime on a CPU for the "
+                        "encoders it is faster for); 'onnx': ONNX Runtime for every GfM. Maps match torch to 1e-4 in gamma")
+    p.add_argument("--onnx-dir", default=str(Path.home() / ".cache" / "gfm" / "onnx"), metavar="DIR",
+                   help="where ONNX exports are kept, one per checkpoint and size (default ~/.cache/gfm/onnx; a "
+                        "service's <data_dir>/onnx shares its exports)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
     p.set_defaults(func=cmd_predict)
 

@@ -28,7 +28,7 @@ from models.gfm import GfM
 from models.onnx_runtime import OnnxRuntime, cached_onnx, onnx_file_name
 from models.runtime import GfmRuntime
 
-__all__ = ["ONNX_FASTER_ENCODERS", "OnnxExports", "export_for_registration", "onnx_exports", "serving_size",
+__all__ = ["ONNX_FASTER_ENCODERS", "OnnxExports", "export_encoders", "export_for_registration", "onnx_exports", "serving_size",
            "use_onnx"]
 
 log = logging.getLogger("gfm.runtimes")
@@ -42,6 +42,11 @@ become transposes and erf chains that ONNX Runtime runs slower than torch."""
 def use_onnx(runtime: str) -> bool:
     """ONNX Runtime may serve (``auto`` or ``onnx``) and the machine has no CUDA (torch stays the GPU path)."""
     return runtime != "torch" and not torch.cuda.is_available()
+
+
+def export_encoders(runtime: str) -> frozenset[str] | None:
+    """The encoders ``runtime`` serves on ONNX Runtime (None: all of them)."""
+    return None if runtime == "onnx" else ONNX_FASTER_ENCODERS
 
 
 def serving_size(config: GfMConfig, model_width: int | None, model_height: int | None) -> tuple[int, int]:
@@ -58,7 +63,7 @@ class OnnxExports:
         encoders: the encoders to export (None: all); versions of others serve with torch.
     """
 
-    def __init__(self, directory: Path, threads: int, encoders: frozenset[str] | None = None) -> None:
+    def __init__(self, directory: Path, threads: int | None, encoders: frozenset[str] | None = None) -> None:
         self.directory = directory
         self.threads = threads
         self.encoders = encoders
@@ -126,7 +131,7 @@ def onnx_exports(settings: Settings) -> OnnxExports | None:
     if not use_onnx(settings.runtime):
         return None
     return OnnxExports(settings.onnx_dir or settings.data_dir / "onnx", settings.api_torch_threads,
-                       None if settings.runtime == "onnx" else ONNX_FASTER_ENCODERS)
+                       export_encoders(settings.runtime))
 
 
 def export_for_registration(settings: Settings, model: GfM, sha256: str) -> Path | None:

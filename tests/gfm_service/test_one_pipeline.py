@@ -2,13 +2,16 @@
 
 Both run the shipped base weights at their own input size (320x96) on a 400x120 frame, so
 the resize, the intrinsics scaling, the forward pass, the closed forms and the invalid-pixel
-rule are all exercised; the arrays must be equal bit for bit, NaNs in the same places.
+rule are all exercised; the arrays must be equal bit for bit, NaNs in the same places. So on
+ONNX Runtime: ``gfm predict --runtime onnx`` exports the graph, and a service pointed at the
+same export directory serves with that file.
 """
 
 from __future__ import annotations
 
 import io
 import json
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -34,24 +37,46 @@ def frame(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndarray, f
     return path, f.K, float(f.camera_height)
 
 
+@pytest.fixture(scope="module", params=["torch", pytest.param("onnx", marks=pytest.mark.slow)])
+def runtime(request: pytest.FixtureRequest) -> str:
+    return request.param
+
+
 @pytest.fixture(scope="module")
-def client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
+def onnx_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("onnx")
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory: pytest.TempPathFactory, runtime: str, onnx_dir: Path) -> Iterator[TestClient]:
     # no size override: the service runs the checkpoint at its own input size, as the CLI does;
-    # both on the torch runtime (the CLI's; the ONNX one matches to 1e-4, not bit for bit) and on
+    # both on the same runtime (ONNX Runtime matches torch to 1e-4, not bit for bit) and on
     # 2 threads (a float sum split over another thread count differs in its last bits)
     settings = make_settings(tmp_path_factory.mktemp("gfm-data"), model_width=None, model_height=None,
-                             api_torch_threads=THREADS, runtime="torch")
+                             api_torch_threads=THREADS, runtime=runtime, onnx_dir=onnx_dir)
     with TestClient(create_app(settings, start_runner=False)) as c:
         yield c
 
 
+def _serving_runtime(client: TestClient) -> str:
+    ctx = client.app.state.ctx
+    return ctx.cache.get(ctx.registry.production_version(None)).runtime.name
+
+
 def test_cli_and_service_return_identical_arrays(frame: tuple[Path, np.ndarray, float], client: TestClient,
-                                                 tmp_path: Path) -> None:
+                                                 runtime: str, onnx_dir: Path, tmp_path: Path) -> None:
     path, K, h_c = frame
     fx, fy, cx, cy = (float(v) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))
     out = tmp_path / "pred"
     assert main(["predict", str(path), "--fx", repr(fx), "--fy", repr(fy), "--cx", repr(cx), "--cy", repr(cy),
-                 "--camera-height", repr(h_c), "--out", str(out), "--threads", str(THREADS), "-q"]) == 0
+                 "--camera-height", repr(h_c), "--out", str(out), "--threads", str(THREADS), "-q",
+                 "--runtime", runtime, "--onnx-dir", str(onnx_dir)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["model"]["runtime"] == runtime
+    deadline = time.monotonic() + 600  # a service that loaded the version first exports it in the background
+    while _serving_runtime(client) != runtime:
+        assert time.monotonic() < deadline, f"the service never served with {runtime}"
+        time.sleep(0.5)
 
     form = {"fx": fx, "fy": fy, "cx": cx, "cy": cy, "width": 400, "height": 120, "camera_height": h_c, "format": "npz"}
     r = client.post("/v1/infer", files={"image": ("frame.png", path.read_bytes(), "image/png")},
@@ -59,7 +84,6 @@ def test_cli_and_service_return_identical_arrays(frame: tuple[Path, np.ndarray, 
     assert r.status_code == 200, r.text
     served = np.load(io.BytesIO(r.content))
     meta = json.loads(r.headers[META_HEADER])
-    summary = json.loads((out / "summary.json").read_text())
 
     assert meta["width"] == 320 and meta["height"] == 96 and summary["model_size"] == [320, 96]
     valid = np.load(out / "valid.npy")
