@@ -36,6 +36,8 @@ class Settings(BaseSettings):
     blob_url: str | None = Field(None, description="s3://bucket/prefix; None: local blobs in data_dir")
     s3_endpoint_url: str | None = Field(None, description="S3-compatible endpoint (MinIO, Ceph); None: AWS")
     s3_region: str | None = None
+    s3_cache_bytes: int = Field(2 << 30, ge=1 << 20,
+                                description="bound of the local read-through cache of S3 blobs (bytes; least recently used dropped)")
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
     infer_tokens: list[str] = Field(default_factory=list)

@@ -54,5 +54,6 @@ class DataStore:
         else:
             from gfm_service.store.s3_blobs import S3BlobStore
 
-            blobs = S3BlobStore(settings.blob_url, root / "blob-cache", settings.s3_endpoint_url, settings.s3_region)
+            blobs = S3BlobStore(settings.blob_url, root / "blob-cache", settings.s3_endpoint_url, settings.s3_region,
+                                cache_bytes=settings.s3_cache_bytes)
         return cls(root=root, db=db, blobs=blobs)

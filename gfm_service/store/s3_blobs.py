@@ -11,14 +11,19 @@ is hashed again before its bytes are returned.
 ``path`` / ``verified_path`` name files of a local read-through cache (a local
 :class:`BlobStore` under the replica's data dir) for callers that stream a file, such as
 the weights download; a cached file is used only while the object still exists in the
-bucket, and is itself checked by the local store's identity-cached hash.
+bucket, and is itself checked by the local store's identity-cached hash. The cache holds at
+most ``cache_bytes``: a download that goes over drops the least recently used files (a
+reader streaming a dropped file keeps its open handle), so a replica's disk stays bounded
+however many versions the fleet fetches.
 """
 
 from __future__ import annotations
 
 import base64
+import collections
 import os
 import re
+import threading
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -45,7 +50,7 @@ class S3BlobStore:
     """S3 backend of the blob store interface (see the module docstring)."""
 
     def __init__(self, url: str, cache_dir: Path, endpoint_url: str | None = None,
-                 region: str | None = None) -> None:
+                 region: str | None = None, cache_bytes: int = 2 << 30) -> None:
         boto3 = require("boto3", "GFM_BLOB_URL=s3://...")
         from botocore.config import Config  # botocore ships with boto3
 
@@ -57,6 +62,9 @@ class S3BlobStore:
         self._s3 = boto3.session.Session().client("s3", endpoint_url=endpoint_url, region_name=region, config=config)
         self._errors = (self._s3.exceptions.ClientError, require("botocore.exceptions", "GFM_BLOB_URL").BotoCoreError)
         self._cache = BlobStore(cache_dir)
+        self.cache_bytes = cache_bytes
+        self._lru_lock = threading.Lock()
+        self._lru = self._cached_files()  # digest -> size, least recently used first
         try:
             self._s3.head_bucket(Bucket=self.bucket)
         except self._errors as e:
@@ -123,15 +131,41 @@ class S3BlobStore:
             self._cache.delete(sha256)
             raise BlobNotFound(sha256)
         try:
-            return self._cache.verified_path(sha256)
+            path = self._cache.verified_path(sha256)
         except (BlobNotFound, BlobCorrupt):
             self._cache.restore(self.get(sha256))
-            return self._cache.verified_path(sha256)
+            path = self._cache.verified_path(sha256)
+        self._used(sha256, path.stat().st_size)
+        return path
+
+    def _cached_files(self) -> collections.OrderedDict[str, int]:
+        """The cache's files as left by an earlier run, oldest first by modification time."""
+        found = []
+        for digest in self._cache.digests():
+            try:
+                st = self._cache.path(digest).stat()
+            except FileNotFoundError:
+                continue
+            found.append((st.st_mtime_ns, digest, st.st_size))
+        return collections.OrderedDict((d, size) for _, d, size in sorted(found))
+
+    def _used(self, sha256: str, size: int) -> None:
+        """Mark ``sha256`` most recently used; drop the least recently used others over the bound."""
+        with self._lru_lock:
+            self._lru[sha256] = size
+            self._lru.move_to_end(sha256)
+            total = sum(self._lru.values())
+            while total > self.cache_bytes and len(self._lru) > 1:
+                digest, dropped = self._lru.popitem(last=False)
+                self._cache.delete(digest)
+                total -= dropped
 
     def delete(self, sha256: str) -> None:
         """Remove an unreferenced blob (and its cached copy)."""
         self._s3.delete_object(Bucket=self.bucket, Key=self._key(sha256))
         self._cache.delete(sha256)
+        with self._lru_lock:
+            self._lru.pop(sha256, None)
 
     def digests(self) -> Iterator[str]:
         """Every blob's digest under the prefix (paginated listing; probes are not blobs)."""

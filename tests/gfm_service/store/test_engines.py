@@ -62,6 +62,20 @@ def test_s3_verified_path_is_a_checked_local_copy_of_a_live_object(s3_server, tm
     assert list(blobs.digests()) == []
 
 
+def test_s3_read_through_cache_stays_within_its_bound_least_recently_used_first(s3_server, tmp_path):
+    url = s3_server.blob_url()  # a fresh prefix per call
+    blobs = S3BlobStore(url, tmp_path / "cache", s3_server.endpoint, "us-east-1", cache_bytes=2500)
+    a, b, c = (blobs.put(bytes([k]) * 1000).sha256 for k in range(3))
+    blobs.verified_path(a), blobs.verified_path(b), blobs.verified_path(a)  # b is now the least recent
+    blobs.verified_path(c)  # 3000 bytes > 2500: b is dropped, a (used since) stays
+    assert {p.name for p in (tmp_path / "cache").glob("??/??/*")} == {a, c}
+    assert blobs.get(b) == bytes([1]) * 1000  # dropped from the cache only, not from the bucket
+    # a replica restarting over a full cache trims it on the next download
+    again = S3BlobStore(url, tmp_path / "cache", s3_server.endpoint, "us-east-1", cache_bytes=1500)
+    assert again.verified_path(b).read_bytes() == bytes([1]) * 1000
+    assert len(list((tmp_path / "cache").glob("??/??/*"))) == 1
+
+
 def test_s3_url_and_missing_extra_messages():
     assert parse_s3_url("s3://bucket/a/b/") == ("bucket", "a/b") and parse_s3_url("s3://b") == ("b", "")
     with pytest.raises(ValueError):
