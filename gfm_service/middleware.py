@@ -68,8 +68,14 @@ class BodyPolicy:
     limit: int
 
 
+_PG_DISK_FULL = "53100"  # PostgreSQL's SQLSTATE disk_full ("could not extend file")
+_S3_FULL_CODES = frozenset({"XMinioStorageFull", "StorageFull"})
+
+
 def storage_full(exc: BaseException) -> bool:
-    """True when ``exc`` (or its cause/context chain) says the disk or quota is full."""
+    """True when ``exc`` (or its cause/context chain) says the storage is full: the disk or a
+    quota (``ENOSPC``/``EDQUOT``), SQLite's ``SQLITE_FULL``, PostgreSQL's ``disk_full``, or an
+    S3-compatible store's HTTP 507 (MinIO ``XMinioStorageFull``)."""
     seen: set[int] = set()
     e: BaseException | None = exc
     while e is not None and id(e) not in seen:
@@ -77,6 +83,12 @@ def storage_full(exc: BaseException) -> bool:
         if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
             return True
         if isinstance(e, sqlite3.Error) and (getattr(e, "sqlite_errorcode", None) == 13 or "disk is full" in str(e)):
+            return True
+        if getattr(e, "sqlstate", None) == _PG_DISK_FULL:  # psycopg errors carry their SQLSTATE
+            return True
+        response = getattr(e, "response", None)  # botocore's ClientError
+        if isinstance(response, dict) and (response.get("Error", {}).get("Code") in _S3_FULL_CODES
+                                           or response.get("ResponseMetadata", {}).get("HTTPStatusCode") == 507):
             return True
         e = e.__cause__ or e.__context__
     return False

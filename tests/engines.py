@@ -95,13 +95,21 @@ class PostgresServer:
     def url(self, dbname: str = "postgres") -> str:
         return f"postgresql://gfm@127.0.0.1:{self.port}/{dbname}"
 
-    def create_database(self) -> str:
-        """A new empty database; returns its URL."""
+    def create_database(self, location: Path | None = None) -> str:
+        """A new empty database, its tables in directory ``location`` when given (a tablespace:
+        e.g. a small file system that can be filled up); returns its URL."""
         import psycopg
 
         name = f"gfm_{uuid.uuid4().hex[:12]}"
         with psycopg.connect(self.url(), autocommit=True) as conn:
-            conn.execute(f'CREATE DATABASE "{name}"')
+            if location is None:
+                conn.execute(f'CREATE DATABASE "{name}"')
+            else:
+                if self._as_user:
+                    nobody = pwd.getpwnam("nobody")
+                    os.chown(location, nobody.pw_uid, nobody.pw_gid)
+                conn.execute(f"CREATE TABLESPACE \"{name}\" LOCATION '{location}'")
+                conn.execute(f'CREATE DATABASE "{name}" TABLESPACE "{name}"')
         return self.url(name)
 
     def stop(self) -> None:

@@ -16,8 +16,10 @@ import resource
 import struct
 import subprocess
 import tarfile
+import tempfile
 import time
 import zipfile
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -332,16 +334,19 @@ def test_frame_evicted_before_the_response_is_still_acknowledged(tmp_path, synth
 
 # --- disk full -----------------------------------------------------------------------------
 @pytest.fixture()
-def small_fs(tmp_path):
-    mnt = tmp_path / "small"
-    mnt.mkdir()
-    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=48m", "tmpfs", str(mnt)],
+def small_fs():
+    # a directory of its own under /tmp, open to traverse: PostgreSQL runs as another user
+    mnt = Path(tempfile.mkdtemp(prefix="gfm-small-fs-"))
+    mnt.chmod(0o755)
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=48m,mode=0755", "tmpfs", str(mnt)],
                                            capture_output=True).returncode != 0:
+        mnt.rmdir()
         pytest.skip("needs root and tmpfs to make a small file system")
     try:
         yield mnt
     finally:
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+        mnt.rmdir()
 
 
 def test_disk_full_is_507_and_readyz_says_so(small_fs, synthetic_clip):
@@ -365,6 +370,65 @@ def test_disk_full_is_507_and_readyz_says_so(small_fs, synthetic_clip):
         finally:
             filler.unlink()
         assert c.get("/readyz").json()["store_writable"] is True
+
+
+def _fill(directory):  # noqa: ANN001, ANN202
+    filler = directory / "filler"
+    with open(filler, "wb") as f:
+        try:
+            while True:
+                f.write(b"\1" * (1 << 16))
+                f.flush()
+        except OSError:
+            pass
+    return filler
+
+
+@pytest.mark.slow
+def test_postgres_disk_full_is_507_and_nothing_is_half_stored(small_fs, pg_server, synthetic_clip, tmp_path):
+    # the database's tables live on the small file system (a tablespace), the blobs elsewhere
+    tables = small_fs / "tables"
+    tables.mkdir()
+    settings = make_settings(tmp_path / "data", database_url=pg_server.create_database(tables))
+    with TestClient(create_app(settings, start_runner=False)) as c:
+        assert c.put("/v1/cameras/first", json=synthetic_clip.camera_body()).status_code == 201
+        filler = _fill(small_fs)
+        try:
+            statuses = []
+            for k in range(400):  # rows fill the pages the tables have, then a new page is refused
+                statuses.append(c.put(f"/v1/cameras/cam{k:03d}", json=synthetic_clip.camera_body()).status_code)
+                if statuses[-1] != 201:
+                    break
+            assert statuses[-1] == 507, statuses[-5:]
+            r = c.put("/v1/cameras/after", json=synthetic_clip.camera_body())
+            assert_error(r, 507, "insufficient_storage")
+            stored = c.get("/v1/cameras").json()["count"]
+            assert stored == 1 + statuses.count(201)  # every 201 is stored, no refused write is
+        finally:
+            filler.unlink()
+        assert c.put("/v1/cameras/after", json=synthetic_clip.camera_body()).status_code == 201
+
+
+def test_storage_full_knows_each_engines_words():
+    import psycopg
+    from botocore.exceptions import ClientError
+
+    from gfm_service.middleware import storage_full
+
+    assert storage_full(psycopg.errors.DiskFull("could not extend file"))
+    assert not storage_full(psycopg.errors.UniqueViolation("duplicate key"))
+    full = ClientError({"Error": {"Code": "XMinioStorageFull", "Message": "Storage backend has reached its minimum "
+                                  "free drive threshold"}, "ResponseMetadata": {"HTTPStatusCode": 507}}, "PutObject")
+    assert storage_full(full)
+    assert not storage_full(ClientError({"Error": {"Code": "NoSuchKey"}, "ResponseMetadata": {"HTTPStatusCode": 404}},
+                                        "GetObject"))
+    try:
+        try:
+            raise OSError(28, "No space left on device")
+        except OSError as cause:
+            raise RuntimeError("write failed") from cause
+    except RuntimeError as wrapped:
+        assert storage_full(wrapped)  # found along the cause chain
 
 
 def test_errors_carry_a_request_id(client):
