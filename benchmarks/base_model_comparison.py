@@ -7,6 +7,14 @@ Evaluation clips use world seed 999, which base training never renders (it uses 
 1000+), so even the training domains are scored on unseen roads. KITTI: frames 41-50
 against LiDAR (Eigen crop, 80 m cap, gamma from RANSAC on the LiDAR points).
 Writes benchmarks/results/base_models.json.
+
+Models of different input sizes (320x96 against 640x192) are compared on the same ground
+truth with ``--eval-size 640x192``: each model runs at its own input size and its maps are
+brought to the ground truth's resolution (``adaptation.evaluation``).
+
+    python benchmarks/base_model_comparison.py models/weights/gfm-effnet-lite0.safetensors \
+        runs/base640/gfm-effnet-lite0-640x192.safetensors --eval-size 640x192 \
+        --out benchmarks/results/resolution.json
 """
 
 from __future__ import annotations
@@ -26,20 +34,28 @@ from models.checkpoint import load_checkpoint
 HELD_OUT = ("low-pitched-bumpy", "high-wide-potholes")
 
 
+def _size(text: str) -> tuple[int, int]:
+    width, _, height = text.partition("x")
+    return int(width), int(height)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoints", type=Path, nargs="+")
     p.add_argument("--eval-frames", type=int, default=6)
     p.add_argument("--data", type=Path, default=Path("runs/bench-data"))
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--eval-size", type=_size, default=None, metavar="WxH",
+                   help="render the synthetic ground truth at this size for every model (default: each model's own)")
     p.add_argument("--out", type=Path, default=RESULTS / "base_models.json")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     results: dict[str, object] = {"held_out_domains": list(HELD_OUT), "models": {}}
     for ckpt in args.checkpoints:
         loaded = load_checkpoint(ckpt)
-        size = (loaded.config.width, loaded.config.height)
-        entry: dict[str, object] = {"provenance": loaded.meta.provenance, "synthetic": {}}
+        size = args.eval_size or (loaded.config.width, loaded.config.height)
+        entry: dict[str, object] = {"provenance": loaded.meta.provenance, "input_size": [loaded.config.width, loaded.config.height],
+                                    "eval_size": list(size), "synthetic": {}}
         for domain in DOMAINS:
             clip = synthetic_clip(args.data, domain, args.eval_frames, 999, *size)
             entry["synthetic"][domain] = summarise(evaluate_model(loaded.model, [clip], EvalConfig()))
