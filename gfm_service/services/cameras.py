@@ -10,7 +10,9 @@ from pydantic import ValidationError
 from gfm_service.errors import BadInput, Conflict, NotFound
 from gfm_service.schemas.cameras import CAMERA_ID_PATTERN, CameraCreate, CameraPublic
 from gfm_service.services.online import online_status
-from gfm_service.store import Database, dumps, loads
+from gfm_service.store import Database, loads
+from gfm_service.store.db import Row
+from gfm_service.store.repositories import CameraRepository
 
 __all__ = ["CameraService", "validate_camera_id"]
 
@@ -30,49 +32,32 @@ def validate_camera_id(camera_id: str) -> str:
 class CameraService:
     def __init__(self, db: Database) -> None:
         self.db = db
+        self.repo = CameraRepository(db)
 
     def put(self, camera_id: str, spec: CameraCreate) -> tuple[CameraPublic, bool]:
         """Create or replace a camera; returns the record and whether it was created."""
         validate_camera_id(camera_id)
         now = time.time()
         with self.db.transaction() as conn:
-            row = conn.execute("SELECT created FROM cameras WHERE id = ?", (camera_id,)).fetchone()
-            if row is None:
-                conn.execute(
-                    "INSERT INTO cameras (id, spec, created, updated) VALUES (?, ?, ?, ?)",
-                    (camera_id, dumps(spec.model_dump()), now, now),
-                )
-            else:
-                conn.execute(
-                    "UPDATE cameras SET spec = ?, updated = ? WHERE id = ?",
-                    (dumps(spec.model_dump()), now, camera_id),
-                )
-        return self.get(camera_id), row is None
+            created = self.repo.put(conn, camera_id, spec.model_dump(), now)
+        return self.get(camera_id), created
 
     def spec(self, camera_id: str) -> CameraCreate:
-        row = self.db.query_one("SELECT spec FROM cameras WHERE id = ?", (camera_id,))
-        if row is None:
+        text = self.repo.spec(camera_id)
+        if text is None:
             raise NotFound(f"camera {camera_id!r} does not exist", code="camera_not_found")
-        return _stored_spec(camera_id, row["spec"])
+        return _stored_spec(camera_id, text)
 
     def get(self, camera_id: str) -> CameraPublic:
-        row = self.db.query_one(
-            "SELECT c.*, p.version_id FROM cameras c LEFT JOIN production p ON p.camera_id = c.id "
-            "WHERE c.id = ?",
-            (camera_id,),
-        )
+        row = self.repo.get(camera_id)
         if row is None:
             raise NotFound(f"camera {camera_id!r} does not exist", code="camera_not_found")
         return self._public(row)
 
     def list(self) -> list[CameraPublic]:
-        rows = self.db.query(
-            "SELECT c.*, p.version_id FROM cameras c LEFT JOIN production p ON p.camera_id = c.id "
-            "ORDER BY c.id"
-        )
-        return [self._public(r) for r in rows]
+        return [self._public(r) for r in self.repo.list()]
 
-    def _public(self, row) -> CameraPublic:  # noqa: ANN001 - a database Row
+    def _public(self, row: Row) -> CameraPublic:
         spec = _stored_spec(row["id"], row["spec"])
         frames = self.db.query_one("SELECT arrived_since_snapshot FROM stream_state WHERE camera_id = ?", (row["id"],))
         online = online_status(self.db, row["id"], spec.online_adaptation_every,
