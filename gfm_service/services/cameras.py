@@ -12,7 +12,7 @@ from gfm_service.schemas.cameras import CAMERA_ID_PATTERN, CameraCreate, CameraP
 from gfm_service.services.online import online_status
 from gfm_service.store import Database, loads
 from gfm_service.store.db import Row
-from gfm_service.store.repositories import CameraRepository
+from gfm_service.store.repositories import CameraRepository, StreamRepository
 
 __all__ = ["CameraService", "validate_camera_id"]
 
@@ -33,6 +33,7 @@ class CameraService:
     def __init__(self, db: Database) -> None:
         self.db = db
         self.repo = CameraRepository(db)
+        self.stream_repo = StreamRepository(db)
 
     def put(self, camera_id: str, spec: CameraCreate) -> tuple[CameraPublic, bool]:
         """Create or replace a camera; returns the record and whether it was created."""
@@ -59,9 +60,8 @@ class CameraService:
 
     def _public(self, row: Row) -> CameraPublic:
         spec = _stored_spec(row["id"], row["spec"])
-        frames = self.db.query_one("SELECT arrived_since_snapshot FROM stream_state WHERE camera_id = ?", (row["id"],))
         online = online_status(self.db, row["id"], spec.online_adaptation_every,
-                               0 if frames is None else int(frames["arrived_since_snapshot"]))
+                               self.stream_repo.arrived_since_snapshot(row["id"]))
         return CameraPublic(
             id=row["id"],
             intrinsics=spec.intrinsics,

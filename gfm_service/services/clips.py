@@ -21,7 +21,9 @@ from gfm_service.services.archives import load_json, parse_poses, read_container
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.imaging import decode_image, image_header
 from gfm_service.settings import Settings
-from gfm_service.store import DataStore, dumps, loads, sha256_hex
+from gfm_service.store import DataStore, loads, sha256_hex
+from gfm_service.store.db import Row
+from gfm_service.store.repositories import ClipRepository
 
 __all__ = ["ClipService", "DecodedFrames", "motion_config", "check_frames", "check_headers"]
 
@@ -78,6 +80,7 @@ class ClipService:
         self.store = store
         self.cameras = cameras
         self.settings = settings
+        self.repo = ClipRepository(store.db)
 
     def create(self, camera_id: str, data: bytes, poses_json: str | None) -> ClipPublic:
         spec = self.cameras.spec(camera_id)
@@ -94,17 +97,14 @@ class ClipService:
         moving = check_frames(images, poses, w, h, self.settings)
         refs = [self.store.blobs.put(b) for b in container.frames]  # validated: now store
         with self.store.db.transaction() as conn:
-            cur = conn.execute(
-                "INSERT INTO clips (camera_id, sha256, size, n_frames, moving_triplets, width, height, frames, poses,"
-                " timestamps, created) VALUES (?,?,?,?,?,?,?,?,?,?,?) RETURNING id",
-                (camera_id, sha256_hex(data), len(data), len(refs), moving, w, h, dumps([r.sha256 for r in refs]),
-                 None if poses is None else dumps(poses.tolist()), None, time.time()),
-            )
-            clip_id = int(cur.fetchone()[0])
+            clip_id = self.repo.insert(conn, camera_id, sha256=sha256_hex(data), size=len(data), moving_triplets=moving,
+                                       width=w, height=h, frames=[r.sha256 for r in refs],
+                                       poses=None if poses is None else poses.tolist(), timestamps=None,
+                                       created=time.time())
         return self.get(clip_id)
 
-    def _row(self, clip_id: int):  # noqa: ANN202 - a database Row
-        row = self.store.db.query_one("SELECT * FROM clips WHERE id = ?", (clip_id,))
+    def _row(self, clip_id: int) -> Row:
+        row = self.repo.get(clip_id)
         if row is None:
             raise NotFound(f"clip {clip_id} does not exist", code="clip_not_found")
         return row

@@ -20,7 +20,8 @@ from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import check_frames, check_headers
 from gfm_service.services.imaging import decode_image
 from gfm_service.settings import Settings
-from gfm_service.store import DataStore, dumps, loads, sha256_hex
+from gfm_service.store import DataStore, loads, sha256_hex
+from gfm_service.store.repositories import ClipRepository, StreamRepository
 
 __all__ = ["StreamService"]
 
@@ -31,6 +32,8 @@ class StreamService:
         self.db = store.db
         self.cameras = cameras
         self.settings = settings
+        self.repo = StreamRepository(self.db)
+        self.clip_repo = ClipRepository(self.db)
 
     def append(self, camera_id: str, image: bytes, timestamp: float | None, pose_json: str | None) -> tuple[FramePublic, int]:
         """Validate and buffer one frame; returns it and the buffer length."""
@@ -43,29 +46,12 @@ class StreamService:
         if timestamp is not None and not np.isfinite(timestamp):
             raise BadInput("timestamp: must be finite", code="invalid_timestamp")
         ref = self.store.blobs.put(image)
-        evicted: list[str] = []
         created = time.time()
         with self.db.transaction() as conn:
-            cur = conn.execute(
-                "INSERT INTO stream_frames (camera_id, timestamp, pose, sha256, width, height, created)"
-                " VALUES (?,?,?,?,?,?,?) RETURNING id",
-                (camera_id, timestamp, None if pose is None else dumps(pose), ref.sha256, rgb.shape[1], rgb.shape[0], created),
-            )
-            frame_id = int(cur.fetchone()[0])
-            conn.execute(
-                "INSERT INTO stream_state (camera_id, arrived_since_snapshot) VALUES (?, 1) ON CONFLICT(camera_id)"
-                " DO UPDATE SET arrived_since_snapshot = stream_state.arrived_since_snapshot + 1",
-                (camera_id,),
-            )
-            old = conn.execute(
-                "SELECT id, sha256 FROM stream_frames WHERE camera_id = ? AND id NOT IN"
-                " (SELECT id FROM stream_frames WHERE camera_id = ? ORDER BY id DESC LIMIT ?)",
-                (camera_id, camera_id, self.settings.stream_buffer_size),
-            ).fetchall()
-            for r in old:
-                conn.execute("DELETE FROM stream_frames WHERE id = ?", (r["id"],))
-                evicted.append(r["sha256"])
-            n = conn.execute("SELECT COUNT(*) FROM stream_frames WHERE camera_id = ?", (camera_id,)).fetchone()[0]
+            frame_id = self.repo.append(conn, camera_id, timestamp=timestamp, pose=pose, sha256=ref.sha256,
+                                        width=rgb.shape[1], height=rgb.shape[0], created=created)
+            evicted = self.repo.evict(conn, camera_id, self.settings.stream_buffer_size)
+            n = self.repo.length(conn, camera_id)
         self._drop_unreferenced(evicted)
         # built from what was written, not re-read: a concurrent append may already have
         # evicted this frame from a small buffer, and the frame was stored all the same
@@ -75,13 +61,11 @@ class StreamService:
 
     def _drop_unreferenced(self, digests: list[str]) -> None:
         for sha in set(digests):
-            in_buffer = self.db.query_one("SELECT 1 FROM stream_frames WHERE sha256 = ? LIMIT 1", (sha,))
-            in_clip = self.db.query_one("SELECT 1 FROM clips WHERE frames LIKE ? LIMIT 1", (f'%"{sha}"%',))
-            if in_buffer is None and in_clip is None:
+            if not self.repo.holds_blob(sha) and not self.clip_repo.references_blob(sha):
                 self.store.blobs.delete(sha)
 
     def frame(self, frame_id: int) -> FramePublic:
-        r = self.db.query_one("SELECT * FROM stream_frames WHERE id = ?", (frame_id,))
+        r = self.repo.frame(frame_id)
         if r is None:
             raise NotFound(f"frame {frame_id} is no longer in the buffer", code="frame_not_found")
         return FramePublic(id=r["id"], camera_id=r["camera_id"], timestamp=r["timestamp"], has_pose=r["pose"] is not None,
@@ -98,18 +82,17 @@ class StreamService:
 
     def list(self, camera_id: str) -> list[FramePublic]:
         self.cameras.spec(camera_id)
-        rows = self.db.query("SELECT * FROM stream_frames WHERE camera_id = ? ORDER BY id", (camera_id,))
+        rows = self.repo.frames(camera_id)
         return [FramePublic(id=r["id"], camera_id=r["camera_id"], timestamp=r["timestamp"], has_pose=r["pose"] is not None,
                             sha256=r["sha256"], created=r["created"]) for r in rows]
 
     def frames_since_snapshot(self, camera_id: str) -> int:
-        row = self.db.query_one("SELECT arrived_since_snapshot FROM stream_state WHERE camera_id = ?", (camera_id,))
-        return 0 if row is None else int(row["arrived_since_snapshot"])
+        return self.repo.arrived_since_snapshot(camera_id)
 
     def snapshot(self, camera_id: str) -> ClipPublic:
         """Freeze the camera's buffer as a clip (validated like an upload)."""
         spec = self.cameras.spec(camera_id)
-        rows = self.db.query("SELECT * FROM stream_frames WHERE camera_id = ? ORDER BY id", (camera_id,))
+        rows = self.repo.frames(camera_id)
         blobs = [self.store.blobs.get(r["sha256"]) for r in rows]
         check_headers(blobs, spec.intrinsics.width, spec.intrinsics.height, self.settings)
         frames = [decode_image(b, self.settings.max_image_pixels) for b in blobs]
@@ -120,14 +103,11 @@ class StreamService:
         digests = [r["sha256"] for r in rows]
         now = time.time()
         with self.db.transaction() as conn:
-            cur = conn.execute(
-                "INSERT INTO clips (camera_id, sha256, size, n_frames, moving_triplets, width, height, frames, poses,"
-                " timestamps, created) VALUES (?,?,?,?,?,?,?,?,?,?,?) RETURNING id",
-                (camera_id, sha256_hex("".join(digests).encode()), 0, len(rows), moving, w, h, dumps(digests),
-                 None if poses is None else dumps(poses.tolist()), dumps([r["timestamp"] for r in rows]), now),
-            )
-            clip_id = int(cur.fetchone()[0])
-            conn.execute("UPDATE stream_state SET arrived_since_snapshot = 0 WHERE camera_id = ?", (camera_id,))
-        row = self.db.query_one("SELECT * FROM clips WHERE id = ?", (clip_id,))
+            clip_id = self.clip_repo.insert(conn, camera_id, sha256=sha256_hex("".join(digests).encode()), size=0,
+                                            moving_triplets=moving, width=w, height=h, frames=digests,
+                                            poses=None if poses is None else poses.tolist(),
+                                            timestamps=[r["timestamp"] for r in rows], created=now)
+            self.repo.reset_arrivals(conn, camera_id)
+        row = self.clip_repo.get(clip_id)
         return ClipPublic(id=clip_id, camera_id=camera_id, sha256=row["sha256"], size=0, n_frames=len(rows), width=w,
                           height=h, has_poses=poses is not None, moving_triplets=moving, created=now)
