@@ -43,15 +43,14 @@ from gfm_service.services.online import online_status
 from gfm_service.services.registry import ModelRegistry, NewVersion, insert_version, move_pointer
 from gfm_service.services.streams import StreamService
 from gfm_service.settings import Settings
-from gfm_service.store import Database, DataStore, dumps, loads
+from gfm_service.store import Database, DataStore, loads
+from gfm_service.store.db import Connection
+from gfm_service.store.repositories.jobs import DEFAULT_LEASE_S, JobRepository
 
 log = logging.getLogger("gfm_service.jobs")
 
 __all__ = ["JobService", "job_from_row", "claim_next", "report_progress", "heartbeat", "finish", "complete_job",
            "recover_expired", "cancel_requested", "job_counts", "DEFAULT_LEASE_S"]
-
-DEFAULT_LEASE_S = 30.0
-"""Lease of a claimed job when the claimer names none (``Settings.job_lease_s``)."""
 
 
 class JobService:
@@ -63,6 +62,7 @@ class JobService:
         self.streams = streams
         self.registry = registry
         self.settings = settings
+        self.repo = JobRepository(db)
 
     def _resolve(self, req: AdaptationCreate) -> JobSpec:
         assert req.camera_id is not None
@@ -100,10 +100,11 @@ class JobService:
             seed=self.settings.seed_adaptation,
         )
 
-    def _check_queue(self) -> None:
-        row = self.db.query_one("SELECT COUNT(*) AS n FROM jobs WHERE state IN ('queued', 'running')")
-        if row is not None and row["n"] >= self.settings.max_queue_length:
-            raise QueueFull(f"job queue is full ({row['n']} of {self.settings.max_queue_length} queued or running)")
+    def _check_queue(self, conn: Connection | None = None) -> None:
+        """429 when ``max_queue_length`` jobs are queued or running (inside ``conn``'s transaction when given)."""
+        active = self.repo.count_active(conn)
+        if active >= self.settings.max_queue_length:
+            raise QueueFull(f"job queue is full ({active} of {self.settings.max_queue_length} queued or running)")
 
     def submit(self, req: AdaptationCreate) -> JobPublic:
         """Validate and enqueue; 429 when ``max_queue_length`` jobs are queued or running."""
@@ -119,50 +120,36 @@ class JobService:
             spec = self._resolve(req)
         now = time.time()
         with self.db.transaction() as conn:
-            active = conn.execute("SELECT COUNT(*) FROM jobs WHERE state IN ('queued', 'running')").fetchone()[0]
-            if active >= self.settings.max_queue_length:
-                raise QueueFull(f"job queue is full ({active} of {self.settings.max_queue_length} queued or running)")
-            cur = conn.execute(
-                "INSERT INTO jobs (camera_id, spec, state, total, retry_of, created, updated) VALUES (?,?,?,?,?,?,?)"
-                " RETURNING id",
-                (spec.camera_id, dumps(spec.model_dump(mode="json")), JobState.queued.value, spec.steps, retry_of, now, now),
-            )
-            job_id = int(cur.fetchone()[0])
+            self._check_queue(conn)
+            job_id = self.repo.insert(conn, spec.camera_id, spec.model_dump(mode="json"), spec.steps, retry_of, now)
         return self.get(job_id)
 
     def retry(self, job_id: int) -> JobPublic:
         return self.submit(AdaptationCreate(retry_of=job_id))
 
     def get(self, job_id: int) -> JobPublic:
-        row = self.db.query_one("SELECT * FROM jobs WHERE id = ?", (job_id,))
+        row = self.repo.get(job_id)
         if row is None:
             raise NotFound(f"adaptation job {job_id} does not exist", code="job_not_found")
         return job_from_row(row)
 
     def list(self, camera_id: str | None = None, state: JobState | None = None) -> list[JobPublic]:
-        sql, params = "SELECT * FROM jobs WHERE 1 = 1", []
-        if camera_id is not None:
-            sql += " AND camera_id = ?"
-            params.append(camera_id)
-        if state is not None:
-            sql += " AND state = ?"
-            params.append(state.value)
-        return [job_from_row(r) for r in self.db.query(sql + " ORDER BY id", tuple(params))]
+        return [job_from_row(r) for r in self.repo.list(camera_id, None if state is None else state.value)]
 
     def cancel(self, job_id: int) -> JobPublic:
         """Queued jobs are cancelled at once; running ones are asked to stop (the worker checks)."""
         now = time.time()
         with self.db.transaction() as conn:
-            row = conn.execute("SELECT state FROM jobs WHERE id = ?", (job_id,)).fetchone()
-            if row is None:
+            stored = self.repo.state(conn, job_id)
+            if stored is None:
                 raise NotFound(f"adaptation job {job_id} does not exist", code="job_not_found")
-            state = JobState(row["state"])
+            state = JobState(stored)
             if state in TERMINAL_STATES:
                 raise Conflict(f"job {job_id} is already {state.value}", code="job_finished")
             if state is JobState.queued:
-                conn.execute("UPDATE jobs SET state = 'cancelled', finished = ?, updated = ? WHERE id = ?", (now, now, job_id))
+                self.repo.cancel_queued(conn, job_id, now)
             else:
-                conn.execute("UPDATE jobs SET cancel_requested = 1, updated = ? WHERE id = ?", (now, job_id))
+                self.repo.request_cancel(conn, job_id, now)
         return self.get(job_id)
 
     def maybe_start_online(self, camera_id: str) -> int | None:
@@ -175,9 +162,7 @@ class JobService:
         status = online_status(self.db, camera_id, every, self.streams.frames_since_snapshot(camera_id))
         if status.frames_since_snapshot < status.effective_every:
             return None
-        active = self.db.query_one(
-            "SELECT 1 FROM jobs WHERE camera_id = ? AND state IN ('queued', 'running') LIMIT 1", (camera_id,))
-        if active is not None:
+        if self.repo.camera_has_active(camera_id):
             return None
         try:
             job = self.submit(AdaptationCreate(camera_id=camera_id, source=DataSource.stream, promote=True))
@@ -211,25 +196,12 @@ def claim_next(db: Database, lease_s: float = DEFAULT_LEASE_S,
     """
     token = uuid.uuid4().hex
     now = time.time()
-    sql, params = "SELECT id FROM jobs q WHERE state = 'queued'", []
-    if max_per_camera is not None:
-        sql += (" AND (SELECT COUNT(*) FROM jobs r WHERE r.camera_id = q.camera_id AND r.state = 'running') < ?")
-        params.append(max_per_camera)
+    jobs = JobRepository(db)
     with db.transaction() as conn:
-        row = conn.execute(sql + " ORDER BY id LIMIT 1", tuple(params)).fetchone()
-        if row is None:
+        job_id = jobs.next_queued(conn, max_per_camera)
+        if job_id is None or not jobs.claim(conn, job_id, token, lease_s, now):
             return None
-        cur = conn.execute(
-            "UPDATE jobs SET state = 'running', run_token = ?, started = ?, updated = ?, lease_s = ?,"
-            " lease_expires_at = ? WHERE id = ? AND state = 'queued'",
-            (token, now, now, lease_s, now + lease_s, row["id"]),
-        )
-        if cur.rowcount != 1:
-            return None
-    return int(row["id"]), token
-
-
-_RENEW = "lease_expires_at = ? + COALESCE(lease_s, %r)" % DEFAULT_LEASE_S
+    return job_id, token
 
 
 def report_progress(db: Database, job_id: int, token: str, step: int, terms: dict[str, float],
@@ -237,21 +209,15 @@ def report_progress(db: Database, job_id: int, token: str, step: int, terms: dic
     """Write progress and renew the lease; False when the job is no longer this worker's (stop then)."""
     now = time.time()
     with db.transaction() as conn:
-        cur = conn.execute(
-            f"UPDATE jobs SET step = ?, terms = ?, steps_per_s = ?, eta_s = ?, updated = ?, {_RENEW}"
-            " WHERE id = ? AND run_token = ? AND state = 'running'",
-            (step, dumps(terms), steps_per_s, eta_s, now, now, job_id, token),
-        )
-        return cur.rowcount == 1
+        return JobRepository(db).report_progress(conn, job_id, token, step=step, terms=terms, steps_per_s=steps_per_s,
+                                                 eta_s=eta_s, now=now)
 
 
 def heartbeat(db: Database, job_id: int, token: str) -> bool:
     """Renew a running job's lease; False when the job is no longer this token's."""
     now = time.time()
     with db.transaction() as conn:
-        cur = conn.execute(f"UPDATE jobs SET {_RENEW} WHERE id = ? AND run_token = ? AND state = 'running'",
-                           (now, job_id, token))
-        return cur.rowcount == 1
+        return JobRepository(db).renew_lease(conn, job_id, token, now)
 
 
 def recover_expired(db: Database, now: float | None = None) -> list[int]:
@@ -261,18 +227,11 @@ def recover_expired(db: Database, now: float | None = None) -> list[int]:
     alone: any runner may still claim a queued job. Returns the ids marked.
     """
     now = time.time() if now is None else now
+    jobs = JobRepository(db)
     with db.transaction() as conn:
-        rows = conn.execute(
-            "SELECT id FROM jobs WHERE state = 'running' AND (lease_expires_at IS NULL OR lease_expires_at < ?)",
-            (now,)).fetchall()
-        ids = [int(r["id"]) for r in rows]
+        ids = jobs.expired(conn, now)
         for job_id in ids:
-            conn.execute(
-                "UPDATE jobs SET state = 'interrupted', finished = ?, updated = ?, run_token = NULL,"
-                " error = COALESCE(error, 'the server running the job stopped (its lease expired)')"
-                " WHERE id = ? AND state = 'running'",
-                (now, now, job_id),
-            )
+            jobs.interrupt(conn, job_id, now)
     if ids:
         log.warning("jobs with an expired lease marked interrupted", extra={"jobs": ids})
     return ids
@@ -280,7 +239,7 @@ def recover_expired(db: Database, now: float | None = None) -> list[int]:
 
 def cancel_requested(db: Database, job_id: int, token: str) -> bool:
     """True when cancel was asked for, or the job is no longer this worker's."""
-    row = db.query_one("SELECT cancel_requested, run_token, state FROM jobs WHERE id = ?", (job_id,))
+    row = JobRepository(db).run_state(job_id)
     return row is None or bool(row["cancel_requested"]) or row["run_token"] != token or row["state"] != "running"
 
 
@@ -289,12 +248,8 @@ def finish(db: Database, job_id: int, token: str, state: JobState, *, error: str
     """Final write of a run (only if the job is still this worker's and running)."""
     now = time.time()
     with db.transaction() as conn:
-        cur = conn.execute(
-            "UPDATE jobs SET state = ?, error = ?, gate = ?, version_id = ?, finished = ?, updated = ?, eta_s = 0"
-            " WHERE id = ? AND run_token = ? AND state = 'running'",
-            (state.value, error, None if gate is None else dumps(gate.model_dump(mode="json")), version_id, now, now, job_id, token),
-        )
-        return cur.rowcount == 1
+        return JobRepository(db).finish(conn, job_id, token, state.value, error=error, gate=_gate_doc(gate),
+                                        version_id=version_id, now=now)
 
 
 def complete_job(store: DataStore, job_id: int, token: str, *, weights: bytes | None,
@@ -325,10 +280,9 @@ def complete_job(store: DataStore, job_id: int, token: str, *, weights: bytes | 
         raise ValueError("complete_job: only an accepted version of a camera can be promoted")
     ref = store.blobs.put(weights) if weights is not None else None
     now = time.time()
+    jobs = JobRepository(store.db)
     with store.db.transaction() as conn:
-        row = conn.execute("SELECT 1 FROM jobs WHERE id = ? AND run_token = ? AND state = 'running'",
-                           (job_id, token)).fetchone()
-        if row is None:
+        if not jobs.is_running(conn, job_id, token):
             log.warning("job no longer ours at completion; nothing registered", extra={"job": job_id})
             return None
         version_id = None
@@ -338,18 +292,18 @@ def complete_job(store: DataStore, job_id: int, token: str, *, weights: bytes | 
             if promote:
                 assert meta.camera_id is not None
                 move_pointer(conn, meta.camera_id, version_id, "promote")
-        conn.execute(
-            "UPDATE jobs SET state = ?, error = ?, gate = ?, version_id = ?, finished = ?, updated = ?, eta_s = 0"
-            " WHERE id = ? AND run_token = ? AND state = 'running'",
-            (state.value, error, None if gate is None else dumps(gate.model_dump(mode="json")), version_id, now, now, job_id, token),
-        )
+        jobs.finish(conn, job_id, token, state.value, error=error, gate=_gate_doc(gate), version_id=version_id, now=now)
     return version_id
 
 
+def _gate_doc(gate: GateReport | None) -> dict[str, Any] | None:
+    """The gate report as the document the job row stores (None stays None)."""
+    return None if gate is None else gate.model_dump(mode="json")
+
+
 def job_counts(db: Database) -> dict[str, int]:
-    return {r["state"]: int(r["n"]) for r in db.query("SELECT state, COUNT(*) AS n FROM jobs GROUP BY state")}
+    return JobRepository(db).counts()
 
 
 def running_steps_per_s(db: Database) -> float:
-    row = db.query_one("SELECT COALESCE(SUM(steps_per_s), 0) AS s FROM jobs WHERE state = 'running'")
-    return float(row["s"]) if row is not None else 0.0
+    return JobRepository(db).running_steps_per_s()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from gfm_service.schemas.cameras import OnlineStatus
 from gfm_service.store import Database
+from gfm_service.store.repositories import JobRepository
 
 __all__ = ["MAX_BACKOFF_DOUBLINGS", "consecutive_rejections", "online_status"]
 
@@ -24,14 +25,9 @@ _LOOKBACK = 64
 def consecutive_rejections(db: Database, camera_id: str) -> int:
     """Stream jobs of the camera that ended rejected or failed since its last accepted one
     (other jobs, and cancelled or interrupted ones, neither count nor reset)."""
-    rows = db.query(
-        f"SELECT state FROM jobs WHERE camera_id = ? AND {db.dialect.json_field('spec', 'source')} = 'stream' "
-        "AND state IN ('succeeded', 'rejected', 'failed') ORDER BY id DESC LIMIT ?",
-        (camera_id, _LOOKBACK),
-    )
     count = 0
-    for row in rows:
-        if row["state"] == "succeeded":
+    for state in JobRepository(db).stream_outcomes(camera_id, _LOOKBACK):
+        if state == "succeeded":
             break
         count += 1
     return count

@@ -41,6 +41,7 @@ from gfm_service.services.runtimes import export_for_registration, serving_size
 from gfm_service.services.weights import checkpoint_to_bytes, load_weights
 from gfm_service.settings import Settings
 from gfm_service.store import Database, DataStore, sha256_hex
+from gfm_service.store.repositories import JobRepository
 from models.checks import GeometryInputError
 from models.gfm import GfM
 
@@ -201,7 +202,7 @@ def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None 
     torch.set_num_threads(settings.worker_torch_threads)
     store = DataStore.from_settings(settings)
     db = store.db
-    row = db.query_one("SELECT * FROM jobs WHERE id = ?", (job_id,))
+    row = JobRepository(db).get(job_id)
     if row is None:
         raise RuntimeError(f"job {job_id} does not exist")
     spec = job_states.job_from_row(row).spec

@@ -12,6 +12,7 @@ reads return rows as stored (JSON columns as text, decoded by the services with
 
 from gfm_service.store.repositories.cameras import CameraRepository
 from gfm_service.store.repositories.clips import ClipRepository
+from gfm_service.store.repositories.jobs import JobRepository
 from gfm_service.store.repositories.streams import StreamRepository
 
-__all__ = ["CameraRepository", "ClipRepository", "StreamRepository"]
+__all__ = ["CameraRepository", "ClipRepository", "JobRepository", "StreamRepository"]
