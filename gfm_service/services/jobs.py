@@ -40,12 +40,13 @@ from gfm_service.schemas.models import GateReport
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService
 from gfm_service.services.online import online_status
-from gfm_service.services.registry import ModelRegistry, NewVersion, insert_version, move_pointer
+from gfm_service.services.registry import ModelRegistry, NewVersion
 from gfm_service.services.streams import StreamService
 from gfm_service.settings import Settings
 from gfm_service.store import Database, DataStore, loads
 from gfm_service.store.db import Connection
-from gfm_service.store.repositories.jobs import DEFAULT_LEASE_S, JobRepository
+from gfm_service.store.repositories import JobRepository, VersionRepository
+from gfm_service.store.repositories.jobs import DEFAULT_LEASE_S
 
 log = logging.getLogger("gfm_service.jobs")
 
@@ -288,10 +289,11 @@ def complete_job(store: DataStore, job_id: int, token: str, *, weights: bytes | 
         version_id = None
         if new_version is not None and ref is not None:
             meta = dataclasses.replace(new_version, status=status, job_id=job_id)
-            version_id = insert_version(conn, ref.sha256, ref.size, meta)
+            versions = VersionRepository(store.db)
+            version_id = versions.insert(conn, ref.sha256, ref.size, meta)
             if promote:
                 assert meta.camera_id is not None
-                move_pointer(conn, meta.camera_id, version_id, "promote")
+                versions.move_pointer(conn, meta.camera_id, version_id, "promote")
         jobs.finish(conn, job_id, token, state.value, error=error, gate=_gate_doc(gate), version_id=version_id, now=now)
     return version_id
 

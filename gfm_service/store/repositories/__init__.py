@@ -14,5 +14,6 @@ from gfm_service.store.repositories.cameras import CameraRepository
 from gfm_service.store.repositories.clips import ClipRepository
 from gfm_service.store.repositories.jobs import JobRepository
 from gfm_service.store.repositories.streams import StreamRepository
+from gfm_service.store.repositories.versions import NewVersion, VersionRepository
 
-__all__ = ["CameraRepository", "ClipRepository", "JobRepository", "StreamRepository"]
+__all__ = ["CameraRepository", "ClipRepository", "JobRepository", "NewVersion", "StreamRepository", "VersionRepository"]

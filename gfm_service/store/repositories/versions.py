@@ -1,0 +1,104 @@
+"""The model registry's tables: ``model_versions`` (immutable versions, soft-deleted only),
+``production`` (one pointer per camera) and ``production_history`` (every move of a pointer,
+append-only)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from gfm_service.schemas.models import GateReport, Provenance, VersionSource, VersionStatus
+from gfm_service.store.db import Connection, Row, dumps
+from gfm_service.store.repositories.base import Repository
+
+__all__ = ["NewVersion", "VersionRepository"]
+
+
+@dataclass(frozen=True)
+class NewVersion:
+    """Everything recorded about a version, besides its weights bytes."""
+
+    source: VersionSource
+    status: VersionStatus
+    config: dict[str, Any]
+    provenance: Provenance
+    parent_id: int | None = None
+    camera_id: str | None = None
+    clip_ids: tuple[int, ...] = ()
+    gate: GateReport | None = None
+    job_id: int | None = None
+
+
+class VersionRepository(Repository):
+    # --- versions ------------------------------------------------------------------------
+    def insert(self, conn: Connection, sha256: str, size: int, meta: NewVersion) -> int:
+        """Insert a version row for the weights blob ``sha256``; returns its new id (the next number)."""
+        cur = conn.execute(
+            "INSERT INTO model_versions (parent_id, camera_id, clip_ids, source, config, provenance,"
+            " gate, status, sha256, size, job_id, created) VALUES (?,?,?,?,?,?,?,?,?,?,?,?) RETURNING id",
+            (meta.parent_id, meta.camera_id, dumps(list(meta.clip_ids)), meta.source, dumps(meta.config),
+             dumps(meta.provenance.model_dump(mode="json", exclude_none=True)),
+             None if meta.gate is None else dumps(meta.gate.model_dump(mode="json")), meta.status, sha256, size,
+             meta.job_id, time.time()),
+        )
+        return int(cur.fetchone()[0])
+
+    def set_status(self, conn: Connection, version_id: int, status: VersionStatus) -> bool:
+        """Set a candidate's status; False when the version is not (or no longer) a candidate."""
+        cur = conn.execute("UPDATE model_versions SET status = ? WHERE id = ? AND status = 'candidate'",
+                           (status, version_id))
+        return cur.rowcount == 1
+
+    def get(self, version_id: int) -> Row | None:
+        """The version's row (JSON columns as text), or None when it does not exist or is deleted."""
+        return self.db.query_one("SELECT * FROM model_versions WHERE id = ? AND deleted = 0", (version_id,))
+
+    def list(self, camera_id: str | None = None, status: VersionStatus | None = None) -> list[Row]:
+        """Version rows by id: with ``camera_id``, that camera's and the camera-less ones; with
+        ``status``, only those."""
+        sql, params = "SELECT * FROM model_versions WHERE deleted = 0", []
+        if camera_id is not None:
+            sql += " AND (camera_id = ? OR camera_id IS NULL)"
+            params.append(camera_id)
+        if status is not None:
+            sql += " AND status = ?"
+            params.append(status)
+        return self.db.query(sql + " ORDER BY id", tuple(params))
+
+    def find_base(self, sha256: str) -> Row | None:
+        """The base version whose weights are ``sha256``, or None."""
+        return self.db.query_one("SELECT * FROM model_versions WHERE source = 'base' AND sha256 = ? AND deleted = 0",
+                                 (sha256,))
+
+    def newest_base(self) -> Row | None:
+        """The newest base version's row, or None when no base is registered."""
+        return self.db.query_one(
+            "SELECT * FROM model_versions WHERE source = 'base' AND deleted = 0 ORDER BY id DESC LIMIT 1")
+
+    # --- production pointers -------------------------------------------------------------
+    def pointer(self, camera_id: str, conn: Connection | None = None) -> int | None:
+        """The version the camera's pointer names, or None without a pointer (inside ``conn``'s
+        transaction when given)."""
+        row = self._one(conn, "SELECT version_id FROM production WHERE camera_id = ?", (camera_id,))
+        return None if row is None else int(row["version_id"])
+
+    def history(self, camera_id: str, conn: Connection | None = None) -> list[Row]:
+        """Every move of the camera's pointer, oldest first (inside ``conn``'s transaction when given)."""
+        return self._all(conn, "SELECT * FROM production_history WHERE camera_id = ? ORDER BY id", (camera_id,))
+
+    def move_pointer(self, conn: Connection, camera_id: str, version_id: int, action: str) -> None:
+        """Point ``camera_id`` at ``version_id`` and append the move (``action``, the version it
+        replaces) to the history."""
+        now = time.time()
+        previous = self.pointer(camera_id, conn)
+        conn.execute(
+            "INSERT INTO production_history (camera_id, version_id, previous_version_id, action, created)"
+            " VALUES (?,?,?,?,?)",
+            (camera_id, version_id, previous, action, now),
+        )
+        conn.execute(
+            "INSERT INTO production (camera_id, version_id, updated) VALUES (?,?,?) "
+            "ON CONFLICT(camera_id) DO UPDATE SET version_id = excluded.version_id, updated = excluded.updated",
+            (camera_id, version_id, now),
+        )
