@@ -1,13 +1,16 @@
 """The metadata database interface, shared by its two engines (SQLite embedded, PostgreSQL
 for several replicas).
 
-The services write one SQL dialect, the common subset of both engines: ``?`` placeholders
-(translated for psycopg), ``INSERT ... RETURNING id``, ``INSERT ... ON CONFLICT ... DO
-UPDATE``, no engine functions except through :class:`Dialect`. Rows answer both ``row[0]``
-and ``row["name"]``. A write :meth:`Database.transaction` holds the database's one write
-lock from its first statement (SQLite ``BEGIN IMMEDIATE``; on PostgreSQL a transaction
-advisory lock), so a read and the write that depends on it (the queue limit, the next
-version number, a pointer's history) are atomic on both engines and across replicas.
+The SQL lives in the repositories (:mod:`gfm_service.store.repositories`, one per entity:
+cameras, clips, streams, jobs, versions), which the services call. It is one dialect, the
+common subset of both engines: ``?`` placeholders (translated for psycopg), ``INSERT ...
+RETURNING id``, ``INSERT ... ON CONFLICT ... DO UPDATE``, no engine functions except through
+:class:`Dialect`. Rows answer both ``row[0]`` and ``row["name"]``. A write
+:meth:`Database.transaction` holds the database's one write lock from its first statement
+(SQLite ``BEGIN IMMEDIATE``; on PostgreSQL a transaction advisory lock), so a read and the
+write that depends on it (the queue limit, the next version number, a pointer's history) are
+atomic on both engines and across replicas; repository methods that take the transaction's
+``conn`` run inside it.
 
 Tables (all timestamps are UNIX seconds, JSON columns hold documents): the schema and its
 numbered migrations are :mod:`gfm_service.store.schema`.
