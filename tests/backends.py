@@ -12,11 +12,17 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import pytest
+
 from engines import MotoServer, PostgresServer
 
-__all__ = ["BACKENDS", "Backend"]
+__all__ = ["BACKENDS", "BOTH", "Backend"]
 
 BACKENDS = ("sqlite", "postgres-s3")
+
+BOTH = pytest.mark.parametrize("backend", BACKENDS, indirect=True)
+"""Run a test on both backends in the default run too (the store's own tests: the store is
+what differs between them)."""
 
 
 @dataclass

@@ -11,11 +11,8 @@ from gfm_service.services.cameras import CameraService
 from gfm_service.schemas.models import Provenance
 from gfm_service.services.registry import ModelRegistry, NewVersion
 from gfm_service.store import BlobNotFound, DataStore, sha256_hex
-from backends import BACKENDS
+from backends import BOTH
 from service_support import make_settings
-
-# both engines in the default run: the store is what differs between them
-BOTH = pytest.mark.parametrize("backend", BACKENDS, indirect=True)
 
 CAMERA = {"intrinsics": {"fx": 100.0, "fy": 90.0, "cx": 63.5, "cy": 31.5, "width": 128, "height": 64},
           "camera_height": 1.5}
