@@ -11,7 +11,9 @@ temporary data directory, once per configuration (``GFM_BATCH_WINDOW_MS`` 0 and
   base64 .npy in JSON, or an .npz body), and ``http_json_during_adaptation``;
 - ``concurrency``: ``--seconds`` of closed-loop clients (each sends its next request when
   the last one returned, .npz responses) at 1, 4 and 16 clients: requests per second,
-  p50/p95 latency; idle and with an adaptation job running on the worker;
+  p50/p95 latency; idle and with an adaptation job running on the worker; three layouts: no
+  batching and batching with ``--threads`` intra-op threads per forward, and one thread per
+  request (``GFM_API_TORCH_THREADS=1``: concurrent requests run side by side);
 - ``stream``: ``POST /v1/cameras/{id}/frames`` with ``infer=true`` scheduled at 10 fps
   (open loop, up to 4 uploads in flight) for ``--seconds``: achieved frame rate, latency,
   how far completions lag behind the schedule.
@@ -264,10 +266,15 @@ def main() -> None:
            "GFM_ONNX_DIR": str(onnx_dir), "GFM_API_TORCH_THREADS": str(args.threads),
            "GFM_WORKER_TORCH_THREADS": str(args.worker_threads), "GFM_LOG_LEVEL": "WARNING",
            "GFM_MAX_BATCH": str(args.max_batch), "OMP_NUM_THREADS": str(args.threads)}
-    for name, window in (("no_batching", 0.0), (f"batching_{args.window_ms:g}ms", args.window_ms)):
+    # (name, batching window, intra-op threads of each request): the last layout runs each
+    # request's forward on one thread, so concurrent requests fill the cores side by side
+    layouts = (("no_batching", 0.0, args.threads), (f"batching_{args.window_ms:g}ms", args.window_ms, args.threads),
+               ("one_thread_per_request", 0.0, 1))
+    for name, window, threads in layouts:
         data_dir = Path(tempfile.mkdtemp(prefix="gfm-bench-"))
-        results["configs"][name] = measure_config(data_dir, {**env, "GFM_BATCH_WINDOW_MS": str(window)}, frames,
-                                                  image, args, singles=window == 0)
+        config_env = {**env, "GFM_BATCH_WINDOW_MS": str(window), "GFM_API_TORCH_THREADS": str(threads),
+                      "OMP_NUM_THREADS": str(threads)}
+        results["configs"][name] = measure_config(data_dir, config_env, frames, image, args, singles=name == "no_batching")
         print(name, json.dumps(results["configs"][name]["concurrency_idle"]), flush=True)
 
     results["setup"] = {"model_input": f"{args.width}x{args.height}", "runtime": args.runtime,

@@ -4,7 +4,7 @@
 
 Every number in the report is read from the JSON files the benchmark scripts wrote:
 ``adaptation/*.json`` (one file per adaptation run, ``benchmarks/adaptation_benchmark.py``),
-``poses.json``, ``load_faults.json``, ``base_models*.json``, ``speed.json`` and
+``poses.json``, ``load_faults.json``, ``base_models*.json``, ``resolution.json``, ``speed.json`` and
 ``service_latency.json``. Runs that are missing are reported as missing ("n of 3 runs");
 spreads are the sample standard deviation over seeds. The goals are checked here, each
 with the numbers it was decided on.
@@ -753,6 +753,34 @@ def base_section(base: dict) -> list[str]:
     return out + [""]
 
 
+def resolution_section(res: dict) -> list[str]:
+    """320x96 against 640x192 base weights on the same full-resolution ground truth."""
+    held = set(res["held_out_domains"])
+    models = res["models"]
+    names = list(models)
+    sizes = ", ".join(f"`{n}` runs at {'x'.join(map(str, models[n]['input_size']))}" for n in names)
+    eval_size = "x".join(map(str, next(iter(models.values()))["eval_size"]))
+    out = ["## Input size: 320x96 against 640x192", "",
+           f"Every model scored on the same {eval_size} ground truth ({sizes}; maps brought to the ground "
+           "truth's resolution). Gamma Abs Diff / depth Abs Rel at <= 20 m and overall (80 m), road-normal "
+           "error in degrees; held-out domains marked *. Command: `python benchmarks/base_model_comparison.py "
+           "<checkpoints> --eval-size 640x192 --out benchmarks/results/resolution.json`.", "",
+           "| domain | " + " | ".join(f"{n}: <= 20 m | 80 m | normal" for n in names) + " |",
+           "|---|" + "---|---|---|" * len(names)]
+
+    def cells(entry: dict) -> str:
+        return (f"{fmt(entry['le20m']['gamma_abs_diff'], 4)} / {fmt(entry['le20m']['depth_abs_rel'])} | "
+                f"{fmt(entry['le80m']['gamma_abs_diff'], 4)} / {fmt(entry['le80m']['depth_abs_rel'])} | "
+                f"{fmt(entry['normal_error_deg'], 2)}")
+
+    for d in next(iter(models.values()))["synthetic"]:
+        out.append(f"| {d}{' *' if d in held else ''} | " + " | ".join(cells(models[n]["synthetic"][d]) for n in names)
+                   + " |")
+    if all("kitti" in models[n] for n in names):
+        out.append("| KITTI 04, frames 41-50 (LiDAR) | " + " | ".join(cells(models[n]["kitti"]) for n in names) + " |")
+    return out + [""]
+
+
 def speed_section(speed: dict, service: dict | None) -> list[str]:
     peak, after = speed["peak_gflops"], speed.get("peak_gflops_after", speed["peak_gflops"])
     load = speed.get("load_average_1_5_15", {})
@@ -871,6 +899,9 @@ def main() -> None:
     runs = load_runs()
     if base:
         lines += base_section(base)
+    resolution = load("resolution")
+    if resolution:
+        lines += resolution_section(resolution)
     if runs:
         lines += adaptation_section(runs)
     if poses:
