@@ -43,12 +43,22 @@ class AdaptConfig:
         loss: the self-supervised objective.
         gate: acceptance thresholds.
         use_canary: score the shipped synthetic canary in the gate.
+        device: where the training steps run: ``auto`` (CUDA when this process sees a GPU,
+            e.g. a Ray task that declared one, else the CPU), ``cpu``, ``cuda`` or
+            ``cuda:N``. The gate and the returned model are always on the CPU.
     """
 
     train: TrainConfig
     loss: LossConfig = field(default_factory=LossConfig)
     gate: GateConfig = field(default_factory=GateConfig)
     use_canary: bool = True
+    device: str = "auto"
+
+    def training_device(self) -> torch.device:
+        """The device ``device`` names on this machine."""
+        if self.device == "auto":
+            return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        return torch.device(self.device)
 
 
 @dataclass
@@ -127,16 +137,18 @@ def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
         :class:`AdaptOutcome`. Deterministic given ``cfg.train.seed`` on one thread.
     """
     torch.manual_seed(cfg.train.seed)  # PoseNet init and the auto-mask's tie-breaking noise
-    model = copy.deepcopy(parent)
+    device = cfg.training_device()
+    model = copy.deepcopy(parent).to(device)
     for p in model.parameters():
         p.requires_grad_(True)
-    posenet = build_posenet(source.size) if source.cfg.pose_mode is PoseMode.learned else None
+    posenet = build_posenet(source.size).to(device) if source.cfg.pose_mode is PoseMode.learned else None
     summary = train(
         model, source, cfg.train, self_supervised_step(model, cfg.loss, posenet),
         extra_params=list(posenet.parameters()) if posenet is not None else None,
         callbacks=callbacks, should_stop=should_stop,
     )
-    model.eval()
+    model = model.cpu().eval()  # the gate, the weights file and serving are on the CPU
+    posenet = None if posenet is None else posenet.cpu()
     gate = None
     if source.heldout:
         canary = load_canary() if cfg.use_canary else None

@@ -231,11 +231,13 @@ def supervised_depth_step(model: torch.nn.Module) -> StepFn:
 
 def self_supervised_step(model: torch.nn.Module, loss_cfg: LossConfig,
                          posenet: torch.nn.Module | None = None) -> StepFn:
-    """The shared self-supervised `adaptation_step`, on the source's triplets."""
+    """The shared self-supervised `adaptation_step`, on the source's triplets (moved to the
+    model's device)."""
+    device = next(model.parameters()).device
 
     def step(data: TripletSource, indices: list[int], optimizer: torch.optim.Optimizer,
              generator: torch.Generator, cfg: TrainConfig) -> StepResult:
-        return adaptation_step(model, data.batch(indices), optimizer, loss_cfg, posenet=posenet,
+        return adaptation_step(model, data.batch(indices).to(device), optimizer, loss_cfg, posenet=posenet,
                                max_grad_norm=cfg.max_grad_norm, freeze_batchnorm=cfg.freeze_batchnorm)
 
     return step

@@ -17,6 +17,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 import traceback
 from collections.abc import Callable, Sequence
@@ -331,7 +332,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     poses = _default_poses(args, clips)
     source = _triplet_source(clips, (parent.config.width, parent.config.height), poses,
                              heldout_fraction=args.heldout_fraction, quiet=args.quiet)
-    cfg = AdaptConfig(train=_train_config(args, freeze_batchnorm=True))
+    cfg = AdaptConfig(train=_train_config(args, freeze_batchnorm=True), device=args.device)
     bar = _progress(args.steps, args.command, args.quiet)
     outcome = adapt(parent, source, cfg, callbacks=[_step_callback(bar)])
     bar.close()
@@ -428,6 +429,12 @@ def _serve_options(p: argparse.ArgumentParser) -> None:
 
 
 # ----------------------------------------------------------------------------- parser
+def _device(text: str) -> str:
+    if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", text):
+        raise argparse.ArgumentTypeError(f"{text!r} is not auto, cpu, cuda or cuda:N")
+    return text
+
+
 def _common() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(add_help=False)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
@@ -523,6 +530,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clip", required=True, metavar="DIR", help="clip directory of the target camera")
     p.add_argument("--out", required=True, metavar="C2", help="adapted checkpoint to write (and C2's .adapt.json: "
                                                               "gate report, triplets, loss history)")
+    p.add_argument("--device", type=_device, default="auto",
+                   help="where the training steps run: auto (a GPU when torch sees one, else the CPU), cpu, cuda, cuda:N")
     p.add_argument("--heldout-fraction", type=float, default=0.25, metavar="F",
                    help="share of the clip's usable triplets held out for the gate (default 0.25, as the service)")
     _training_options(p, default_lr=1e-4)

@@ -68,6 +68,9 @@ class Settings(BaseSettings):
     # Threads.
     api_torch_threads: int = Field(2, ge=1)
     worker_torch_threads: int = Field(1, ge=1)
+    adapt_device: str = Field("auto", pattern=r"^(auto|cpu|cuda(:\d+)?)$",
+                              description="where adaptation steps run: auto (a GPU the worker sees, e.g. a Ray "
+                                          "task's GFM_RAY_NUM_GPUS, else the CPU), cpu, cuda or cuda:N")
 
     # Model.
     model_variant: str = Field(DEFAULT_VARIANT, description="variant whose shipped weights are the base")

@@ -73,7 +73,8 @@ def adapt_config(settings: Settings, spec: JobSpec) -> AdaptConfig:
     """The job's loop, objective and gate settings (the CLI's defaults are the same values)."""
     train = TrainConfig(steps=spec.steps, batch_size=settings.batch_size, lr=spec.learning_rate, seed=spec.seed,
                         time_budget_s=spec.time_budget_s, checkpoint_every=spec.steps + 1)
-    return AdaptConfig(train=train, loss=LossConfig(), gate=settings.gate_config(), use_canary=settings.gate_canary)
+    return AdaptConfig(train=train, loss=LossConfig(), gate=settings.gate_config(), use_canary=settings.gate_canary,
+                       device=settings.adapt_device)
 
 
 def source_config(settings: Settings, pose_mode: PoseMode) -> SourceConfig:

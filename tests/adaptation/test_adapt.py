@@ -147,3 +147,20 @@ def test_adapt_a_real_gfm(clip: ClipFrames) -> None:
     outcome = adapt(parent, source(clip, 0.3), AdaptConfig(train=TrainConfig(steps=2, batch_size=1), loss=LOSS))
     assert outcome.changed and weights_digest(parent) == before != weights_digest(outcome.model)
     assert outcome.gate is not None and "canary" in " ".join(c.name for c in outcome.gate.checks)
+
+
+def test_the_device_is_chosen_per_machine_and_the_result_comes_back_to_the_cpu() -> None:
+    auto = AdaptConfig(train=TrainConfig(steps=1)).training_device()
+    assert auto.type == ("cuda" if torch.cuda.is_available() else "cpu")
+    assert AdaptConfig(train=TrainConfig(steps=1), device="cuda:1").training_device() == torch.device("cuda", 1)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU (none on the CI machine)")
+def test_adaptation_on_a_gpu_matches_the_cpu_and_returns_a_cpu_model(run, clip: ClipFrames, parent: TinyGfM) -> None:
+    on_cpu, _, _ = run
+    cfg = AdaptConfig(train=TrainConfig(steps=2, batch_size=1, lr=1e-3), loss=LOSS, use_canary=False, device="cuda")
+    on_gpu = adapt(parent, source(clip, heldout_fraction=0.3), cfg)
+    assert all(p.device.type == "cpu" for p in on_gpu.model.parameters())
+    for a, b in zip(on_cpu.model.parameters(), on_gpu.model.parameters(), strict=True):
+        torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-3)
+    assert on_gpu.gate is not None and on_gpu.gate.passed == on_cpu.gate.passed
