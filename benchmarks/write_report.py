@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import statistics
 from collections import Counter
 from pathlib import Path
 
@@ -878,10 +879,12 @@ def scale_section(scale: dict) -> list[str]:
     for r in scale.get("inference", []):
         lines.append(f"| {r['replicas']} | {r['requests']} | {r['concurrency']} | {fmt(r['wall_s'], 2)} "
                      f"| {fmt(r['requests_per_s'], 2)} | {r['ok']} |")
+    speeds = [statistics.median(r["steps_per_s_per_job"]) for r in scale.get("jobs", [])]
+    per_job = (f" (median steps/s per job {' -> '.join(fmt(v, 2) for v in speeds)})" if len(speeds) == 2 else "")
     lines += ["", f"Ratios, 2 over 1: jobs per hour {fmt(scale.get('jobs_ratio_2_over_1'), 2)}, inference "
-              f"{fmt(scale.get('infer_ratio_2_over_1'), 2)}. Measured while the 2 cores were shared with other "
-              "work: with both cores already busy neither a second slot nor a second replica can add throughput; "
-              "the ratio that matters needs free cores or more nodes.", ""]
+              f"{fmt(scale.get('infer_ratio_2_over_1'), 2)}. Both halves share the same 2 cores with PostgreSQL, "
+              f"moto, the Ray head and the API replicas, so a second slot or replica splits those cores instead of "
+              f"adding any{per_job}; the ratio that matters needs free cores or more nodes.", ""]
     return lines
 
 

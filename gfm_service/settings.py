@@ -66,7 +66,10 @@ class Settings(BaseSettings):
     ray_cancel_grace_s: float = Field(10.0, ge=0, description="a cancelled job's time to stop itself before ray.cancel")
 
     # Threads.
-    api_torch_threads: int = Field(2, ge=1)
+    # one intra-op thread per request: concurrent requests run side by side on the cores, which
+    # measured 20-50 % more requests/s at 4-16 clients and with an adaptation job running than
+    # 2 threads per forward (21 % less at a single idle client; docs/BENCHMARKS.md)
+    api_torch_threads: int = Field(1, ge=1)
     worker_torch_threads: int = Field(1, ge=1)
     adapt_device: str = Field("auto", pattern=r"^(auto|cpu|cuda(:\d+)?)$",
                               description="where adaptation steps run: auto (a GPU the worker sees, e.g. a Ray "

@@ -349,30 +349,8 @@ def small_fs():
         mnt.rmdir()
 
 
-def test_disk_full_is_507_and_readyz_says_so(small_fs, synthetic_clip):
-    with TestClient(create_app(make_settings(small_fs / "data"), start_runner=False)) as c:
-        c.put("/v1/cameras/full", json=synthetic_clip.camera_body())
-        assert c.get("/readyz").json()["store_writable"] is True
-        filler = small_fs / "filler"
-        with open(filler, "wb") as f:
-            try:
-                while True:
-                    f.write(b"\1" * (1 << 20))
-                    f.flush()
-            except OSError:
-                pass
-        try:
-            noise = np.random.default_rng(1).integers(0, 255, (H, W, 3), dtype=np.uint8)
-            r = c.post("/v1/cameras/full/frames", files={"image": ("f", png(noise))})
-            assert_error(r, 507, "insufficient_storage")
-            ready = c.get("/readyz")
-            assert ready.status_code == 503 and ready.json()["store_writable"] is False
-        finally:
-            filler.unlink()
-        assert c.get("/readyz").json()["store_writable"] is True
-
-
 def _fill(directory):  # noqa: ANN001, ANN202
+    """Fill the file system of ``directory`` with one file; returns it."""
     filler = directory / "filler"
     with open(filler, "wb") as f:
         try:
@@ -382,6 +360,22 @@ def _fill(directory):  # noqa: ANN001, ANN202
         except OSError:
             pass
     return filler
+
+
+def test_disk_full_is_507_and_readyz_says_so(small_fs, synthetic_clip):
+    with TestClient(create_app(make_settings(small_fs / "data"), start_runner=False)) as c:
+        c.put("/v1/cameras/full", json=synthetic_clip.camera_body())
+        assert c.get("/readyz").json()["store_writable"] is True
+        filler = _fill(small_fs)
+        try:
+            noise = np.random.default_rng(1).integers(0, 255, (H, W, 3), dtype=np.uint8)
+            r = c.post("/v1/cameras/full/frames", files={"image": ("f", png(noise))})
+            assert_error(r, 507, "insufficient_storage")
+            ready = c.get("/readyz")
+            assert ready.status_code == 503 and ready.json()["store_writable"] is False
+        finally:
+            filler.unlink()
+        assert c.get("/readyz").json()["store_writable"] is True
 
 
 @pytest.mark.slow
