@@ -1,13 +1,15 @@
 """The adaptation worker process: one job, start to finish, then exit.
 
-Reads the job from SQLite, loads the base version's weights and the clips from the blob
-store, and runs the library's one adaptation entry point (:func:`adaptation.adapt.adapt`:
-the triplet source with its pose mode and motion gate, the training loop, the gate on
-held-out triplets) with callbacks that write progress and stop on cancel (or when the
-parent API process is gone). Then, in one transaction conditional on the run token the
-runner issued, it registers the candidate (accepted or rejected with the gate's reasons),
-promotes it when asked and accepted, and finishes the job. A run in which no update was
-applied is no new version.
+Reads the job from the database (SQLite or PostgreSQL), loads the base version's weights
+and the clips from the blob store, and runs the library's one adaptation entry point
+(:func:`adaptation.adapt.adapt`: the triplet source with its pose mode and motion gate, the
+training loop, the gate on held-out triplets) with callbacks that write progress and stop on cancel (or when the
+parent API process is gone). An accepted candidate is then exported for the runtime the
+service serves it with (ONNX Runtime by default on a CPU), so its promotion swaps at once.
+Then, in one transaction conditional on the run token the runner issued, it registers the
+candidate (accepted or rejected with the gate's reasons), promotes it when asked and
+accepted, and finishes the job. A run in which no update was applied is no new version.
+Training runs on ``GFM_ADAPT_DEVICE`` (a GPU the process sees, by default).
 """
 
 from __future__ import annotations
