@@ -8,7 +8,6 @@ blob store, and validation of uploaded weights (parses, builds, all tensors fini
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,9 +20,9 @@ from gfm_service.errors import BadInput
 from gfm_service.schemas.models import Provenance
 from gfm_service.settings import Settings
 from models.checkpoint import CheckpointError, NonFiniteWeightsError, checkpoint_bytes, load_checkpoint
-from models.config import VARIANTS, GfMConfig
+from models.config import GfMConfig
 from models.gfm import GfM
-from models.registry import build_model, default_weights_path
+from models.registry import build_model, default_weights_path, variant_config
 
 __all__ = ["LoadedWeights", "base_weights", "checkpoint_to_bytes", "fresh_config", "load_weights", "load_weights_bytes", "provenance_of"]
 
@@ -118,11 +117,12 @@ def base_weights(settings: Settings) -> tuple[bytes, Provenance]:
 
 
 def fresh_config(settings: Settings) -> GfMConfig:
-    """The configured variant at the configured model input size."""
-    if settings.model_variant not in VARIANTS:
-        raise ValueError(f"model_variant: unknown variant {settings.model_variant!r}, known {sorted(VARIANTS)}")
-    base = VARIANTS[settings.model_variant]
-    if not isinstance(base, GfMConfig):
+    """The configured variant at the configured model input size.
+
+    Raises:
+        ValueError: an unknown variant (:class:`models.config.ConfigError`), or one that is not a GfM.
+    """
+    config = variant_config(settings.model_variant, width=settings.model_width, height=settings.model_height)
+    if not isinstance(config, GfMConfig):
         raise ValueError(f"model_variant: {settings.model_variant!r} is not a GfM variant")
-    return dataclasses.replace(base, height=settings.model_height or base.height,
-                               width=settings.model_width or base.width)
+    return config
