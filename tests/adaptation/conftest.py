@@ -1,16 +1,19 @@
 """Fixtures shared by the tests of ``tests/adaptation``: small road scenes rendered exactly
-(intrinsics, band-limited textures, a textured road plane seen from two poses) and a
-batch of frame triplets."""
+(intrinsics, band-limited textures, a textured road plane seen from two poses), a
+batch of frame triplets, and rendered synthetic clips as the triplet source's input."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 
 from adaptation.batch import TripletBatch
+from adaptation.synthetic.domains import render_clip
+from adaptation.triplets import ClipFrames
 from models import geometry as G
 from models.geometry import normal_from_pitch_roll
 
@@ -86,3 +89,18 @@ def make_triplet_batch() -> Callable[..., TripletBatch]:
     """``make_triplet_batch(with_poses=True, batch=2, height=32, width=64)``: smooth random
     frames, a forward-driving camera 1.5 m above a level road, 0.5 m per frame."""
     return _triplet_batch
+
+
+def _clip_frames(domain: str, frames: int, seed: int, width: int, height: int) -> ClipFrames:
+    rendered = render_clip(domain, frames, seed=seed, width=width, height=height)
+    first = rendered[0]
+    return ClipFrames(frames=[f.image for f in rendered], K=first.K, camera_height=float(first.camera_height),
+                      normal_ref=np.asarray(first.normal, dtype=np.float64),
+                      poses=np.stack([f.pose for f in rendered]), name=domain)
+
+
+@pytest.fixture(scope="session")
+def clip_frames() -> Callable[..., ClipFrames]:
+    """``clip_frames(domain, frames, seed, width, height)``: a rendered synthetic clip with its
+    metric poses and mounting normal, as :class:`adaptation.triplets.ClipFrames`."""
+    return _clip_frames

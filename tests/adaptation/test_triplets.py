@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import torch
 
-from adaptation.synthetic.domains import render_clip
 from adaptation.triplets import (
     ClipFrames,
     MotionConfig,
@@ -24,11 +23,8 @@ W, H = 128, 64
 
 
 @pytest.fixture(scope="module")
-def clip() -> ClipFrames:
-    frames = render_clip("kitti-like", 10, seed=0, width=W, height=H)
-    return ClipFrames(frames=[f.image for f in frames], K=frames[0].K, camera_height=float(frames[0].camera_height),
-                      normal_ref=np.asarray(frames[0].normal, dtype=np.float64),
-                      poses=np.stack([f.pose for f in frames]), name="kitti-like")
+def clip(clip_frames) -> ClipFrames:  # noqa: ANN001 - the conftest factory
+    return clip_frames("kitti-like", 10, 0, W, H)
 
 
 def test_moving_clip_has_triplets(clip: ClipFrames) -> None:
