@@ -24,3 +24,10 @@ class Repository:
     def _all(self, conn: Connection | None, sql: str, params: Sequence[Any] = ()) -> list[Row]:
         """All rows of a read: inside ``conn``'s transaction, or on ``self.db`` when None."""
         return self.db.query(sql, params) if conn is None else conn.execute(sql, params).fetchall()
+
+    def _filtered(self, sql: str, filters: Sequence[tuple[str, Any]]) -> list[Row]:
+        """Rows of ``sql`` (a SELECT ending in a WHERE clause) AND each ``(condition, value)`` of
+        ``filters`` whose value is not None (a ``?`` condition), by id."""
+        used = [(condition, value) for condition, value in filters if value is not None]
+        sql += "".join(f" AND {condition}" for condition, _ in used)
+        return self.db.query(sql + " ORDER BY id", tuple(value for _, value in used))

@@ -51,14 +51,7 @@ class JobRepository(Repository):
 
     def list(self, camera_id: str | None = None, state: str | None = None) -> list[Row]:
         """Job rows by id, of one camera and/or in one state when given."""
-        sql, params = "SELECT * FROM jobs WHERE 1 = 1", []
-        if camera_id is not None:
-            sql += " AND camera_id = ?"
-            params.append(camera_id)
-        if state is not None:
-            sql += " AND state = ?"
-            params.append(state)
-        return self.db.query(sql + " ORDER BY id", tuple(params))
+        return self._filtered("SELECT * FROM jobs WHERE 1 = 1", [("camera_id = ?", camera_id), ("state = ?", state)])
 
     def state(self, conn: Connection, job_id: int) -> str | None:
         """The job's state inside the caller's transaction, or None when it does not exist."""

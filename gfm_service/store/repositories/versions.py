@@ -57,14 +57,8 @@ class VersionRepository(Repository):
     def list(self, camera_id: str | None = None, status: VersionStatus | None = None) -> list[Row]:
         """Version rows by id: with ``camera_id``, that camera's and the camera-less ones; with
         ``status``, only those."""
-        sql, params = "SELECT * FROM model_versions WHERE deleted = 0", []
-        if camera_id is not None:
-            sql += " AND (camera_id = ? OR camera_id IS NULL)"
-            params.append(camera_id)
-        if status is not None:
-            sql += " AND status = ?"
-            params.append(status)
-        return self.db.query(sql + " ORDER BY id", tuple(params))
+        return self._filtered("SELECT * FROM model_versions WHERE deleted = 0",
+                              [("(camera_id = ? OR camera_id IS NULL)", camera_id), ("status = ?", status)])
 
     def find_base(self, sha256: str) -> Row | None:
         """The base version whose weights are ``sha256``, or None."""
