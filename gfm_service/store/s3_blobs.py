@@ -65,6 +65,7 @@ class S3BlobStore:
         self.cache_bytes = cache_bytes
         self._lru_lock = threading.Lock()
         self._lru = self._cached_files()  # digest -> size, least recently used first
+        self._lru_bytes = sum(self._lru.values())
         try:
             self._s3.head_bucket(Bucket=self.bucket)
         except self._errors as e:
@@ -152,20 +153,19 @@ class S3BlobStore:
     def _used(self, sha256: str, size: int) -> None:
         """Mark ``sha256`` most recently used; drop the least recently used others over the bound."""
         with self._lru_lock:
+            self._lru_bytes += size - self._lru.pop(sha256, 0)
             self._lru[sha256] = size
-            self._lru.move_to_end(sha256)
-            total = sum(self._lru.values())
-            while total > self.cache_bytes and len(self._lru) > 1:
+            while self._lru_bytes > self.cache_bytes and len(self._lru) > 1:
                 digest, dropped = self._lru.popitem(last=False)
                 self._cache.delete(digest)
-                total -= dropped
+                self._lru_bytes -= dropped
 
     def delete(self, sha256: str) -> None:
         """Remove an unreferenced blob (and its cached copy)."""
         self._s3.delete_object(Bucket=self.bucket, Key=self._key(sha256))
         self._cache.delete(sha256)
         with self._lru_lock:
-            self._lru.pop(sha256, None)
+            self._lru_bytes -= self._lru.pop(sha256, 0)
 
     def digests(self) -> Iterator[str]:
         """Every blob's digest under the prefix (paginated listing; probes are not blobs)."""
