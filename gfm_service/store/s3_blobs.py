@@ -129,7 +129,7 @@ class S3BlobStore:
     def verified_path(self, sha256: str) -> Path:
         """A local file with the blob's verified bytes (downloaded into the cache on a miss)."""
         if not self.exists(sha256):
-            self._cache.delete(sha256)
+            self._forget(sha256)
             raise BlobNotFound(sha256)
         try:
             path = self._cache.verified_path(sha256)
@@ -163,6 +163,10 @@ class S3BlobStore:
     def delete(self, sha256: str) -> None:
         """Remove an unreferenced blob (and its cached copy)."""
         self._s3.delete_object(Bucket=self.bucket, Key=self._key(sha256))
+        self._forget(sha256)
+
+    def _forget(self, sha256: str) -> None:
+        """Drop the cached copy of ``sha256`` and its share of the cache's bound."""
         self._cache.delete(sha256)
         with self._lru_lock:
             self._lru_bytes -= self._lru.pop(sha256, 0)
