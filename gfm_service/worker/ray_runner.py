@@ -31,7 +31,6 @@ from gfm_service.services import jobs as job_states
 from gfm_service.settings import Settings
 from gfm_service.store import Database
 from gfm_service.store.extras import require
-from gfm_service.store.repositories import JobRepository
 
 __all__ = ["RayRunner", "run_on_ray"]
 
@@ -133,8 +132,7 @@ class RayRunner:
                 log.warning("job no longer ours; cancelling its task", extra={"job": job.job_id})
                 self._ray.cancel(ref, force=True)
                 continue
-            row = JobRepository(self.db).run_state(job.job_id)
-            if row is not None and row["cancel_requested"]:
+            if job_states.cancel_requested(self.db, job.job_id, job.token):
                 job.cancel_seen_at = job.cancel_seen_at or time.monotonic()
                 if not job.cancelled_by_us and time.monotonic() - job.cancel_seen_at >= self.settings.ray_cancel_grace_s:
                     log.warning("cancelled job still running; ray.cancel", extra={"job": job.job_id})
