@@ -29,7 +29,10 @@ from adaptation.triplets import PoseMode, TripletSource
 from models.config import PoseNetConfig
 from models.registry import build_model
 
-__all__ = ["AdaptConfig", "AdaptOutcome", "adapt", "build_posenet", "weights_digest"]
+__all__ = ["DEVICE_PATTERN", "AdaptConfig", "AdaptOutcome", "adapt", "build_posenet", "weights_digest"]
+
+DEVICE_PATTERN = r"auto|cpu|cuda(?::\d+)?"
+"""The device names :attr:`AdaptConfig.device` takes (a full match)."""
 
 log = logging.getLogger(__name__)
 

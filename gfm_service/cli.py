@@ -166,6 +166,7 @@ def _runtime(args: argparse.Namespace, model: Any, checkpoint: Path, size: tuple
 def cmd_predict(args: argparse.Namespace) -> int:
     from adaptation.data.clips import read_rgb
     from models.camera import PinholeCamera, mounting_normal
+    from gfm_service.services.runtimes import serving_size
     from models.prediction_files import save_prediction
     from models.predict import predict
 
@@ -179,7 +180,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
         raise CliError(f"--cx/--cy ({args.cx}, {args.cy}) are far outside the {W0}x{H0} image")
     camera = PinholeCamera.from_matrix([[args.fx, 0.0, args.cx], [0.0, args.fy, args.cy], [0.0, 0.0, 1.0]],
                                        W0, H0, args.camera_height)
-    size = (args.width or model.config.width, args.height or model.config.height)
+    size = serving_size(model.config, args.width, args.height)
     n_ref = mounting_normal(args.pitch, args.roll)
     runner = _runtime(args, model, Path(label), size)
     pred = predict(model if runner is None else runner, rgb, camera, input_size=size, up=n_ref)
@@ -430,7 +431,9 @@ def _serve_options(p: argparse.ArgumentParser) -> None:
 
 # ----------------------------------------------------------------------------- parser
 def _device(text: str) -> str:
-    if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", text):
+    from adaptation.adapt import DEVICE_PATTERN
+
+    if not re.fullmatch(DEVICE_PATTERN, text):
         raise argparse.ArgumentTypeError(f"{text!r} is not auto, cpu, cuda or cuda:N")
     return text
 

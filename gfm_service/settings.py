@@ -13,6 +13,7 @@ from typing import Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from adaptation.adapt import DEVICE_PATTERN
 from adaptation.gate import GateConfig
 from models.registry import DEFAULT_VARIANT
 
@@ -71,7 +72,7 @@ class Settings(BaseSettings):
     # 2 threads per forward (21 % less at a single idle client; docs/BENCHMARKS.md)
     api_torch_threads: int = Field(1, ge=1)
     worker_torch_threads: int = Field(1, ge=1)
-    adapt_device: str = Field("auto", pattern=r"^(auto|cpu|cuda(:\d+)?)$",
+    adapt_device: str = Field("auto", pattern=f"^(?:{DEVICE_PATTERN})$",
                               description="where adaptation steps run: auto (a GPU the worker sees, e.g. a Ray "
                                           "task's GFM_RAY_NUM_GPUS, else the CPU), cpu, cuda or cuda:N")
 
