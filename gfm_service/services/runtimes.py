@@ -93,10 +93,14 @@ class OnnxExports:
             return None
 
     def export_now(self, model: GfM, sha256: str, size: tuple[int, int]) -> GfmRuntime:
-        """Export (if not on disk yet) and load, in the caller's thread."""
-        cached_onnx(model, sha256, *size, self.directory)
-        runtime = self.ready(model, sha256, size)
-        assert runtime is not None
+        """Export (if not on disk yet, or if the file there is unreadable) and load, in the
+        caller's thread."""
+        runtime = self.ready(model, sha256, size)  # a bad file is deleted here, so it is exported again
+        if runtime is None:
+            cached_onnx(model, sha256, *size, self.directory)
+            runtime = self.ready(model, sha256, size)
+        if runtime is None:
+            raise RuntimeError(f"the ONNX export of {sha256} at {size[0]}x{size[1]} is unreadable")
         return runtime
 
     def export_later(self, model: GfM, sha256: str, size: tuple[int, int],

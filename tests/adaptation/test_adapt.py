@@ -144,7 +144,7 @@ def test_adapt_a_real_gfm(clip: ClipFrames) -> None:
     assert outcome.gate is not None and "canary" in " ".join(c.name for c in outcome.gate.checks)
 
 
-def test_the_device_is_chosen_per_machine_and_the_result_comes_back_to_the_cpu() -> None:
+def test_auto_names_cuda_only_where_torch_sees_a_gpu() -> None:
     auto = AdaptConfig(train=TrainConfig(steps=1)).training_device()
     assert auto.type == ("cuda" if torch.cuda.is_available() else "cpu")
     assert AdaptConfig(train=TrainConfig(steps=1), device="cuda:1").training_device() == torch.device("cuda", 1)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from gfm_service.services.runtimes import ONNX_FASTER_ENCODERS, OnnxExports, serving_size, use_onnx
 from gfm_service.settings import Settings
 from models.config import GfMConfig
@@ -33,3 +35,12 @@ def test_the_serving_size_is_the_override_else_the_checkpoints() -> None:
     config = GfMConfig(width=320, height=96)
     assert serving_size(config, None, None) == (320, 96)
     assert serving_size(config, 640, 192) == (640, 192)
+
+
+@pytest.mark.slow
+def test_export_now_replaces_an_unreadable_file_on_disk(tmp_path: Path) -> None:
+    model = GfM(GfMConfig(encoder="effnet-lite0", width=128, height=64)).eval()
+    bad = tmp_path / onnx_file_name("abc", 128, 64)
+    bad.write_bytes(b"not an onnx graph")  # e.g. a copy cut short
+    runtime = OnnxExports(tmp_path, threads=1).export_now(model, "abc", (128, 64))
+    assert runtime.name == "onnx" and bad.stat().st_size > 1000
