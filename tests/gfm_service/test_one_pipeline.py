@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import io
 import json
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -48,7 +47,22 @@ def onnx_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def client(tmp_path_factory: pytest.TempPathFactory, runtime: str, onnx_dir: Path) -> Iterator[TestClient]:
+def cli_out(frame: tuple[Path, np.ndarray, float], runtime: str, onnx_dir: Path,
+            tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``gfm predict``'s output directory; on ONNX Runtime its export lands in ``onnx_dir``
+    before the service starts, so the service can only serve with that file."""
+    path, K, h_c = frame
+    out = tmp_path_factory.mktemp("cli") / "pred"
+    assert main(["predict", str(path), "--fx", repr(float(K[0, 0])), "--fy", repr(float(K[1, 1])),
+                 "--cx", repr(float(K[0, 2])), "--cy", repr(float(K[1, 2])), "--camera-height", repr(h_c),
+                 "--out", str(out), "--threads", str(THREADS), "-q", "--runtime", runtime,
+                 "--onnx-dir", str(onnx_dir)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory: pytest.TempPathFactory, runtime: str, onnx_dir: Path,
+           cli_out: Path) -> Iterator[TestClient]:
     # no size override: the service runs the checkpoint at its own input size, as the CLI does;
     # both on the same runtime (ONNX Runtime matches torch to 1e-4, not bit for bit) and on
     # 2 threads (a float sum split over another thread count differs in its last bits)
@@ -64,19 +78,13 @@ def _serving_runtime(client: TestClient) -> str:
 
 
 def test_cli_and_service_return_identical_arrays(frame: tuple[Path, np.ndarray, float], client: TestClient,
-                                                 runtime: str, onnx_dir: Path, tmp_path: Path) -> None:
+                                                 runtime: str, cli_out: Path) -> None:
     path, K, h_c = frame
     fx, fy, cx, cy = (float(v) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))
-    out = tmp_path / "pred"
-    assert main(["predict", str(path), "--fx", repr(fx), "--fy", repr(fy), "--cx", repr(cx), "--cy", repr(cy),
-                 "--camera-height", repr(h_c), "--out", str(out), "--threads", str(THREADS), "-q",
-                 "--runtime", runtime, "--onnx-dir", str(onnx_dir)]) == 0
+    out = cli_out
     summary = json.loads((out / "summary.json").read_text())
     assert summary["model"]["runtime"] == runtime
-    deadline = time.monotonic() + 600  # a service that loaded the version first exports it in the background
-    while _serving_runtime(client) != runtime:
-        assert time.monotonic() < deadline, f"the service never served with {runtime}"
-        time.sleep(0.5)
+    assert _serving_runtime(client) == runtime  # on ONNX Runtime: the CLI's export, found at start-up
 
     form = {"fx": fx, "fy": fy, "cx": cx, "cy": cy, "width": 400, "height": 120, "camera_height": h_c, "format": "npz"}
     r = client.post("/v1/infer", files={"image": ("frame.png", path.read_bytes(), "image/png")},
