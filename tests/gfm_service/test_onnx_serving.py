@@ -63,7 +63,10 @@ def test_an_adapted_version_is_exported_before_it_is_registered(tmp_path: Path,
     relaxed = dict(gate_margin=-1.0, gate_max_normal_deg=180.0, gate_height_tolerance=1000.0,
                    gate_plane_normal_tolerance_deg=90.0, gate_max_road_gamma_gradient=1e6, gate_canary=False)
     settings = make_settings(tmp_path, runtime="auto", batch_size=1, **relaxed)  # the default runtime
-    with TestClient(create_app(settings, start_runner=False)) as client:
+    # the job runs in this process: an app on torch for the set-up, so that no background export
+    # of the base traces in another thread while the job trains (the worker is its own process)
+    setup = settings.model_copy(update={"runtime": "torch"})
+    with TestClient(create_app(setup, start_runner=False)) as client:
         assert client.put("/v1/cameras/cam", json=synthetic_clip.camera_body()).status_code == 201
         clip = client.post("/v1/clips", data={"camera_id": "cam"}, files={
             "file": ("c", zip_bytes(synthetic_clip.images, synthetic_clip.poses))}).json()["clip"]["id"]
