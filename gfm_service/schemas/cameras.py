@@ -5,12 +5,13 @@ from __future__ import annotations
 import math
 from typing import Annotated
 
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from gfm_service.schemas.common import MAX_DIM, FiniteFloat, Strict
 from models.camera import PinholeCamera, mounting_normal
 
-__all__ = ["Intrinsics", "Mounting", "CameraCreate", "CameraPublic", "CAMERA_ID_PATTERN", "LIMITS"]
+__all__ = ["Intrinsics", "Mounting", "CameraCreate", "CameraPublic", "CAMERA_ID_PATTERN", "LIMITS", "CameraInputError",
+           "inline_camera", "check_image_size", "check_mounting"]
 
 CAMERA_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
 """Camera ids become parts of log lines and file names: no separators, no '%', <= 64 chars.
@@ -105,6 +106,72 @@ class Mounting(Strict):
             return [v / norm for v in self.normal]
         # the library's one formula: `gfm adapt` gets the same bits for a clip
         return [float(v) for v in mounting_normal(self.pitch_deg or 0.0, self.roll_deg or 0.0)]
+
+
+class CameraInputError(ValueError):
+    """Intrinsics, a camera height or a mounting that the API refuses (422 with ``code``) and
+    ``gfm`` refuses with the same message (exit 2): the one check both call."""
+
+    def __init__(self, message: str, code: str) -> None:
+        super().__init__(message)
+        self.message = message
+        self.code = code
+
+
+def _pydantic_message(err: ValidationError) -> str:
+    return "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
+
+
+def inline_camera(fx: float, fy: float, cx: float, cy: float, width: int, height: int,
+                  camera_height: float) -> tuple[Intrinsics, float]:
+    """Intrinsics stated for a ``width`` x ``height`` image and a camera height, checked as
+    ``POST /v1/infer`` checks its inline camera (and ``gfm predict`` / ``gfm adapt`` theirs).
+
+    Raises:
+        CameraInputError: ``invalid_intrinsics`` (the bounds of :class:`Intrinsics`: focal
+            lengths in (0, 1e6], principal point within one image size of the image) or
+            ``invalid_camera_height`` (outside ``LIMITS["camera_height_m"]``).
+
+    Example:
+        >>> inline_camera(74.4, 74.4, 62.8, 29.3, 128, 64, 1.65)[1]
+        1.65
+        >>> inline_camera(74.4, 74.4, 62.8, 29.3, 128, 64, 0.01)
+        Traceback (most recent call last):
+        ...
+        gfm_service.schemas.cameras.CameraInputError: camera_height: must be a number of metres in [0.05, 100.0], got 0.01
+    """
+    try:
+        intr = Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy, width=width, height=height)
+    except ValidationError as e:
+        raise CameraInputError(f"intrinsics: {_pydantic_message(e)}", "invalid_intrinsics") from None
+    lo, hi = LIMITS["camera_height_m"]
+    if not (lo <= camera_height <= hi):
+        raise CameraInputError(f"camera_height: must be a number of metres in [{lo}, {hi}], got {camera_height}",
+                               "invalid_camera_height")
+    return intr, float(camera_height)
+
+
+def check_image_size(intr: Intrinsics, width: int, height: int) -> None:
+    """Intrinsics must be stated for the image they are used with (no silent rescaling).
+
+    Raises:
+        CameraInputError: ``intrinsics_size_mismatch``.
+    """
+    if (intr.width, intr.height) != (width, height):
+        raise CameraInputError(f"intrinsics: stated for {intr.width}x{intr.height} but the image is {width}x{height}",
+                               "intrinsics_size_mismatch")
+
+
+def check_mounting(pitch_deg: float | None, roll_deg: float | None) -> Mounting:
+    """A pitch/roll mounting within the bounds of :class:`Mounting` (the camera API's).
+
+    Raises:
+        CameraInputError: ``invalid_mounting``.
+    """
+    try:
+        return Mounting(pitch_deg=pitch_deg, roll_deg=roll_deg)
+    except ValidationError as e:
+        raise CameraInputError(f"mounting: {_pydantic_message(e)}", "invalid_mounting") from None
 
 
 class CameraCreate(Strict):

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gfm_service.errors import BadInput, Forbidden
-from gfm_service.schemas.cameras import Intrinsics
+from gfm_service.schemas.cameras import CameraInputError, Intrinsics, check_image_size
 from gfm_service.schemas.inference import (
     EncodedMaps,
     InferencePublic,
@@ -123,11 +123,10 @@ class InferenceEngine:
         intr, h_c = self.resolve_camera(req)
         rgb = decode_image(req.image, self.max_pixels)
         h, w = rgb.shape[:2]
-        if (intr.width, intr.height) != (w, h):
-            raise BadInput(
-                f"intrinsics: stated for {intr.width}x{intr.height} but the image is {w}x{h}",
-                code="intrinsics_size_mismatch",
-            )
+        try:  # the one size rule, shared with `gfm predict` / `gfm adapt`
+            check_image_size(intr, w, h)
+        except CameraInputError as e:
+            raise BadInput(e.message, code=e.code) from None
         version_id = self.pinned_version(req) if req.version is not None else self.registry.production_version(req.camera_id)
         loaded = self.cache.get(version_id)  # one resolve per request: hot swap never splits it
         camera = intr.camera(h_c)

@@ -3,11 +3,9 @@ be inferred and may trigger online adaptation, and parsing the inference form.""
 
 from __future__ import annotations
 
-from pydantic import ValidationError
-
 from gfm_service.errors import BadInput
 from gfm_service.schemas.adaptations import AdaptationCreate, JobPublic
-from gfm_service.schemas.cameras import LIMITS, Intrinsics
+from gfm_service.schemas.cameras import CameraInputError, inline_camera
 from gfm_service.schemas.clips import ClipUploadPublic
 from gfm_service.schemas.inference import MapName, OutputSize
 from gfm_service.schemas.streams import FrameAppendPublic
@@ -62,17 +60,12 @@ def inference_request(image: bytes, camera_id: str | None, fx: float | None, fy:
         missing = [k for k, v in {**inline_fields, "camera_height": camera_height}.items() if v is None]
         if missing:
             raise BadInput(f"inline camera: missing {', '.join(missing)}", code="camera_required")
-        try:
-            intr = Intrinsics(**inline_fields)  # type: ignore[arg-type]
-        except ValidationError as e:
-            msg = "; ".join(f"{'.'.join(map(str, err['loc']))}: {err['msg']}" for err in e.errors())
-            raise BadInput(f"intrinsics: {msg}", code="invalid_intrinsics") from None
         assert camera_height is not None
-        lo, hi = LIMITS["camera_height_m"]
-        if not (lo <= camera_height <= hi):
-            raise BadInput(f"camera_height: must be a number of metres in [{lo}, {hi}], got {camera_height}",
-                           code="invalid_camera_height")
-        inline = InlineCamera(intrinsics=intr, camera_height=float(camera_height))
+        try:  # the one check of inline intrinsics, shared with `gfm predict` / `gfm adapt`
+            intr, h_c = inline_camera(camera_height=camera_height, **inline_fields)  # type: ignore[arg-type]
+        except CameraInputError as e:
+            raise BadInput(e.message, code=e.code) from None
+        inline = InlineCamera(intrinsics=intr, camera_height=h_c)
     return InferenceRequest(image=image, camera_id=camera_id, inline=inline, version=version,
                             outputs=parse_outputs(outputs), output_size=output_size, previews=previews,
                             may_pin_any=may_pin_any)
