@@ -15,11 +15,11 @@ RUN useradd --create-home --uid 10001 gfm && mkdir -p /data && chown gfm:gfm /da
 WORKDIR /app
 # CPU torch first, from the CPU wheel index, so no dependency can pull a CUDA build.
 RUN pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md constraints.txt ./
 COPY models ./models
 COPY adaptation ./adaptation
 COPY gfm_service ./gfm_service
-RUN pip install .
+RUN pip install . -c constraints.txt
 
 USER gfm
 VOLUME ["/data"]

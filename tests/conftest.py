@@ -13,7 +13,7 @@ from typing import TypeVar
 import pytest
 
 from adaptation.synthetic.domains import render_clip
-from engines import S3_ENV, EngineUnavailable, MotoServer, PostgresServer, RayHead
+from engines import S3_ENV, EngineUnavailable, MotoServer, PostgresServer, RayHead, unavailable
 from service_support import H, W, SyntheticClip
 
 E = TypeVar("E", PostgresServer, MotoServer, RayHead)
@@ -43,9 +43,7 @@ def _engine(start: Callable[[], E]) -> Iterator[E]:
     try:
         engine = start()
     except EngineUnavailable as e:
-        if os.environ.get("GFM_TEST_REQUIRE_ENGINES") == "1":
-            pytest.fail(f"required engine did not start: {e}")
-        pytest.skip(f"engine not available here: {e}")
+        unavailable(str(e))
     try:
         yield engine
     finally:
@@ -70,5 +68,12 @@ def s3_server() -> Iterator[MotoServer]:
 
 @pytest.fixture(scope="session")
 def ray_head() -> Iterator[RayHead]:
-    """A local Ray head with two worker slots (CPUs) for the session."""
-    yield from _engine(lambda: RayHead(num_cpus=2).start())
+    """A local Ray head with two worker slots (CPUs) for the session, token authentication on;
+    the token file's path goes into the environment (``RayHead.env``), where this process's
+    Ray runner and every replica started from it find it."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.delenv("RAY_AUTH_TOKEN", raising=False)
+        for engine in _engine(lambda: RayHead(num_cpus=2).start()):
+            for k, v in engine.env.items():
+                mp.setenv(k, v)
+            yield engine

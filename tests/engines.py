@@ -1,16 +1,20 @@
 """Real scale-out engines for the tests, started on loopback by the tests themselves:
 PostgreSQL from the Debian package (``initdb`` / ``pg_ctl`` in a temp dir, as an
 unprivileged user when we are root, since PostgreSQL refuses to run as root) and moto's
-standalone S3 server, and a local Ray head (``ray start --head --block``). Each ``start`` raises :class:`EngineUnavailable` with the reason
-when the part cannot start; the fixtures turn that into a skip (or, with
-``GFM_TEST_REQUIRE_ENGINES=1`` as CI sets it, into a failure).
+standalone S3 server, and a local Ray head (``ray start --head --block``) with token
+authentication on. Each ``start`` raises :class:`EngineUnavailable` with the reason when the
+part, or the Python client the tests talk to it with, is missing; the fixtures turn that into
+a skip (or, with ``GFM_TEST_REQUIRE_ENGINES=1`` as CI sets it, into a failure), and so does
+:func:`client_module` for a test module that imports an engine's client itself.
 """
 
 from __future__ import annotations
 
 import glob
+import importlib
 import os
 import pwd
+import secrets
 import shutil
 import socket
 import subprocess
@@ -19,8 +23,11 @@ import tempfile
 import time
 import uuid
 from pathlib import Path
+from types import ModuleType
+from typing import NoReturn
 
-__all__ = ["EngineUnavailable", "MotoServer", "PostgresServer", "RayHead", "free_port", "S3_ENV"]
+__all__ = ["EngineUnavailable", "MotoServer", "PostgresServer", "RayHead", "S3_ENV", "client_module", "free_port",
+           "unavailable"]
 
 S3_ENV = {"AWS_ACCESS_KEY_ID": "testing", "AWS_SECRET_ACCESS_KEY": "testing", "AWS_DEFAULT_REGION": "us-east-1"}
 """Credentials moto accepts (any); the tests put them in the environment of every process."""
@@ -28,6 +35,31 @@ S3_ENV = {"AWS_ACCESS_KEY_ID": "testing", "AWS_SECRET_ACCESS_KEY": "testing", "A
 
 class EngineUnavailable(RuntimeError):
     """A real engine could not be started here (the reason is the message)."""
+
+
+def unavailable(reason: str) -> NoReturn:
+    """Skip the test (or the whole module, at import) because an engine is missing here; with
+    ``GFM_TEST_REQUIRE_ENGINES=1`` (CI) fail instead, naming it."""
+    import pytest
+
+    if os.environ.get("GFM_TEST_REQUIRE_ENGINES") == "1":
+        pytest.fail(f"required engine did not start: {reason}", pytrace=False)
+    pytest.skip(f"engine not available here: {reason}", allow_module_level=True)
+
+
+def _import_client(name: str) -> ModuleType:
+    try:
+        return importlib.import_module(name)
+    except ImportError as e:
+        raise EngineUnavailable(f"the Python package {name!r} is not installed ({e}): pip install -e '.[dev]'") from e
+
+
+def client_module(name: str) -> ModuleType:
+    """Import an engine's Python client (``psycopg``, ``boto3``), or :func:`unavailable`."""
+    try:
+        return _import_client(name)
+    except EngineUnavailable as e:
+        unavailable(str(e))
 
 
 def free_port() -> int:
@@ -74,6 +106,7 @@ class PostgresServer:
             raise EngineUnavailable(f"{Path(args[0]).name} failed: {(r.stderr or r.stdout).strip()[-800:]}")
 
     def start(self) -> "PostgresServer":
+        _import_client("psycopg")  # the store and the tests talk to it with psycopg 3
         bindir = _pg_bindir()
         self.root = Path(tempfile.mkdtemp(prefix="gfm-pg-"))
         if os.geteuid() == 0:  # the postmaster refuses root: run the cluster as nobody
@@ -135,11 +168,8 @@ class MotoServer:
         return f"http://127.0.0.1:{self.port}"
 
     def start(self) -> "MotoServer":
-        try:
-            import boto3
-            import moto.server  # noqa: F401 - the server extra (flask) must be importable
-        except ImportError as e:
-            raise EngineUnavailable(f"moto[server] / boto3 not installed ({e}): pip install -e '.[scale,test]'") from e
+        boto3 = _import_client("boto3")
+        _import_client("moto.server")  # the server extra (flask) must be importable
         self.port = free_port()
         self.proc = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(self.port)],
                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
@@ -168,31 +198,55 @@ def _creds() -> dict[str, str]:
 
 
 class RayHead:
-    """A local Ray head (``ray start --head --block``) with ``num_cpus`` worker slots, in its
-    own process group so that stopping it ends exactly the processes it started."""
+    """A local Ray head (``ray start --head --block``) with ``num_cpus`` worker slots and token
+    authentication on (Ray >= 2.52; the default from 2.61), in its own process group so that
+    stopping it ends exactly the processes it started.
+
+    The token is generated here and lives only in a 0600 file; every process that joins the
+    cluster (this test process, a replica, the head's workers) finds it through :attr:`env`
+    (``RAY_AUTH_MODE=token``, ``RAY_AUTH_TOKEN_PATH``), never as an argument."""
 
     def __init__(self, num_cpus: int = 2) -> None:
         self.num_cpus = num_cpus
         self.port = 0
         self.proc: subprocess.Popen[bytes] | None = None
         self.log: Path | None = None
+        self.root: Path | None = None
 
     @property
     def address(self) -> str:
         return f"127.0.0.1:{self.port}"
 
+    @property
+    def token_path(self) -> Path:
+        assert self.root is not None, "start the head first"
+        return self.root / "auth_token"
+
+    @property
+    def env(self) -> dict[str, str]:
+        """What a process needs in its environment to join this cluster."""
+        return {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(self.token_path)}
+
     def start(self) -> "RayHead":
         ray_cli = Path(sys.executable).parent / "ray"
         if not ray_cli.exists():
-            raise EngineUnavailable("ray is not installed: pip install -e '.[scale]'")
+            raise EngineUnavailable("ray is not installed: pip install -e '.[dev]'")
+        self.root = Path(tempfile.mkdtemp(prefix="gfm-ray-"))
+        fd = os.open(self.token_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(secrets.token_hex(32))
         self.port = free_port()
-        self.log = Path(tempfile.mkstemp(prefix="gfm-ray-head-", suffix=".log")[1])
+        self.log = self.root / "head.log"
+        env = {**os.environ, **S3_ENV, **self.env, "RAY_USAGE_STATS_ENABLED": "0"}  # workers reach moto as the tests do
+        env.pop("RAY_AUTH_TOKEN", None)  # the file is the one source
         self.proc = subprocess.Popen(
             [str(ray_cli), "start", "--head", "--block", f"--port={self.port}", f"--num-cpus={self.num_cpus}",
              "--num-gpus=0", "--include-dashboard=false", "--disable-usage-stats", "--node-ip-address=127.0.0.1"],
-            stdout=open(self.log, "ab"), stderr=subprocess.STDOUT, start_new_session=True,
-            env={**os.environ, **S3_ENV, "RAY_USAGE_STATS_ENABLED": "0"})  # workers reach moto as the tests do
-        _wait_port(self.port, self.proc, 120, "ray head")
+            stdout=open(self.log, "ab"), stderr=subprocess.STDOUT, start_new_session=True, env=env)
+        try:
+            _wait_port(self.port, self.proc, 120, "ray head")
+        except EngineUnavailable as e:
+            raise EngineUnavailable(f"{e}; its log ends: {self.log.read_text(errors='replace')[-600:]}") from e
         return self
 
     def stop(self) -> None:
@@ -208,3 +262,6 @@ class RayHead:
                 except ProcessLookupError:
                     pass
             self.proc = None
+        if self.root is not None:
+            shutil.rmtree(self.root, ignore_errors=True)
+            self.root = None

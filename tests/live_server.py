@@ -40,11 +40,13 @@ def gfm_command() -> list[str]:
 
 
 class LiveServer:
-    """``gfm serve --data-dir D --port P`` with :data:`FAST_ENV` plus ``env``."""
+    """``gfm serve --data-dir D --port P`` with :data:`FAST_ENV` plus ``env``, less the
+    variables named in ``unset``."""
 
-    def __init__(self, data_dir: Path, env: dict[str, str] | None = None, args: list[str] | None = None) -> None:
+    def __init__(self, data_dir: Path, env: dict[str, str] | None = None, args: list[str] | None = None,
+                 unset: tuple[str, ...] = ()) -> None:
         self.data_dir = Path(data_dir)
-        self.env = {**os.environ, **FAST_ENV, **(env or {})}
+        self.env = {k: v for k, v in {**os.environ, **FAST_ENV, **(env or {})}.items() if k not in unset}
         self.args = args or []
         self.proc: subprocess.Popen[bytes] | None = None
         self.port = 0

@@ -32,9 +32,13 @@ from gfm_service.settings import Settings
 from gfm_service.store import Database
 from gfm_service.store.extras import require
 
-__all__ = ["RayRunner", "run_on_ray"]
+__all__ = ["RayRunner", "RayUnavailable", "run_on_ray"]
 
 log = logging.getLogger("gfm_service.ray_runner")
+
+
+class RayUnavailable(RuntimeError):
+    """The replica cannot join its Ray cluster (unreachable, or refused: a missing or wrong token)."""
 
 
 def run_on_ray(settings_json: str, job_id: int, token: str) -> str:
@@ -76,8 +80,15 @@ class RayRunner:
             return
         ray = self._ray
         if not ray.is_initialized():
-            ray.init(address=self.settings.ray_address or "auto", namespace="gfm", log_to_driver=False,
-                     ignore_reinit_error=True)
+            address = self.settings.ray_address or "auto"
+            try:
+                ray.init(address=address, namespace="gfm", log_to_driver=False, ignore_reinit_error=True)
+            except Exception as e:  # noqa: BLE001 - Ray raises several types (ConnectionError, AuthenticationError)
+                raise RayUnavailable(
+                    f"GFM_RUNNER=ray cannot join the Ray cluster at {address}: {type(e).__name__}: {e}. "
+                    "A cluster with token authentication (Ray's default from 2.61) needs its token in this "
+                    "process's environment: RAY_AUTH_TOKEN_PATH=<file> (preferred) or RAY_AUTH_TOKEN, "
+                    "see docs/SCALING.md") from e
         self._task = ray.remote(run_on_ray).options(num_cpus=self.settings.ray_num_cpus,
                                                     num_gpus=self.settings.ray_num_gpus, max_retries=0)
         log.info("ray runner started", extra={"cluster": ray.cluster_resources(), "slots": self.settings.ray_max_jobs})

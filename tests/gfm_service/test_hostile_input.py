@@ -30,6 +30,7 @@ from gfm_service.app import create_app
 from gfm_service.services.registry import NewVersion
 from gfm_service.schemas.models import Provenance
 from gfm_service.services.weights import checkpoint_to_bytes, load_weights, provenance_of
+from engines import client_module
 from service_support import H, W, assert_error, make_settings, png, zip_bytes
 
 BIG = 2**64 + 1
@@ -404,8 +405,8 @@ def test_postgres_disk_full_is_507_and_nothing_is_half_stored(small_fs, pg_serve
 
 
 def test_storage_full_knows_each_engines_words():
-    import psycopg
-    from botocore.exceptions import ClientError
+    psycopg = client_module("psycopg")
+    ClientError = client_module("botocore.exceptions").ClientError  # noqa: N806 - the class
 
     from gfm_service.middleware import storage_full
 

@@ -11,15 +11,17 @@ import json
 import time
 from concurrent.futures import ThreadPoolExecutor
 
-import boto3
 import httpx
-import psycopg
 import pytest
 
+from engines import client_module
 from live_server import LiveServer
 from service_support import zip_bytes
 
 pytestmark = pytest.mark.slow
+
+boto3 = client_module("boto3")  # skip (or, with GFM_TEST_REQUIRE_ENGINES=1, fail) without the engines' clients
+psycopg = client_module("psycopg")
 
 CAMERAS = [f"cam{i}" for i in range(8)]
 RELAXED_ENV = {"GFM_GATE_PLANE_NORMAL_TOLERANCE_DEG": "90", "GFM_GATE_MAX_ROAD_GAMMA_GRADIENT": "1000000",

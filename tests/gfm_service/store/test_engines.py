@@ -8,7 +8,6 @@ import sqlite3
 import threading
 import time
 
-import boto3
 import pytest
 
 from gfm_service.schemas.cameras import CameraCreate
@@ -18,6 +17,7 @@ from gfm_service.store import BlobCorrupt, BlobNotFound, DataStore, sha256_hex
 from gfm_service.store.extras import MissingExtra, require
 from gfm_service.store.schema import MIGRATIONS, SchemaTooNew, schema_version
 from gfm_service.store.s3_blobs import S3BlobStore, parse_s3_url
+from engines import client_module
 from service_support import make_settings
 
 CAMERA = {"intrinsics": {"fx": 100.0, "fy": 90.0, "cx": 63.5, "cy": 31.5, "width": 128, "height": 64},
@@ -34,7 +34,7 @@ def test_s3_blobs_are_put_once_and_verified_on_every_read(s3_server, tmp_path):
     assert ref.sha256 == sha256_hex(b"hello") and blobs.put(b"hello") == ref and blobs.get(ref.sha256) == b"hello"
     assert list(blobs.digests()) == [ref.sha256] and blobs.writable()
     # damage the object behind the store's back: every read notices, put never overwrites, restore does
-    raw = boto3.client("s3", endpoint_url=s3_server.endpoint)
+    raw = client_module("boto3").client("s3", endpoint_url=s3_server.endpoint)
     raw.put_object(Bucket=blobs.bucket, Key=blobs._key(ref.sha256), Body=b"HELLO")
     with pytest.raises(BlobCorrupt):
         blobs.get(ref.sha256)

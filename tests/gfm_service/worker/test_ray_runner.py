@@ -1,6 +1,7 @@
 """The Ray runner on a real local Ray head: jobs of several cameras run as Ray tasks through
 the same worker entry point and finish; cancellation reaches a running task; a Ray worker
-killed mid-job leaves the job interrupted and retryable."""
+killed mid-job leaves the job interrupted and retryable; the head has token authentication on,
+and a replica without its token is refused."""
 
 from __future__ import annotations
 
@@ -9,10 +10,12 @@ import signal
 import time
 from pathlib import Path
 
+import httpx
 import pytest
 from fastapi.testclient import TestClient
 
 from gfm_service.app import create_app
+from live_server import LiveServer
 from service_support import make_settings, zip_bytes
 
 pytestmark = pytest.mark.slow
@@ -94,3 +97,21 @@ def test_cancel_reaches_the_task_and_a_lost_worker_interrupts_the_job(ray_app):
     lost = _wait(ray_app, job, _finished)
     assert lost["state"] == "interrupted" and "lost" in lost["error"], lost
     assert ray_app.post(f"/v1/adaptations/{job}/retry").status_code == 202
+
+
+def test_a_replica_without_the_clusters_token_is_refused(tmp_path, ray_head):
+    """The head runs with token authentication: a replica started without the token (none in
+    its environment, none in ``~/.ray``) does not join, and says why; one with the token file
+    in its environment joins, and the token itself appears in neither one's log."""
+    env = {"GFM_RUNNER": "ray", "GFM_RAY_ADDRESS": ray_head.address, "HOME": str(tmp_path)}
+    refused = LiveServer(tmp_path / "refused", env, unset=("RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH"))
+    with pytest.raises(RuntimeError, match="server exited") as exc:
+        refused.start(timeout=180)
+    assert "cannot join the Ray cluster" in str(exc.value) and "RAY_AUTH_TOKEN_PATH" in str(exc.value), str(exc.value)
+    token = ray_head.token_path.read_text().strip()
+    joined = LiveServer(tmp_path / "joined", env).start(timeout=180)  # RAY_AUTH_TOKEN_PATH from the fixture
+    try:
+        assert httpx.get(f"{joined.url}/readyz", timeout=30).status_code == 200
+    finally:
+        joined.stop()
+    assert token not in refused.log() and token not in joined.log()
