@@ -1,4 +1,4 @@
-"""Clips on disk: the gfm clip format (writer and reader), KITTI odometry and image folders.
+"""Clips on disk: the gfm clip format (writer and reader), KITTI odometry, image folders and videos.
 
 A gfm clip is a directory::
 
@@ -8,6 +8,10 @@ A gfm clip is a directory::
                           "timestamps" (N), "domain", "provenance" {...}}
     frames/000000.png    ordered RGB frames (stored by OpenCV, i.e. BGR on disk)
     gt/000000.npz        optional ground truth: depth, gamma, height, valid, normal
+
+A plain folder of images (sorted by name) or a video file (any container OpenCV decodes:
+``.mp4``, ``.avi``, ...) is a clip too when the caller gives its intrinsics and camera height
+(``read_clip(path, intrinsics=..., camera_height=...)``; ``gfm adapt --fx ...``).
 
 Convention:
     Images are (H, W, 3) uint8 RGB, channels-last. K is (3, 3) in pixels of those images,
@@ -35,6 +39,15 @@ from models.images import resize_rgb
 CLIP_FORMAT = "gfm-clip/1"
 KITTI_CAMERA_HEIGHT = 1.65
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp")
+VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm")
+CLIP_JSON_HELP = (
+    'a gfm clip.json is a JSON object {"format": "gfm-clip/1", "width": W, "height": H, "n_frames": N, '
+    '"K": [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (pixels of the W x H frames), "camera_height": metres} with '
+    'optional "poses" (N camera-to-world 4x4), "timestamps", "pitch_deg", "roll_deg", "normal_ref", '
+    '"gamma_range", beside frames/000000.png ... (the layout gfm synth writes, see adaptation/data/clips.py); '
+    "a folder of images without clip.json is read as a plain image folder with the caller's intrinsics"
+)
+"""What :func:`read_clip` says a hand-written clip.json must contain."""
 MIN_FRAMES = 3
 
 
@@ -81,8 +94,9 @@ class Clip:
 
     Attributes:
         root: the clip directory.
-        source: "gfm", "kitti" or "folder".
-        frame_paths: one image path per frame, in order.
+        source: "gfm", "kitti", "folder" or "video".
+        frame_paths: one image path per frame, in order (for a video: ``<video>#<index>``,
+            names only; the frames are in ``images``).
         K: (3, 3) intrinsics for the stored image size.
         width, height: image size, pixels.
         camera_height: camera height above the road, metres.
@@ -94,6 +108,7 @@ class Clip:
         gt_paths: per-frame ground-truth files (npz for gfm, depth PNG for KITTI), or None.
         domain: domain name for synthetic clips.
         provenance: free-form description of where the clip came from.
+        images: the decoded frames of a video (read-only), or None (frames load from files).
     """
 
     root: Path
@@ -112,6 +127,7 @@ class Clip:
     gt_paths: tuple[Path | None, ...] | None = None
     domain: str | None = None
     provenance: dict = field(default_factory=dict)
+    images: tuple[np.ndarray, ...] | None = field(default=None, repr=False)
 
     def __len__(self) -> int:
         return len(self.frame_paths)
@@ -128,6 +144,8 @@ class Clip:
     def load_image(self, i: int) -> np.ndarray:
         """Frame i as (H, W, 3) uint8 RGB. Raises ClipError if unreadable or resized."""
         path = self.frame_paths[i]
+        if self.images is not None:
+            return self.images[i].copy()
         try:
             img = read_rgb(path)
         except ClipError as exc:
@@ -159,6 +177,7 @@ class Clip:
             poses=None if self.poses is None else self.poses[part],
             timestamps=None if self.timestamps is None else self.timestamps[part],
             gt_paths=None if self.gt_paths is None else self.gt_paths[part],
+            images=None if self.images is None else self.images[part],
         )
 
 
@@ -287,14 +306,15 @@ def read_clip(
     intrinsics: Sequence[float] | np.ndarray | None = None,
     camera_height: float | None = None,
 ) -> Clip:
-    """Open a clip directory, auto-detecting its layout, and check what it holds.
+    """Open a clip directory or video, auto-detecting its layout, and check what it holds.
 
-    Layouts: a gfm clip (clip.json); a KITTI odometry sequence (calib.txt + image_2/,
-    optional poses.txt, times.txt, depth_velodyne/); a plain folder of images (needs
-    ``intrinsics`` and ``camera_height``).
+    Layouts (:func:`clip_layout`): a gfm clip (clip.json); a KITTI odometry sequence
+    (calib.txt + image_2/, optional poses.txt, times.txt, depth_velodyne/); a plain folder of
+    images, or a video file (both need ``intrinsics`` and ``camera_height``; a video is
+    decoded into memory here).
 
     Args:
-        path: the directory.
+        path: the directory or video file.
         intrinsics: (fx, fy, cx, cy) or a (3, 3) K; overrides stored intrinsics.
         camera_height: metres; overrides the stored value (KITTI default 1.65 m).
 
@@ -306,16 +326,39 @@ def read_clip(
             sizes, unreadable images, bad poses/timestamps, non-positive focal or height.
     """
     root = Path(path)
-    if not root.is_dir():
-        raise ClipError(f"clip directory {root} does not exist")
+    layout = clip_layout(root)
     K_override = None if intrinsics is None else _intrinsics_matrix(intrinsics)
-    if (root / "clip.json").is_file():
+    if layout == "gfm":
         clip = _read_gfm(root, K_override, camera_height)
-    elif (root / "calib.txt").is_file() or (root / "image_2").is_dir():
+    elif layout == "kitti":
         clip = _read_kitti(root, K_override, camera_height)
+    elif layout == "video":
+        clip = _read_video(root, K_override, camera_height)
     else:
         clip = _read_folder(root, K_override, camera_height)
     return clip
+
+
+def clip_layout(path: str | os.PathLike) -> str:
+    """The layout :func:`read_clip` reads ``path`` as: "gfm", "kitti", "folder" or "video".
+
+    "folder" and "video" carry no calibration: the caller gives intrinsics and camera height.
+
+    Raises:
+        ClipError: ``path`` is neither a directory nor a file with a video extension.
+    """
+    root = Path(path)
+    if root.is_file() and root.suffix.lower() in VIDEO_EXTENSIONS:
+        return "video"
+    if not root.is_dir():
+        if root.is_file():
+            raise ClipError(f"{root}: not a clip directory nor a video ({', '.join(VIDEO_EXTENSIONS)})")
+        raise ClipError(f"clip directory {root} does not exist")
+    if (root / "clip.json").is_file():
+        return "gfm"
+    if (root / "calib.txt").is_file() or (root / "image_2").is_dir():
+        return "kitti"
+    return "folder"
 
 
 def _read_gfm(root: Path, K_override, h_override) -> Clip:
@@ -326,7 +369,8 @@ def _read_gfm(root: Path, K_override, h_override) -> Clip:
     if not isinstance(meta, dict):
         raise ClipError(f"{root / 'clip.json'}: expected a JSON object, got {type(meta).__name__}")
     if meta.get("format") != CLIP_FORMAT:
-        raise ClipError(f"{root / 'clip.json'}: format {meta.get('format')!r}, expected {CLIP_FORMAT!r}")
+        said = "has no \"format\"" if "format" not in meta else f"format {meta['format']!r}"
+        raise ClipError(f"{root / 'clip.json'}: {said}, expected {CLIP_FORMAT!r}; {CLIP_JSON_HELP}")
     frames = _list_images(root / "frames")
     n = meta.get("n_frames", len(frames))
     if n != len(frames):
@@ -396,6 +440,46 @@ def _read_folder(root: Path, K_override, h_override) -> Clip:
     w, h = _check_sizes(frames)
     return Clip(root=root, source="folder", frame_paths=tuple(frames), K=K_override, width=w, height=h,
                 camera_height=_check_height(h_override), provenance={"layout": "image-folder", "path": str(root)})
+
+
+def _read_video(path: Path, K_override, h_override) -> Clip:
+    if K_override is None:
+        raise ClipError(f"{path}: a video needs intrinsics (fx, fy, cx, cy) from the caller")
+    if h_override is None:
+        raise ClipError(f"{path}: a video needs camera_height from the caller")
+    images = read_video_frames(path)
+    h, w = images[0].shape[:2]
+    return Clip(root=path, source="video", frame_paths=tuple(Path(f"{path}#{i:06d}") for i in range(len(images))),
+                K=K_override, width=w, height=h, camera_height=_check_height(h_override),
+                provenance={"layout": "video", "path": str(path)}, images=tuple(images))
+
+
+def read_video_frames(path: str | os.PathLike) -> list[np.ndarray]:
+    """Every frame of a video file (OpenCV's decoders) as read-only ``(H, W, 3)`` uint8 RGB.
+
+    Raises:
+        ClipError: OpenCV cannot open it, fewer than 3 frames decode, or the size changes.
+    """
+    cap = cv2.VideoCapture(str(path))
+    frames: list[np.ndarray] = []
+    try:
+        if not cap.isOpened():
+            raise ClipError(f"{path}: OpenCV cannot open this video")
+        while True:
+            ok, bgr = cap.read()
+            if not ok:
+                break
+            rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+            if frames and rgb.shape != frames[0].shape:
+                raise ClipError(f"{path}: frame {len(frames)} is {rgb.shape[1]}x{rgb.shape[0]}, frame 0 "
+                                f"{frames[0].shape[1]}x{frames[0].shape[0]}")
+            rgb.flags.writeable = False
+            frames.append(rgb)
+    finally:
+        cap.release()
+    if len(frames) < MIN_FRAMES:
+        raise ClipError(f"{path}: a clip needs at least {MIN_FRAMES} frames, {len(frames)} decoded")
+    return frames
 
 
 # ---------------------------------------------------------------------- checks and parsing
