@@ -6,6 +6,12 @@ bad intrinsics, unreadable clips or checkpoints) print one line ``gfm <command>:
 on stderr and exit with status 2; argparse does the same for malformed options. Set
 ``GFM_DEBUG=1`` to get the full traceback instead.
 
+Intrinsics and camera heights given on the command line (``--fx --fy --cx --cy
+--camera-height``, stated for ``--intrinsics-size`` or the image's own size) pass the API's
+one check (:func:`gfm_service.schemas.cameras.inline_camera`, ``check_image_size``,
+``check_mounting``): what ``POST /v1/infer`` answers with a 422, ``gfm`` refuses with the
+same message and exit status 2.
+
 Example:
     >>> build_parser().parse_args(["synth", "--domain", "kitti-like", "--frames", "3", "--out", "x"]).frames
     3
@@ -74,6 +80,13 @@ def _size(text: str) -> int:
     return value
 
 
+def _wxh(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if m is None or min(int(m[1]), int(m[2])) < 1:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT in pixels (e.g. 640x192), got {text!r}")
+    return int(m[1]), int(m[2])
+
+
 # ----------------------------------------------------------------------------- shared helpers
 def _progress(total: int, desc: str, quiet: bool) -> Any:
     from tqdm import tqdm
@@ -85,6 +98,77 @@ def _read_clips(paths: Sequence[str]) -> list[Any]:
     from adaptation.data.clips import read_clip
 
     return [read_clip(p) for p in paths]
+
+
+_INTRINSICS = ("fx", "fy", "cx", "cy")
+
+
+def _given_intrinsics(args: argparse.Namespace) -> tuple[float, float, float, float] | None:
+    """(fx, fy, cx, cy) from the options: all four or none; --intrinsics-size needs them."""
+    given = [getattr(args, n) for n in _INTRINSICS]
+    if all(v is None for v in given):
+        if args.intrinsics_size is not None:
+            raise CliError("--intrinsics-size states the size of --fx --fy --cx --cy; give those four too")
+        return None
+    missing = [f"--{n}" for n, v in zip(_INTRINSICS, given) if v is None]
+    if missing:
+        raise CliError(f"give all of --fx --fy --cx --cy (missing {', '.join(missing)})")
+    fx, fy, cx, cy = given
+    return fx, fy, cx, cy
+
+
+def _checked_camera(K: np.ndarray, image_size: tuple[int, int], camera_height: float,
+                    stated_size: tuple[int, int] | None) -> Any:
+    """The camera of ``K`` stated for ``stated_size`` (default: the image's), checked by the
+    API's rules (:func:`gfm_service.schemas.cameras.inline_camera`, ``check_image_size``).
+
+    Raises:
+        CameraInputError: the API's message (``invalid_intrinsics``, ``invalid_camera_height``,
+            ``intrinsics_size_mismatch``); a ValueError, so one line and exit 2.
+    """
+    from gfm_service.schemas.cameras import check_image_size, inline_camera
+
+    width, height = stated_size or image_size
+    intr, h_c = inline_camera(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), width, height,
+                              camera_height)
+    check_image_size(intr, *image_size)
+    return intr.camera(h_c)
+
+
+def _checked_mounting(args: argparse.Namespace) -> None:
+    from gfm_service.schemas.cameras import check_mounting
+
+    if args.pitch is not None or args.roll is not None:
+        check_mounting(args.pitch, args.roll)
+
+
+def _open_clip(args: argparse.Namespace, path: str) -> Any:
+    """A clip of any layout (gfm, KITTI, image folder, video) with the camera options applied.
+
+    An image folder or a video carries no calibration: --fx --fy --cx --cy --camera-height
+    are required. On a gfm or KITTI clip they (and --pitch/--roll) override the stored values.
+    Whatever the caller gave is checked with the API's rules against the frames' size.
+    """
+    from adaptation.data.clips import clip_layout, read_clip
+
+    layout = clip_layout(path)
+    intrinsics = _given_intrinsics(args)
+    if layout in ("folder", "video"):
+        missing = [f"--{n}" for n in _INTRINSICS if getattr(args, n) is None]
+        missing += ["--camera-height"] if args.camera_height is None else []
+        if missing:
+            what = "a plain image folder" if layout == "folder" else "a video"
+            raise CliError(f"{path}: {what} carries no calibration: give --fx --fy --cx --cy (pixels of its frames, "
+                           f"or of --intrinsics-size WxH) and --camera-height METRES (missing {', '.join(missing)})")
+    _checked_mounting(args)
+    clip = read_clip(path, intrinsics=intrinsics, camera_height=args.camera_height)
+    if intrinsics is not None or args.camera_height is not None:
+        _checked_camera(clip.K, clip.size, clip.camera_height, args.intrinsics_size)
+    if args.pitch is not None or args.roll is not None:
+        clip = replace(clip, normal_ref=None,
+                       pitch_deg=args.pitch if args.pitch is not None else (clip.pitch_deg or 0.0),
+                       roll_deg=args.roll if args.roll is not None else (clip.roll_deg or 0.0))
+    return clip
 
 
 def _checkpoint_path(checkpoint: str | None) -> Path:
@@ -163,34 +247,68 @@ def _runtime(args: argparse.Namespace, model: Any, checkpoint: Path, size: tuple
     return exports.export_now(model, sha256_hex(checkpoint.read_bytes()), size)
 
 
-def cmd_predict(args: argparse.Namespace) -> int:
-    from adaptation.data.clips import read_rgb
+def _predict_inputs(args: argparse.Namespace) -> tuple[list[tuple[str, Any]], Any, np.ndarray, int]:
+    """What ``gfm predict`` runs on: ``[(label, load() -> rgb)]``, the checked camera, the
+    reference normal and the frame count. One image, or every frame of a clip (folder, video,
+    gfm or KITTI clip)."""
+    from adaptation.data.clips import VIDEO_EXTENSIONS, read_rgb
+    from adaptation.triplets import reference_normal
     from models.camera import PinholeCamera, mounting_normal
+
+    src = Path(args.image)
+    if not src.exists():
+        raise CliError(f"image {src} does not exist")
+    if src.is_file() and src.suffix.lower() not in VIDEO_EXTENSIONS:
+        intrinsics = _given_intrinsics(args)
+        missing = [f"--{n}" for n in _INTRINSICS if getattr(args, n) is None]
+        missing += ["--camera-height"] if args.camera_height is None else []
+        if missing:
+            raise CliError(f"an image carries no calibration: give --fx --fy --cx --cy (pixels of IMAGE, or of "
+                           f"--intrinsics-size WxH) and --camera-height METRES (missing {', '.join(missing)})")
+        _checked_mounting(args)
+        assert intrinsics is not None
+        rgb = read_rgb(src)
+        fx, fy, cx, cy = intrinsics
+        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        camera = _checked_camera(K, (rgb.shape[1], rgb.shape[0]), args.camera_height, args.intrinsics_size)
+        return [(str(src), lambda: rgb)], camera, mounting_normal(args.pitch or 0.0, args.roll or 0.0), 1
+    clip = _open_clip(args, str(src))
+    camera = PinholeCamera.from_matrix(clip.K, clip.width, clip.height, clip.camera_height)
+    frames = [(str(clip.frame_paths[i]), lambda i=i: clip.load_image(i)) for i in range(len(clip))]
+    return frames, camera, reference_normal(clip), len(clip)
+
+
+def cmd_predict(args: argparse.Namespace) -> int:
     from gfm_service.services.runtimes import serving_size
     from models.prediction_files import save_prediction
     from models.predict import predict
 
-    image_path = Path(args.image)
-    if not image_path.is_file():
-        raise CliError(f"image {image_path} does not exist")
-    rgb = read_rgb(image_path)
+    frames, camera, n_ref, n = _predict_inputs(args)
     model, label = _load_model(args.checkpoint)
-    H0, W0 = rgb.shape[:2]
-    if not (-W0 <= args.cx <= 2 * W0 and -H0 <= args.cy <= 2 * H0):
-        raise CliError(f"--cx/--cy ({args.cx}, {args.cy}) are far outside the {W0}x{H0} image")
-    camera = PinholeCamera.from_matrix([[args.fx, 0.0, args.cx], [0.0, args.fy, args.cy], [0.0, 0.0, 1.0]],
-                                       W0, H0, args.camera_height)
     size = serving_size(model.config, args.width, args.height)
-    n_ref = mounting_normal(args.pitch, args.roll)
     runner = _runtime(args, model, Path(label), size)
-    pred = predict(model if runner is None else runner, rgb, camera, input_size=size, up=n_ref)
     out = Path(args.out)
-    summary = save_prediction(out, rgb, pred, max_depth=args.max_depth, normal_ref=n_ref, extra={
-        "image": str(image_path), "image_size": [W0, H0],
-        "model": {"checkpoint": label, "architecture": type(model).__name__, "config": model.config.to_dict(),
-                  "runtime": "torch" if runner is None else runner.name},
-    })
-    print(f"wrote gamma/depth/height (.npy, .png), points.ply ({summary['points']} points) and summary.json to {out}")
+    model_info = {"checkpoint": label, "architecture": type(model).__name__, "config": model.config.to_dict(),
+                  "runtime": "torch" if runner is None else runner.name}
+    index = []
+    bar = _progress(n, "predict", args.quiet or n == 1)
+    for i, (name, load) in enumerate(frames):
+        rgb = load()
+        pred = predict(model if runner is None else runner, rgb, camera, input_size=size, up=n_ref)
+        frame_out = out if n == 1 else out / f"{i:06d}"
+        summary = save_prediction(frame_out, rgb, pred, max_depth=args.max_depth, normal_ref=n_ref, extra={
+            "image": name, "image_size": list(camera.size), "model": model_info,
+        })
+        index.append({"frame": i, "image": name, "dir": frame_out.name, "points": summary["points"],
+                      "valid_fraction": summary["valid_fraction"], "normal": summary["normal"]})
+        bar.update(1)
+    bar.close()
+    if n == 1:
+        print(f"wrote gamma/depth/height (.npy, .png), points.ply ({index[0]['points']} points) and summary.json to {out}")
+    else:
+        _json_dump(out / "index.json", {"input": str(args.image), "frames": index})
+        print(f"wrote gamma/depth/height (.npy, .png), points.ply and summary.json for {n} frames to "
+              f"{out}/000000 .. {out}/{n - 1:06d}, and {out / 'index.json'}")
     return 0
 
 
@@ -329,7 +447,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     if Path(args.out).resolve() == parent_path.resolve():
         raise CliError("--out must differ from --checkpoint (adaptation never overwrites its parent)")
     parent, parent_label = load_checkpoint(parent_path).model, str(parent_path)
-    clips = _read_clips([args.clip])
+    clips = [_open_clip(args, args.clip)]
     poses = _default_poses(args, clips)
     source = _triplet_source(clips, (parent.config.width, parent.config.height), poses,
                              heldout_fraction=args.heldout_fraction, quiet=args.quiet)
@@ -345,6 +463,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     gate = outcome.gate.as_dict() if outcome.gate is not None else None
     save_checkpoint(out, outcome.model, {
         "command": "gfm adapt", "parent": parent_label, "clip": str(args.clip), "poses": poses,
+        **_camera_provenance(args),
         **config_dict(cfg.train), "applied_steps": str(outcome.summary.applied_steps),
         "weights_digest": weights_digest(outcome.model), "gate_passed": str(gate["passed"] if gate else None),
     })
@@ -356,6 +475,15 @@ def cmd_adapt(args: argparse.Namespace) -> int:
         verdict = "ACCEPTED" if outcome.gate.passed else "REJECTED: " + "; ".join(outcome.gate.reasons)
         print(f"gate (held-out triplets, the service's checks): {verdict}; report {report}")
     return 0
+
+
+def _camera_provenance(args: argparse.Namespace) -> dict[str, str]:
+    """The camera options ``gfm adapt`` was given, for the checkpoint's provenance."""
+    names = [*_INTRINSICS, "camera_height", "intrinsics_size", "pitch", "roll"]
+    given = {n: getattr(args, n) for n in names if getattr(args, n) is not None}
+    if "intrinsics_size" in given:
+        given["intrinsics_size"] = "{}x{}".format(*given["intrinsics_size"])
+    return {f"camera_{n}" if not n.startswith("camera") else n: str(v) for n, v in given.items()}
 
 
 # ----------------------------------------------------------------------------- eval
@@ -438,6 +566,27 @@ def _device(text: str) -> str:
     return text
 
 
+def _camera_options(p: argparse.ArgumentParser, pixels_of: str, *, required: str, mounting: str) -> None:
+    """--fx --fy --cx --cy --camera-height --intrinsics-size --pitch --roll (the API's bounds)."""
+    p.add_argument("--fx", type=_positive, default=None, help=f"focal length along x, pixels of {pixels_of} (or of "
+                                                              f"--intrinsics-size); --fx --fy --cx --cy --camera-height "
+                                                              f"are required {required}")
+    p.add_argument("--fy", type=_positive, default=None, help=f"focal length along y, pixels of {pixels_of}")
+    p.add_argument("--cx", type=_finite, default=None, help=f"principal point x, pixels of {pixels_of} (pixel centres at "
+                                                            "integers; within one image width of the image, as the API)")
+    p.add_argument("--cy", type=_finite, default=None, help=f"principal point y, pixels of {pixels_of} (within one image "
+                                                            "height of the image)")
+    p.add_argument("--intrinsics-size", type=_wxh, default=None, metavar="WxH",
+                   help=f"the image size --fx --fy --cx --cy are stated for (default: that of {pixels_of}); refused, "
+                        "as by the API (intrinsics_size_mismatch), when the frames are another size")
+    p.add_argument("--camera-height", type=_positive, default=None, metavar="H",
+                   help="camera height above the road, metres, in [0.05, 100] as the API")
+    p.add_argument("--pitch", type=_finite, default=None, help=f"camera mounting pitch, degrees in [-45, 45], > 0 tilted down "
+                                                               f"(default: the clip's, else 0); {mounting}")
+    p.add_argument("--roll", type=_finite, default=None, help="camera mounting roll, degrees in [-45, 45], > 0 image right "
+                                                              "tips down (default: the clip's, else 0)")
+
+
 def _common() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(add_help=False)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
@@ -485,16 +634,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("predict", parents=[common], help="gamma, depth, height and point cloud of one image",
                        description="Predict gamma, depth and height for one image. Writes gamma.npy, depth.npy, height.npy, "
                                    "valid.npy (at the model's input size), colourised PNGs, points.ply and summary.json.")
-    p.add_argument("image", metavar="IMAGE", help="input image (any format OpenCV reads)")
-    p.add_argument("--fx", type=_positive, required=True, help="focal length along x, pixels of IMAGE")
-    p.add_argument("--fy", type=_positive, required=True, help="focal length along y, pixels of IMAGE")
-    p.add_argument("--cx", type=_finite, required=True, help="principal point x, pixels of IMAGE (pixel centres at integers)")
-    p.add_argument("--cy", type=_finite, required=True, help="principal point y, pixels of IMAGE")
-    p.add_argument("--camera-height", type=_positive, required=True, metavar="H", help="camera height above the road, metres")
+    p.add_argument("image", metavar="IMAGE", help="input image (any format OpenCV reads), or a folder of images, a video "
+                                                  "(.mp4, .avi, ...) or a clip directory: then every frame is predicted, "
+                                                  "into OUT/000000, OUT/000001, ... and OUT/index.json")
+    _camera_options(p, "IMAGE", required="for an image, a folder or a video; on a gfm/KITTI clip they override its own",
+                    mounting="gives the reference normal reported next to the predicted one (and 'up' for depth-only "
+                             "models)")
     p.add_argument("--checkpoint", default=None, metavar="C", help="model checkpoint (.safetensors); default: the shipped base weights")
-    p.add_argument("--pitch", type=_finite, default=0.0, help="camera mounting pitch, degrees, > 0 tilted down (default 0); gives the "
-                                                              "reference normal reported next to the predicted one (and 'up' for depth-only models)")
-    p.add_argument("--roll", type=_finite, default=0.0, help="camera mounting roll, degrees, > 0 image right tips down (default 0)")
     p.add_argument("--width", type=_size, default=None, help="run the model at this input width (multiple of 32; default: the checkpoint's)")
     p.add_argument("--height", type=_size, default=None, help="run the model at this input height (multiple of 32; default: the checkpoint's)")
     p.add_argument("--max-depth", type=_positive, default=80.0, help="depth colour-map maximum and farthest point in points.ply, metres (default 80)")
@@ -530,7 +676,11 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Adapt a checkpoint to a camera with its own unlabeled clip, through the shared adaptation "
                                    "step (the same code the service runs). Writes a new checkpoint; never overwrites the parent.")
     p.add_argument("--checkpoint", default=None, metavar="C", help="parent checkpoint (default: the shipped base weights)")
-    p.add_argument("--clip", required=True, metavar="DIR", help="clip directory of the target camera")
+    p.add_argument("--clip", required=True, metavar="DIR", help="the target camera's clip: a gfm clip, a KITTI sequence, "
+                                                                "a folder of images or a video (.mp4, .avi, ...)")
+    _camera_options(p, "the clip's frames", required="for a folder of images or a video; on a gfm/KITTI clip they "
+                                                        "override its own",
+                    mounting="gives the reference normal the gate's normal check compares with")
     p.add_argument("--out", required=True, metavar="C2", help="adapted checkpoint to write (and C2's .adapt.json: "
                                                               "gate report, triplets, loss history)")
     p.add_argument("--device", type=_device, default="auto",
