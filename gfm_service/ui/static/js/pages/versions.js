@@ -45,7 +45,9 @@ export async function detail(ctx, id) {
     h("div", null,
       h("section.card", { "aria-labelledby": "v-facts" }, h("h2#v-facts", null, "Version"), facts([
         ["Source", v.source], ["Parent", versionLink(v.parent_id)], ["Camera", cameraLink(v.camera_id)],
-        ["Job", v.job_id ? jobLink(v.job_id) : "–"], ["Clips", v.clip_ids.join(", ") || "–"],
+        ["Job", v.job_id ? jobLink(v.job_id) : "–"],
+        // the ids of the clips it was adapted on ("clip 2"), not a count
+        ["Adapted on", v.clip_ids.length ? v.clip_ids.map((id) => `clip ${id}`).join(", ") : "–"],
         ["Poses", v.provenance.pose_mode || "–"], ["Steps applied", v.provenance.applied_steps ?? "–"],
         ["SHA-256", h("code.hash", null, v.sha256)], ["Size", `${(v.size / 1e6).toFixed(2)} MB`],
         ["Created", when(v.created)],
