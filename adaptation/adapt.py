@@ -16,8 +16,10 @@ gate always scores parent and candidate with the source's fixed poses, never the
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import logging
+import math
 from dataclasses import dataclass, field
 
 import torch
@@ -26,10 +28,11 @@ from adaptation.gate import GateConfig, GateResult, evaluate_gate, load_canary
 from adaptation.losses import LossConfig
 from adaptation.training import Callback, ShouldStop, TrainConfig, TrainSummary, self_supervised_step, train
 from adaptation.triplets import PoseMode, TripletSource
+from models.adapters import AdaptMode, set_trainable
 from models.config import PoseNetConfig
 from models.registry import build_model
 
-__all__ = ["DEVICE_PATTERN", "AdaptConfig", "AdaptOutcome", "adapt", "build_posenet", "weights_digest"]
+__all__ = ["DEVICE_PATTERN", "AdaptConfig", "AdaptMode", "AdaptOutcome", "adapt", "build_posenet", "weights_digest"]
 
 DEVICE_PATTERN = r"auto|cpu|cuda(?::\d+)?"
 """The device names :attr:`AdaptConfig.device` takes (a full match)."""
@@ -49,6 +52,13 @@ class AdaptConfig:
         device: where the training steps run: ``auto`` (CUDA when this process sees a GPU,
             e.g. a Ray task that declared one, else the CPU), ``cpu``, ``cuda`` or
             ``cuda:N``. The gate and the returned model are always on the CPU.
+        mode: ``adapter`` (the default) trains only the adapter's parameters
+            (:mod:`models.adapters`: normalisation affines, biases, the normal head's output),
+            so the candidate is stored and served as a 170 kB adapter on its base; ``full``
+            trains every weight.
+        adapter_lr_scale: the learning-rate multiplier of ``adapter`` mode (per-channel
+            affines move less per unit of LR than kernels do; chosen by
+            ``benchmarks/adapter_modes.py``).
     """
 
     train: TrainConfig
@@ -56,6 +66,20 @@ class AdaptConfig:
     gate: GateConfig = field(default_factory=GateConfig)
     use_canary: bool = True
     device: str = "auto"
+    mode: AdaptMode = AdaptMode.adapter
+    adapter_lr_scale: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.mode is AdaptMode.adapter and not self.train.freeze_batchnorm:
+            raise ValueError("mode adapter needs freeze_batchnorm: an adapter keeps the base's BatchNorm statistics")
+        if not (self.adapter_lr_scale > 0 and math.isfinite(self.adapter_lr_scale)):
+            raise ValueError(f"adapter_lr_scale must be a positive number, got {self.adapter_lr_scale}")
+
+    def effective_train(self) -> TrainConfig:
+        """The loop's options with ``adapter`` mode's learning-rate multiplier applied."""
+        if self.mode is AdaptMode.full:
+            return self.train
+        return dataclasses.replace(self.train, lr=self.train.lr * self.adapter_lr_scale)
 
     def training_device(self) -> torch.device:
         """The device ``device`` names on this machine."""
@@ -142,11 +166,10 @@ def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
     torch.manual_seed(cfg.train.seed)  # PoseNet init and the auto-mask's tie-breaking noise
     device = cfg.training_device()
     model = copy.deepcopy(parent).to(device)
-    for p in model.parameters():
-        p.requires_grad_(True)
+    set_trainable(model, cfg.mode)
     posenet = build_posenet(source.size).to(device) if source.cfg.pose_mode is PoseMode.learned else None
     summary = train(
-        model, source, cfg.train, self_supervised_step(model, cfg.loss, posenet),
+        model, source, cfg.effective_train(), self_supervised_step(model, cfg.loss, posenet),
         extra_params=list(posenet.parameters()) if posenet is not None else None,
         callbacks=callbacks, should_stop=should_stop,
     )

@@ -253,13 +253,15 @@ def _lr_at(step: int, cfg: TrainConfig) -> float:
 
 
 def _param_groups(model: torch.nn.Module, extra: list[torch.nn.Parameter], cfg: TrainConfig) -> list[dict]:
-    """AdamW groups: the model (its normal head at ``normal_head_lr_scale``), then ``extra``."""
+    """AdamW groups: the model's trainable parameters (its normal head at
+    ``normal_head_lr_scale``), then ``extra``. Frozen parameters (``requires_grad`` False: an
+    adapter-mode run, :func:`models.adapters.set_trainable`) are in no group."""
     head = getattr(model, "normal_head", None)
     head_ids = {id(p) for p in head.parameters()} if isinstance(head, torch.nn.Module) else set()
-    groups = [{"params": [p for p in model.parameters() if id(p) not in head_ids], "lr_scale": 1.0}]
-    if head_ids:
-        groups.append({"params": [p for p in model.parameters() if id(p) in head_ids],
-                       "lr_scale": cfg.normal_head_lr_scale})
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    groups = [{"params": [p for p in trainable if id(p) not in head_ids], "lr_scale": 1.0}]
+    if any(id(p) in head_ids for p in trainable):
+        groups.append({"params": [p for p in trainable if id(p) in head_ids], "lr_scale": cfg.normal_head_lr_scale})
     if extra:
         groups.append({"params": list(extra), "lr_scale": 1.0})
     return groups

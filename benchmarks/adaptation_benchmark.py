@@ -1,6 +1,7 @@
 """Does self-supervised adaptation work, and does the gate know when it did not?
 
     python benchmarks/adaptation_benchmark.py --targets kitti --modes given estimated learned --seeds 0 1 2
+    python benchmarks/adaptation_benchmark.py --adapt-mode full ...   # every weight, not the adapter
 
 One run = one target (a held-out synthetic domain or KITTI odometry 04), one pose mode
 (given / estimated / learned) and one seed, through the library's one entry point
@@ -14,12 +15,20 @@ Synthetic targets adapt on a clip of world seed ``100 + seed`` and are scored on
 seed 999 (never adapted on). KITTI adapts on frames 0-40 and is scored on 41-50 against
 LiDAR (Eigen crop, 80 m cap). ``--baseline`` also adapts the depth-only model (+ RANSAC
 gamma) with given poses on KITTI, through the same loop (no gate: it is not a GfM).
+
+``--adapt-mode`` picks what is trained (:class:`models.adapters.AdaptMode`: ``adapter``, the
+default, or ``full``); each result records the canary drift the gate measured (forgetting),
+the time per step, the process's peak memory and the size of the version it would store.
+Adapter runs go to ``gfm-<target>-<mode>-adapter-lr<scale>-seed<S>.json``, full runs keep the
+``gfm-<target>-<mode>-seed<S>.json`` names.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import resource
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -27,13 +36,14 @@ from pathlib import Path
 import torch
 from benchmarks_common import KITTI, RESULTS, summarise, synthetic_clip, write_json
 
-from adaptation.adapt import AdaptConfig, adapt
+from adaptation.adapt import AdaptConfig, AdaptMode, adapt
 from adaptation.data.clips import Clip, read_clip
 from adaptation.evaluation.evaluate import EvalConfig, evaluate_model
 from adaptation.losses import LossConfig
 from adaptation.training import TrainConfig, self_supervised_step, train
 from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, TripletSource
-from models.checkpoint import load_checkpoint, save_checkpoint
+from models.adapters import adapter_bytes
+from models.checkpoint import checkpoint_bytes, load_checkpoint, save_checkpoint
 
 HELD_OUT = ("low-pitched-bumpy", "high-wide-potholes")
 NOISE = 0.02
@@ -79,8 +89,14 @@ def run_gfm(checkpoint: Path, target: str, mode: str, seed: int, args: argparse.
     loss_cfg = LossConfig()
     train_cfg = replace(train_cfg, **overrides(args.train))
     loss_cfg = replace(loss_cfg, **overrides(args.loss))
-    cfg = AdaptConfig(train=train_cfg, loss=loss_cfg)
+    cfg = AdaptConfig(train=train_cfg, loss=loss_cfg, mode=AdaptMode(args.adapt_mode),
+                      adapter_lr_scale=args.adapter_lr_scale)
     outcome = adapt(parent, source, cfg)
+    if cfg.mode is AdaptMode.adapter:
+        base_sha = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
+        version_bytes = len(adapter_bytes(outcome.model, base_sha, {}))
+    else:
+        version_bytes = len(checkpoint_bytes(outcome.model, {}))
     if args.save_models is not None:
         args.save_models.mkdir(parents=True, exist_ok=True)
         save_checkpoint(args.save_models / f"{target}-{mode}-seed{seed}.safetensors", outcome.model,
@@ -93,7 +109,10 @@ def run_gfm(checkpoint: Path, target: str, mode: str, seed: int, args: argparse.
         "target": target, "mode": mode, "seed": seed, "model": checkpoint.name, "steps": args.steps,
         "before": before, "after": after, "gate": gate, "ground_truth_verdict": truth, "gate_agrees": agrees,
         "source": outcome.source, "loss_overrides": args.loss, "train_overrides": args.train, "prepare_s": prepare_s, "adapt_wall_s": outcome.summary.elapsed_s,
-        "applied_steps": outcome.summary.applied_steps,
+        "applied_steps": outcome.summary.applied_steps, "adapt_mode": cfg.mode.value,
+        "adapter_lr_scale": cfg.adapter_lr_scale if cfg.mode is AdaptMode.adapter else None,
+        "lr": cfg.effective_train().lr, "step_s": outcome.summary.elapsed_s / max(outcome.summary.steps_done, 1),
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, "version_bytes": version_bytes,
         "loss_curve": [h["total"] for h in outcome.summary.history],
         "photo_curve": [h["photo_depth"] for h in outcome.summary.history],
     }
@@ -116,6 +135,13 @@ def run_baseline(checkpoint: Path, seed: int, args: argparse.Namespace) -> dict[
             "ground_truth_verdict": verdict(before, after)}
 
 
+def _mode_tag(args: argparse.Namespace) -> str:
+    """The result file's tag of the adaptation mode ("" for full, the historical names)."""
+    if args.adapt_mode == AdaptMode.full.value:
+        return ""
+    return f"-adapter-lr{args.adapter_lr_scale:g}"
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--gfm", type=Path, default=Path("models/weights/gfm-effnet-lite0.safetensors"))
@@ -134,6 +160,10 @@ def main() -> None:
     p.add_argument("--save-models", type=Path, default=None, help="also write each adapted checkpoint here")
     p.add_argument("--loss", nargs="*", default=[], metavar="FIELD=VALUE", help="LossConfig overrides (ablations)")
     p.add_argument("--train", nargs="*", default=[], metavar="FIELD=VALUE", help="TrainConfig overrides (ablations)")
+    p.add_argument("--adapt-mode", choices=[m.value for m in AdaptMode], default=AdaptMode.adapter.value,
+                   help="train the adapter's parameters (default) or every weight")
+    p.add_argument("--adapter-lr-scale", type=float, default=AdaptConfig.adapter_lr_scale,
+                   help=f"adapter mode's learning-rate multiplier (default {AdaptConfig.adapter_lr_scale:g})")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     for seed in args.seeds:
@@ -144,10 +174,11 @@ def main() -> None:
             print(json.dumps({k: result[k] for k in ("target", "mode", "seed", "ground_truth_verdict")}))
         for target in args.targets:
             for mode in args.modes:
-                if args.skip_existing and (args.out / f"gfm-{target}-{mode}-seed{seed}.json").exists():
+                out = args.out / f"gfm-{target}-{mode}{_mode_tag(args)}-seed{seed}.json"
+                if args.skip_existing and out.exists():
                     continue
                 result = run_gfm(args.gfm, target, mode, seed, args)
-                write_json(args.out / f"gfm-{target}-{mode}-seed{seed}.json", result)
+                write_json(out, result)
                 b, a = result["before"]["le80m"], result["after"]["le80m"]
                 print(json.dumps({"target": target, "mode": mode, "seed": seed,
                                   "gamma_abs_diff": [round(b["gamma_abs_diff"], 4), round(a["gamma_abs_diff"], 4)],

@@ -45,6 +45,7 @@ __all__ = [
     "CorruptCheckpointError",
     "LoadedCheckpoint",
     "NonFiniteWeightsError",
+    "AdapterCheckpointError",
     "checkpoint_bytes",
     "load_checkpoint",
     "read_checkpoint_meta",
@@ -81,6 +82,10 @@ class NonFiniteWeightsError(CheckpointError):
     """A weight tensor holds inf or NaN (refused on save and on load)."""
 
 
+class AdapterCheckpointError(CheckpointError):
+    """The file is an adapter (:mod:`models.adapters`), which needs its base to become a network."""
+
+
 @dataclass(frozen=True)
 class CheckpointMeta:
     """Metadata embedded in a checkpoint header.
@@ -93,6 +98,8 @@ class CheckpointMeta:
         gamma_range: ``(min, max)`` for GfM models, else ``None``.
         provenance: caller-supplied JSON dict (data, steps, parent checkpoint, ...).
         dtype: dtype the floating tensors are stored in (``"float32"`` / ``"float16"``).
+        adapter: None for a whole network; for an adapter file (:mod:`models.adapters`,
+            only the adapter's tensors) its format, base sha256 and parametrisation.
     """
 
     format_version: int
@@ -102,9 +109,13 @@ class CheckpointMeta:
     gamma_range: tuple[float, float] | None
     provenance: dict[str, Any]
     dtype: str
+    adapter: dict[str, Any] | None = None
 
     def to_json(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True, allow_nan=False)
+        fields = asdict(self)
+        if fields["adapter"] is None:  # a whole network's header is what it was before adapters existed
+            del fields["adapter"]
+        return json.dumps(fields, sort_keys=True, allow_nan=False)
 
     @classmethod
     def from_json(cls, text: str) -> CheckpointMeta:
@@ -130,6 +141,7 @@ class CheckpointMeta:
                 gamma_range=None if gamma is None else (float(gamma[0]), float(gamma[1])),
                 provenance=dict(raw["provenance"]),
                 dtype=str(raw["dtype"]),
+                adapter=None if raw.get("adapter") is None else dict(raw["adapter"]),
             )
         except (KeyError, TypeError, ValueError, IndexError) as e:
             raise CheckpointError(f"checkpoint metadata: malformed ({e!r})") from e
@@ -160,7 +172,8 @@ def _model_config(model: nn.Module) -> ModelConfig:
     return config
 
 
-def _meta_for(config: ModelConfig, provenance: dict[str, Any], dtype: str) -> CheckpointMeta:
+def _meta_for(config: ModelConfig, provenance: dict[str, Any], dtype: str,
+              adapter: dict[str, Any] | None = None) -> CheckpointMeta:
     if not isinstance(provenance, dict):
         raise CheckpointError(f"provenance: expected a dict, got {type(provenance).__name__}")
     try:
@@ -176,11 +189,13 @@ def _meta_for(config: ModelConfig, provenance: dict[str, Any], dtype: str) -> Ch
         gamma_range=gamma,
         provenance=provenance,
         dtype=dtype,
+        adapter=adapter,
     )
 
 
 def checkpoint_bytes(
-    model: nn.Module, provenance: dict[str, Any], dtype: torch.dtype = torch.float32
+    model: nn.Module, provenance: dict[str, Any], dtype: torch.dtype = torch.float32,
+    *, adapter: dict[str, Any] | None = None, only: frozenset[str] | None = None,
 ) -> bytes:
     """Serialise ``model`` (weights + config + provenance) to safetensors bytes.
 
@@ -190,6 +205,8 @@ def checkpoint_bytes(
         provenance: JSON-serialisable dict describing where the weights come from.
         dtype: storage dtype of floating tensors, ``torch.float32`` or ``torch.float16``
             (integer buffers are kept as they are).
+        adapter, only: an adapter file (:mod:`models.adapters`): its header entry, and the
+            state-dict names it stores.
 
     Return:
         the file content; identical inputs give identical bytes.
@@ -200,9 +217,11 @@ def checkpoint_bytes(
     """
     if dtype not in _DTYPES:
         raise CheckpointError(f"dtype: expected torch.float32 or torch.float16, got {dtype}")
-    meta = _meta_for(_model_config(model), provenance, _DTYPES[dtype])
+    meta = _meta_for(_model_config(model), provenance, _DTYPES[dtype], adapter)
     tensors: dict[str, torch.Tensor] = {}
     for name, value in model.state_dict().items():
+        if only is not None and name not in only:
+            continue
         value = value.detach().cpu()
         if value.is_floating_point():
             value = value.to(dtype)
@@ -313,6 +332,11 @@ def load_checkpoint(source: Source) -> LoadedCheckpoint:
     """
     data = _read(source, header_only=False)
     meta = _parse_meta(data)
+    if meta.adapter is not None:
+        raise AdapterCheckpointError(
+            "checkpoint: this file is an adapter (a few parameters on top of a base network), not a whole "
+            "network: merge it with its base first (models.adapters.merge_adapter; gfm predict --checkpoint "
+            "ADAPTER --base BASE)")
     try:
         config = config_from_dict(meta.architecture, meta.config)
     except ConfigError as e:

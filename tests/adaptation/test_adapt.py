@@ -8,7 +8,7 @@ import importlib.util
 import pytest
 import torch
 
-from adaptation.adapt import AdaptConfig, AdaptOutcome, adapt, build_posenet, weights_digest
+from adaptation.adapt import AdaptConfig, AdaptMode, AdaptOutcome, adapt, build_posenet, weights_digest
 from adaptation.gate import GateResult
 from adaptation.losses import LossConfig
 from adaptation.training import TrainConfig, TrainSummary
@@ -159,3 +159,20 @@ def test_adaptation_on_a_gpu_matches_the_cpu_and_returns_a_cpu_model(run, clip: 
     for a, b in zip(on_cpu.model.parameters(), on_gpu.model.parameters(), strict=True):
         torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-3)
     assert on_gpu.gate is not None and on_gpu.gate.passed == on_cpu.gate.passed
+
+
+def test_adapter_mode_trains_only_the_adapter_and_full_mode_every_weight(clip: ClipFrames, parent: TinyGfM) -> None:
+    """The default (adapter) run moves the adapter's parameters (here the conv bias) and leaves
+    every other weight bit-identical to the parent's; a full run moves the kernel too."""
+    train = TrainConfig(steps=2, batch_size=1, lr=1e-3)
+    adapted = adapt(parent, source(clip, 0.0), AdaptConfig(train=train, loss=LOSS, use_canary=False))
+    assert AdaptConfig(train=train).mode is AdaptMode.adapter
+    assert not torch.equal(adapted.model.conv.bias, parent.conv.bias)
+    assert torch.equal(adapted.model.conv.weight, parent.conv.weight)
+    assert torch.equal(adapted.model.normal_param, parent.normal_param)
+    full = adapt(parent, source(clip, 0.0), AdaptConfig(train=train, loss=LOSS, use_canary=False, mode=AdaptMode.full))
+    assert not torch.equal(full.model.conv.weight, parent.conv.weight)
+    assert AdaptConfig(train=train).effective_train().lr == train.lr * AdaptConfig.adapter_lr_scale
+    assert AdaptConfig(train=train, mode=AdaptMode.full).effective_train() is train
+    with pytest.raises(ValueError, match="freeze_batchnorm"):
+        AdaptConfig(train=TrainConfig(steps=1, freeze_batchnorm=False))
