@@ -537,13 +537,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     if getattr(args, "serve_unavailable", None):
         raise CliError(f"the HTTP service is not available in this installation ({args.serve_unavailable})")
-    from gfm_service.server import run_server, settings_from_args
+    from gfm_service.server import command_line_notes, run_server, settings_from_args
 
     try:
         settings = settings_from_args(args)
     except ValueError as err:  # pydantic.ValidationError is a ValueError
         raise CliError(f"invalid settings: {' '.join(str(err).split())}") from err
-    run_server(settings)
+    run_server(settings, command_line_notes(args))  # logs JSON lines, one naming the URL it listens on
     return 0
 
 

@@ -8,6 +8,13 @@ Tokens: prefer ``--admin-token-file`` / ``--infer-token-file`` (or the environme
 ``GFM_ADMIN_TOKEN_FILE``, ``GFM_INFER_TOKEN_FILE``, or ``GFM_ADMIN_TOKENS='["..."]'``):
 a token given as ``--admin-token`` is visible to every local user in ``ps``. Token files
 hold one token per line; blank lines and lines starting with ``#`` are ignored.
+
+Output: with ``log_json`` (the default) every line the server writes is a JSON object on
+stderr (:func:`gfm_service.logs.configure_logging`: uvicorn's lines and Python warnings
+included). Once the socket is bound, one line names the URL, whatever the log level::
+
+    {"ts": ..., "level": "INFO", "logger": "gfm_service.server.listening",
+     "msg": "listening on http://127.0.0.1:8000", "url": "http://127.0.0.1:8000", ...}
 """
 
 from __future__ import annotations
@@ -15,17 +22,23 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import socket
+from collections.abc import Sequence
 from pathlib import Path
 
 import uvicorn
 
-from gfm_service.app import create_app
 from gfm_service.logs import configure_logging
 from gfm_service.settings import Settings
 
-__all__ = ["add_serve_arguments", "settings_from_args", "run_server", "main", "read_token_file"]
+__all__ = ["add_serve_arguments", "settings_from_args", "command_line_notes", "run_server", "main", "read_token_file",
+           "listening_url"]
 
 log = logging.getLogger("gfm_service.server")
+listening_log = logging.getLogger("gfm_service.server.listening")
+"""Says the URL once the socket is bound; at INFO even when ``log_level`` is higher."""
+
+TOKENS_IN_PS = "tokens given on the command line are visible in ps; use --admin-token-file / --infer-token-file"
 
 _FLAGS: dict[str, tuple[type, str]] = {
     "data_dir": (Path, "data directory (SQLite + blobs), default ./gfm-data"),
@@ -83,8 +96,6 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
     from the token files (flag or ``GFM_*_TOKEN_FILE``) are added to any given directly."""
     names = [*_FLAGS, "infer_tokens", "admin_tokens", "log_json"]
     overrides = {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
-    if overrides.get("admin_tokens") or overrides.get("infer_tokens"):
-        log.warning("tokens given on the command line are visible in ps; use --admin-token-file / --infer-token-file")
     for scope in ("infer", "admin"):
         path = getattr(args, f"{scope}_token_file", None) or os.environ.get(f"GFM_{scope.upper()}_TOKEN_FILE")
         if path:
@@ -95,16 +106,60 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
     return Settings(**overrides)
 
 
-def run_server(settings: Settings) -> None:
-    """Serve the API with uvicorn until interrupted (one process; jobs in a worker process)."""
+def command_line_notes(args: argparse.Namespace) -> list[str]:
+    """Warnings about how the server was started, logged by :func:`run_server` once logging
+    is configured (so they are JSON lines too)."""
+    return [TOKENS_IN_PS] if getattr(args, "admin_tokens", None) or getattr(args, "infer_tokens", None) else []
+
+
+def listening_url(host: str, port: int, scheme: str = "http") -> str:
+    """``http://HOST:PORT`` (IPv6 hosts in brackets).
+
+    >>> listening_url("127.0.0.1", 8000), listening_url("::1", 8001)
+    ('http://127.0.0.1:8000', 'http://[::1]:8001')
+    """
+    return f"{scheme}://[{host}]:{port}" if ":" in host else f"{scheme}://{host}:{port}"
+
+
+class _Server(uvicorn.Server):
+    """uvicorn's server, logging the URL it listens on once the socket is bound."""
+
+    async def startup(self, sockets: list[socket.socket] | None = None) -> None:
+        await super().startup(sockets)
+        if not self.started:
+            return
+        bound = [sock.getsockname() for server in getattr(self, "servers", []) for sock in (server.sockets or [])]
+        port = bound[0][1] if bound else self.config.port
+        url = listening_url(self.config.host, port, "https" if self.config.ssl else "http")
+        listening_log.info(f"listening on {url}", extra={"url": url, "host": self.config.host, "port": port})
+
+
+def run_server(settings: Settings, notes: Sequence[str] = ()) -> None:
+    """Serve the API with uvicorn until interrupted (one process; jobs in a worker process).
+
+    ``notes`` (:func:`command_line_notes`) are logged as warnings after logging is set up.
+    """
     configure_logging(settings.log_level, settings.log_json)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_config=None,
-                access_log=False, timeout_graceful_shutdown=10)
+    listening_log.setLevel(logging.INFO)
+    for note in notes:
+        log.warning(note)
+    from gfm_service.app import create_app  # after configure_logging: warnings at import are JSON lines too
+
+    config = uvicorn.Config(create_app(settings), host=settings.host, port=settings.port, log_config=None,
+                            access_log=False, timeout_graceful_shutdown=10)
+    server = _Server(config)
+    try:
+        server.run()
+    except KeyboardInterrupt:  # as uvicorn.run
+        pass
+    if not server.started:
+        raise SystemExit(3)  # uvicorn's STARTUP_FAILURE (bind or lifespan start-up failed; the log says why)
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = add_serve_arguments(argparse.ArgumentParser(prog="gfm-serve", description="run the gfm service"))
-    run_server(settings_from_args(parser.parse_args(argv)))
+    args = parser.parse_args(argv)
+    run_server(settings_from_args(args), command_line_notes(args))
 
 
 if __name__ == "__main__":
