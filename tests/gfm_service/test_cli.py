@@ -3,13 +3,23 @@
 synth -> predict -> eval -> adapt (2 steps) -> train (2 steps, then resumed), each checking
 the files it wrote and that their values are finite; plus the one-line error contract.
 Commands run in-process through ``main(argv)`` (one subprocess checks the real entry point).
+
+Plain image folders and videos (640x192 frames of a synthetic clip, copied out of it or
+written as MJPG) with ``--fx --fy --cx --cy --camera-height``: predicted and adapted on,
+and refused, with exit 2 and the API's own message, where ``POST /v1/infer`` answers 422.
+``gfm serve``: its log lines are JSON and one names the URL (slow: a real server).
 """
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import signal
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import cv2
@@ -226,12 +236,18 @@ def test_every_option_is_explained() -> None:
         p.format_help()  # renders without error
 
 
-def test_serve_passes_settings_to_run_server(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_serve_passes_settings_to_run_server(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    from gfm_service.server import TOKENS_IN_PS
+
     seen: list = []
-    monkeypatch.setattr("gfm_service.server.run_server", seen.append)  # no real server
+    monkeypatch.setattr("gfm_service.server.run_server", lambda s, notes=(): seen.append((s, list(notes))))  # no server
     assert _gfm("serve", "--host", "127.0.0.1", "--port", "8123", "--data-dir", str(tmp_path)) == 0
-    (settings,) = seen
-    assert (settings.host, settings.port, settings.data_dir) == ("127.0.0.1", 8123, tmp_path)
+    ((settings, notes),) = seen
+    assert (settings.host, settings.port, settings.data_dir) == ("127.0.0.1", 8123, tmp_path) and notes == []
+    # a token on the command line: the warning waits for run_server's (JSON) logging, nothing is printed before
+    assert _gfm("serve", "--data-dir", str(tmp_path), "--admin-token", "a" * 32) == 0
+    assert seen[-1][1] == [TOKENS_IN_PS] and capsys.readouterr().err == ""
     assert _gfm("serve", "--port", "70000") == 2  # rejected by Settings: one line, exit 2
 
 
@@ -260,3 +276,267 @@ def test_serve_rejects_a_model_size_not_a_multiple_of_32(
     assert _gfm("serve", "--model-width", "100") == 2
     err = capsys.readouterr().err
     assert "multiples of 32" in err and err.strip().count("\n") == 0
+
+
+# ----------------------------------------------------------------------------- image folders and videos
+FW, FH = 640, 192  # the frames' size; the model runs at 128x64
+
+
+@pytest.fixture(scope="module")
+def frames(work: Path) -> dict[str, Path]:
+    """A 4-frame 640x192 gfm clip, its frames as a plain image folder and as an MJPG video."""
+    clip = work / "clip640"
+    assert _gfm("synth", "--domain", "kitti-like", "--frames", "4", "--seed", "1", "--width", str(FW),
+                "--height", str(FH), "--out", str(clip)) == 0
+    folder = work / "imgs640"
+    folder.mkdir()
+    for f in sorted((clip / "frames").glob("*.png")):
+        shutil.copy(f, folder / f.name)
+    video = work / "clip640.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (FW, FH))
+    for f in sorted(folder.glob("*.png")):
+        writer.write(cv2.imread(str(f)))
+    writer.release()
+    return {"clip": clip, "folder": folder, "video": video}
+
+
+def _camera_flags(clip: Path) -> list[str]:
+    """--fx --fy --cx --cy --camera-height of a gfm clip's own clip.json."""
+    meta = json.loads((clip / "clip.json").read_text())
+    K = meta["K"]
+    return ["--fx", repr(K[0][0]), "--fy", repr(K[1][1]), "--cx", repr(K[0][2]), "--cy", repr(K[1][2]),
+            "--camera-height", repr(meta["camera_height"])]
+
+
+def test_predict_on_an_image_folder_and_a_video(work: Path, frames: dict[str, Path]) -> None:
+    from models.camera import mounting_normal, scale_intrinsics
+
+    base = ["--checkpoint", str(work / "base.safetensors")]
+    cam = _camera_flags(frames["clip"])
+    out = work / "pred-folder"
+    assert _gfm("predict", str(frames["folder"]), *cam, "--intrinsics-size", f"{FW}x{FH}", "--pitch", "3",
+                *base, "--out", str(out)) == 0
+    index = json.loads((out / "index.json").read_text())
+    assert [f["dir"] for f in index["frames"]] == ["000000", "000001", "000002", "000003"]
+    assert index["frames"][1]["image"] == str(frames["folder"] / "000001.png")
+    summary = json.loads((out / "000001" / "summary.json").read_text())
+    assert summary["image_size"] == [FW, FH] and summary["output_size"] == [W, H]
+    K = np.array(json.loads((frames["clip"] / "clip.json").read_text())["K"])
+    assert np.allclose(summary["intrinsics"], scale_intrinsics(K, (FW, FH), (W, H)))
+    assert np.allclose(summary["normal_ref"], mounting_normal(3.0, 0.0))
+    gamma = np.load(out / "000001" / "gamma.npy")
+    assert gamma.shape == (H, W) and np.isfinite(gamma).all()
+    # one pipeline: the folder's frame 1 == that image alone == the gfm clip's frame 1 with its own camera
+    single = work / "pred-single"
+    assert _gfm("predict", str(frames["folder"] / "000001.png"), *cam, "--pitch", "3", *base, "--out", str(single)) == 0
+    assert np.array_equal(np.load(single / "gamma.npy"), gamma)
+    from_clip = work / "pred-clip"
+    assert _gfm("predict", str(frames["clip"]), *base, "--out", str(from_clip)) == 0
+    assert np.array_equal(np.load(from_clip / "000001" / "gamma.npy"), gamma)
+
+    video_out = work / "pred-video"
+    assert _gfm("predict", str(frames["video"]), *cam, *base, "--out", str(video_out)) == 0
+    index = json.loads((video_out / "index.json").read_text())
+    assert len(index["frames"]) == 4 and index["frames"][2]["image"] == f"{frames['video']}#000002"
+    for f in index["frames"]:
+        valid = np.load(video_out / f["dir"] / "valid.npy")
+        depth = np.load(video_out / f["dir"] / "depth.npy")
+        assert valid.shape == (H, W) and valid.any() and np.isfinite(depth[valid]).all()
+
+
+def _refusals() -> list:
+    """(name, inline fields as POST /v1/infer takes them, the gfm flags saying the same, code)."""
+    K = {"fx": 372.0, "fy": 369.4, "cx": 313.9, "cy": 88.3}
+    small = {"fx": 74.4, "fy": 74.4, "cx": 62.8, "cy": 29.3}  # kitti-like at 128x64
+    return [
+        ("128x64 intrinsics on a 640x192 frame", {**small, "width": 128, "height": 64, "camera_height": 1.65},
+         "intrinsics_size_mismatch"),
+        ("cx 1.5 widths right of the image", {**K, "cx": 2.5 * FW, "width": FW, "height": FH, "camera_height": 1.65},
+         "invalid_intrinsics"),
+        ("cy above the image", {**K, "cy": -1.5 * FH, "width": FW, "height": FH, "camera_height": 1.65},
+         "invalid_intrinsics"),
+        ("camera height 0.01 m", {**K, "width": FW, "height": FH, "camera_height": 0.01}, "invalid_camera_height"),
+    ]
+
+
+def _flags(fields: dict) -> list[str]:
+    return ["--fx", repr(fields["fx"]), "--fy", repr(fields["fy"]), "--cx", repr(fields["cx"]), "--cy",
+            repr(fields["cy"]), "--intrinsics-size", f"{fields['width']}x{fields['height']}",
+            "--camera-height", repr(fields["camera_height"])]
+
+
+@pytest.mark.parametrize("case", _refusals(), ids=lambda c: c[0])
+def test_the_cli_refuses_what_the_api_refuses_in_its_words(
+    case: tuple, work: Path, frames: dict[str, Path], app_client: object, capsys: pytest.CaptureFixture[str]
+) -> None:
+    _, fields, code = case
+    image = frames["folder"] / "000000.png"
+    r = app_client.post("/v1/infer", files={"image": ("f.png", image.read_bytes())},  # type: ignore[attr-defined]
+                        data={k: str(v) for k, v in fields.items()})
+    assert r.status_code == 422 and r.json()["error"]["code"] == code, r.text
+    message = r.json()["error"]["message"]
+    base = ["--checkpoint", str(work / "base.safetensors")]
+    runs = [
+        ("predict", [str(image), *_flags(fields), *base, "--out", str(work / "refused")]),
+        ("predict", [str(frames["folder"]), *_flags(fields), *base, "--out", str(work / "refused")]),
+        ("predict", [str(frames["video"]), *_flags(fields), *base, "--out", str(work / "refused")]),
+        ("adapt", ["--clip", str(frames["folder"]), *_flags(fields), *base, "--steps", "1",
+                   "--out", str(work / "refused.safetensors")]),
+    ]
+    for command, argv in runs:
+        assert _gfm(command, *argv) == 2, argv
+        assert capsys.readouterr().err == f"gfm {command}: error: {message}\n", argv
+    assert not (work / "refused").exists() and not (work / "refused.safetensors").exists()
+
+
+def test_camera_options_are_needed_together(work: Path, frames: dict[str, Path],
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    base = ["--checkpoint", str(work / "base.safetensors"), "--out", str(work / "refused")]
+    cam = _camera_flags(frames["clip"])
+    cases = [
+        (["predict", str(frames["folder"]), *base], "a plain image folder carries no calibration"),
+        (["predict", str(frames["video"]), *cam[:-2], *base], "(missing --camera-height)"),
+        (["adapt", "--clip", str(frames["folder"]), "--steps", "1", *base], "(missing --fx, --fy, --cx, --cy, "
+                                                                            "--camera-height)"),
+        (["predict", str(frames["folder"]), *cam[2:], *base], "give all of --fx --fy --cx --cy (missing --fx)"),
+        (["predict", str(frames["folder"]), "--intrinsics-size", "640x192", "--camera-height", "1.6", *base],
+         "--intrinsics-size states the size of --fx --fy --cx --cy"),
+        (["predict", str(frames["folder"] / "000000.png"), "--camera-height", "1.6", *base],
+         "an image carries no calibration"),
+        (["predict", str(frames["folder"]), *cam, "--pitch", "50", *base],
+         "mounting: pitch_deg: Input should be less than or equal to 45"),
+    ]
+    for argv, words in cases:
+        assert _gfm(*argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith(f"gfm {argv[0]}: error: ") and words in err and err.count("\n") == 1, (argv, err)
+    with pytest.raises(SystemExit) as exc:
+        _gfm("predict", str(frames["folder"]), *cam, "--intrinsics-size", "640", *base)
+    assert exc.value.code == 2 and "expected WIDTHxHEIGHT" in capsys.readouterr().err
+
+
+def test_a_hand_written_clip_json_is_told_what_it_needs(work: Path, frames: dict[str, Path],
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    clip = work / "handwritten"
+    shutil.copytree(frames["folder"], clip / "frames")
+    meta = json.loads((frames["clip"] / "clip.json").read_text())
+    (clip / "clip.json").write_text(json.dumps({"K": meta["K"], "camera_height": 1.65}))
+    argv = ["predict", str(clip), "--checkpoint", str(work / "base.safetensors"), "--out", str(work / "hw")]
+    assert _gfm(*argv) == 2
+    err = capsys.readouterr().err
+    assert 'clip.json: has no "format", expected \'gfm-clip/1\'' in err
+    for key in ('"format": "gfm-clip/1"', '"width"', '"height"', '"n_frames"', '"K"', '"camera_height"'):
+        assert key in err, key
+    # what the message asks for is enough
+    (clip / "clip.json").write_text(json.dumps({"format": "gfm-clip/1", "width": FW, "height": FH, "n_frames": 4,
+                                                "K": meta["K"], "camera_height": 1.65}))
+    assert _gfm(*argv) == 0
+    assert len(json.loads((work / "hw" / "index.json").read_text())["frames"]) == 4
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["folder", "video"])
+def test_adapt_on_an_image_folder_or_video(work: Path, wide_clip: Path, kind: str,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    from models.checkpoint import load_checkpoint
+
+    src = work / f"wide-{kind}"
+    if kind == "folder":
+        shutil.copytree(wide_clip / "frames", src)
+    else:
+        src = src.with_suffix(".avi")
+        writer = cv2.VideoWriter(str(src), cv2.VideoWriter_fourcc(*"MJPG"), 10, (256, 128))
+        writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 100)
+        for f in sorted((wide_clip / "frames").glob("*.png")):
+            writer.write(cv2.imread(str(f)))
+        writer.release()
+    out = work / f"adapted-{kind}.safetensors"
+    assert _gfm("adapt", "--checkpoint", str(work / "base.safetensors"), "--clip", str(src), *_camera_flags(wide_clip),
+                "--pitch", "6", "--steps", "2", "--batch-size", "1", "--out", str(out)) == 0
+    prov = load_checkpoint(out).meta.provenance
+    assert prov["poses"] == "estimated" and prov["clip"] == str(src) and prov["camera_pitch"] == "6.0"
+    assert float(prov["camera_fx"]) == json.loads((wide_clip / "clip.json").read_text())["K"][0][0]
+    report = json.loads(out.with_suffix(".adapt.json").read_text())
+    assert report["applied_steps"] == 2 and report["triplets"]["heldout_triplets"] >= 1
+    assert "gate (held-out triplets" in capsys.readouterr().out
+
+
+# ----------------------------------------------------------------------------- serve: JSON lines
+def test_configure_logging_makes_every_stderr_line_json() -> None:
+    """Python warnings, torch's own log handlers, uvicorn's and other libraries' loggers: JSON."""
+    code = """
+import logging, warnings
+import torch  # installs torch._logging's stream handlers (plain 'W1217 ...' lines)
+from gfm_service.logs import configure_logging
+configure_logging("INFO", True)
+warnings.warn("a python warning")
+logging.getLogger("torch.onnx._internal.exporter._registration").warning("torchvision is not installed. Skipping x")
+logging.getLogger("uvicorn.error").info("Uvicorn running on %s", "http://h:1", extra={"color_message": "ansi"})
+logging.getLogger("somelib").warning("a library warning")
+logging.getLogger("gfm_service.x").info("ours", extra={"k": 1})
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == ""
+    docs = [json.loads(line) for line in proc.stderr.splitlines()]  # every line, or JSONDecodeError
+    assert [d["logger"] for d in docs] == ["py.warnings", "torch.onnx._internal.exporter._registration",
+                                           "uvicorn.error", "somelib", "gfm_service.x"]
+    assert docs[0]["msg"].endswith("UserWarning: a python warning") and docs[0]["level"] == "WARNING"
+    assert docs[2]["msg"] == "Uvicorn running on http://h:1" and "color_message" not in docs[2]
+    assert docs[4]["k"] == 1
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_serve_logs_json_lines_and_names_its_url(tmp_path: Path) -> None:
+    """A real ``gfm serve`` (ONNX Runtime: its export logs torch warnings) with a token on the
+    command line: every line on stdout and stderr is JSON, one names the URL; SIGINT stops it."""
+    import httpx
+
+    port = _free_port()
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "GFM_MODEL_WIDTH": "128", "GFM_MODEL_HEIGHT": "64",
+           "GFM_API_TORCH_THREADS": "1", "GFM_RUNTIME": "onnx", "GFM_LOG_LEVEL": "INFO"}
+    env.pop("GFM_LOG_JSON", None)
+    err_path, out_path = tmp_path / "stderr.log", tmp_path / "stdout.log"
+    with open(err_path, "wb") as err, open(out_path, "wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "gfm_service.cli", "serve", "--data-dir", str(tmp_path / "d"),
+                                 "--host", "127.0.0.1", "--port", str(port), "--admin-token", "t" * 32],
+                                stdout=out, stderr=err, env=env)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and "listening on" not in err_path.read_text():
+            assert proc.poll() is None, err_path.read_text()[-3000:]
+            time.sleep(0.2)
+        assert httpx.get(url + "/readyz", timeout=30).status_code == 200
+        # the background ONNX export of the base: torch's exporter logs through its own handlers
+        while time.monotonic() < deadline and '"logger": "torch.' not in err_path.read_text():
+            time.sleep(0.5)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=30)
+    lines = err_path.read_text().splitlines() + out_path.read_text().splitlines()
+    docs = []
+    for line in lines:
+        try:
+            docs.append(json.loads(line))
+        except json.JSONDecodeError:
+            pytest.fail(f"not a JSON line: {line!r}")
+    listening = [d for d in docs if d.get("url")]
+    assert [(d["logger"], d["msg"], d["url"], d["port"]) for d in listening] == [
+        ("gfm_service.server.listening", f"listening on {url}", url, port)]
+    loggers = {d["logger"] for d in docs}
+    assert {"gfm_service.server", "gfm_service.app", "uvicorn.error"} <= loggers, loggers
+    assert any(name.startswith("torch.") for name in loggers), loggers  # the exporter's warnings, as JSON
+    assert any("visible in ps" in d["msg"] for d in docs if d["logger"] == "gfm_service.server")
+    assert proc.returncode == 0, lines[-5:]
