@@ -186,14 +186,32 @@ def _checkpoint_path(checkpoint: str | None) -> Path:
     return path
 
 
-def _load_model(checkpoint: str | None) -> tuple[Any, str]:
-    """The model of ``checkpoint`` (default: the shipped base weights) in its serving form
-    (:func:`models.predict.for_inference`), and its label."""
-    from models.checkpoint import load_checkpoint
-    from models.predict import for_inference
+def _base_path(base: str | None) -> Path | None:
+    """``--base`` (it must exist), else the shipped base weights if they are there."""
+    from models.registry import default_weights_path
+
+    if base is not None:
+        return _checkpoint_path(base)
+    shipped = default_weights_path()
+    return shipped if shipped.is_file() else None
+
+
+def _network(checkpoint: str | None, base: str | None) -> tuple[Any, str]:
+    """The network of ``checkpoint`` (default: the shipped base weights): a whole checkpoint,
+    or an adapter merged onto ``--base`` (default: the shipped base weights, which must be
+    the base it was made on); and its label."""
+    from models.adapters import load_network
 
     path = _checkpoint_path(checkpoint)
-    return for_inference(load_checkpoint(path).model), str(path)
+    return load_network(path, _base_path(base)), str(path)
+
+
+def _load_model(checkpoint: str | None, base: str | None = None) -> tuple[Any, str]:
+    """:func:`_network` in its serving form (:func:`models.predict.for_inference`)."""
+    from models.predict import for_inference
+
+    model, label = _network(checkpoint, base)
+    return for_inference(model), label
 
 
 def _json_dump(path: Path, data: object) -> None:
@@ -284,7 +302,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
     from models.predict import predict
 
     frames, camera, n_ref, n = _predict_inputs(args)
-    model, label = _load_model(args.checkpoint)
+    model, label = _load_model(args.checkpoint, args.base)
     size = serving_size(model.config, args.width, args.height)
     runner = _runtime(args, model, Path(label), size)
     out = Path(args.out)
@@ -439,19 +457,26 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_adapt(args: argparse.Namespace) -> int:
-    from adaptation.adapt import AdaptConfig, adapt, weights_digest
+    from adaptation.adapt import AdaptConfig, AdaptMode, adapt, weights_digest
     from adaptation.training import config_dict
-    from models.checkpoint import load_checkpoint, save_checkpoint
+    from gfm_service.store import sha256_hex
+    from models.adapters import adapter_bytes, is_adapter, load_adapter
+    from models.checkpoint import save_checkpoint
+    from models.files import atomic_write_bytes
 
     parent_path = _checkpoint_path(args.checkpoint)
     if Path(args.out).resolve() == parent_path.resolve():
         raise CliError("--out must differ from --checkpoint (adaptation never overwrites its parent)")
-    parent, parent_label = load_checkpoint(parent_path).model, str(parent_path)
+    parent, parent_label = _network(args.checkpoint, args.base)
+    # an adapter written here applies to the whole network at the root of the parent's lineage
+    root_sha = (load_adapter(parent_path).base_sha256 if is_adapter(parent_path)
+                else sha256_hex(parent_path.read_bytes()))
     clips = [_open_clip(args, args.clip)]
     poses = _default_poses(args, clips)
     source = _triplet_source(clips, (parent.config.width, parent.config.height), poses,
                              heldout_fraction=args.heldout_fraction, quiet=args.quiet)
-    cfg = AdaptConfig(train=_train_config(args, freeze_batchnorm=True), device=args.device)
+    cfg = AdaptConfig(train=_train_config(args, freeze_batchnorm=True), device=args.device,
+                      mode=AdaptMode(args.adapt_mode))
     bar = _progress(args.steps, args.command, args.quiet)
     outcome = adapt(parent, source, cfg, callbacks=[_step_callback(bar)])
     bar.close()
@@ -461,12 +486,16 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     gate = outcome.gate.as_dict() if outcome.gate is not None else None
-    save_checkpoint(out, outcome.model, {
+    provenance = {
         "command": "gfm adapt", "parent": parent_label, "clip": str(args.clip), "poses": poses,
-        **_camera_provenance(args),
-        **config_dict(cfg.train), "applied_steps": str(outcome.summary.applied_steps),
+        **_camera_provenance(args), "adapt_mode": cfg.mode.value,
+        **config_dict(cfg.effective_train()), "applied_steps": str(outcome.summary.applied_steps),
         "weights_digest": weights_digest(outcome.model), "gate_passed": str(gate["passed"] if gate else None),
-    })
+    }
+    if cfg.mode is AdaptMode.adapter:  # 180 kB on the root base; gfm predict --checkpoint takes it as is
+        atomic_write_bytes(out, adapter_bytes(outcome.model, root_sha, provenance))
+    else:
+        save_checkpoint(out, outcome.model, provenance)
     report = out.with_suffix(".adapt.json")
     _json_dump(report, {"gate": gate, "triplets": outcome.source, "weights_digest": weights_digest(outcome.model),
                         "applied_steps": outcome.summary.applied_steps, "history": outcome.summary.history})
@@ -502,7 +531,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         ransac=RansacOptions(iterations=args.ransac_iterations, threshold=args.ransac_threshold),
     )
     runs: list[tuple[Any, str, GammaPath | None]] = []
-    model, label = _load_model(args.checkpoint)
+    model, label = _load_model(args.checkpoint, args.base)
     runs.append((model, label, None))
     if args.baseline is not None:
         if args.baseline == "self":
@@ -611,6 +640,7 @@ def _training_options(p: argparse.ArgumentParser, default_lr: float) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``gfm`` argument parser with all subcommands."""
+    from adaptation.adapt import AdaptConfig, AdaptMode
     from adaptation.synthetic import DOMAINS
 
     common = _common()
@@ -640,7 +670,10 @@ def build_parser() -> argparse.ArgumentParser:
     _camera_options(p, "IMAGE", required="for an image, a folder or a video; on a gfm/KITTI clip they override its own",
                     mounting="gives the reference normal reported next to the predicted one (and 'up' for depth-only "
                              "models)")
-    p.add_argument("--checkpoint", default=None, metavar="C", help="model checkpoint (.safetensors); default: the shipped base weights")
+    p.add_argument("--checkpoint", default=None, metavar="C", help="model checkpoint or adapter file (.safetensors); "
+                   "default: the shipped base weights")
+    p.add_argument("--base", default=None, metavar="B", help="when C is an adapter file: the whole checkpoint it was "
+                   "made on (default: the shipped base weights)")
     p.add_argument("--width", type=_size, default=None, help="run the model at this input width (multiple of 32; default: the checkpoint's)")
     p.add_argument("--height", type=_size, default=None, help="run the model at this input height (multiple of 32; default: the checkpoint's)")
     p.add_argument("--max-depth", type=_positive, default=80.0, help="depth colour-map maximum and farthest point in points.ply, metres (default 80)")
@@ -675,7 +708,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("adapt", parents=[common], help="self-supervised fine-tuning of a checkpoint on one clip",
                        description="Adapt a checkpoint to a camera with its own unlabeled clip, through the shared adaptation "
                                    "step (the same code the service runs). Writes a new checkpoint; never overwrites the parent.")
-    p.add_argument("--checkpoint", default=None, metavar="C", help="parent checkpoint (default: the shipped base weights)")
+    p.add_argument("--checkpoint", default=None, metavar="C", help="parent checkpoint or adapter file (default: the "
+                   "shipped base weights)")
+    p.add_argument("--base", default=None, metavar="B", help="when C is an adapter file: the whole checkpoint it was "
+                   "made on (default: the shipped base weights)")
     p.add_argument("--clip", required=True, metavar="DIR", help="the target camera's clip: a gfm clip, a KITTI sequence, "
                                                                 "a folder of images or a video (.mp4, .avi, ...)")
     _camera_options(p, "the clip's frames", required="for a folder of images or a video; on a gfm/KITTI clip they "
@@ -683,6 +719,9 @@ def build_parser() -> argparse.ArgumentParser:
                     mounting="gives the reference normal the gate's normal check compares with")
     p.add_argument("--out", required=True, metavar="C2", help="adapted checkpoint to write (and C2's .adapt.json: "
                                                               "gate report, triplets, loss history)")
+    p.add_argument("--adapt-mode", choices=[m.value for m in AdaptMode], default=AdaptConfig.mode.value,
+                   help=f"adapter: train the adapter's parameters and write a 180 kB adapter file on the parent's base "
+                        f"(default: {AdaptConfig.mode.value}); full: every weight, a whole checkpoint")
     p.add_argument("--device", type=_device, default="auto",
                    help="where the training steps run: auto (a GPU when torch sees one, else the CPU), cpu, cuda, cuda:N")
     p.add_argument("--heldout-fraction", type=float, default=0.25, metavar="F",
@@ -693,8 +732,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", parents=[common], help="depth and gamma metrics per range bin on clips with ground truth",
                        description="Evaluate a checkpoint on clips with ground truth: metric depth (headline), median-scaled depth "
                                    "(labelled) and gamma metrics for GT depth <= 20/40/60/80 m.")
-    p.add_argument("--checkpoint", default=None, metavar="C", help="checkpoint to evaluate (GfM: predicted gamma; depth-only: RANSAC gamma); "
+    p.add_argument("--checkpoint", default=None, metavar="C", help="checkpoint or adapter file to evaluate (GfM: predicted gamma; depth-only: RANSAC gamma); "
                                                                    "default: the shipped base weights")
+    p.add_argument("--base", default=None, metavar="B", help="when C is an adapter file: the whole checkpoint it was "
+                   "made on (default: the shipped base weights)")
     p.add_argument("--clips", nargs="+", required=True, metavar="DIR", help="clip directories with ground truth")
     p.add_argument("--json", action="store_true", help="print JSON instead of tables")
     p.add_argument("--baseline", nargs="?", const="self", default=None, metavar="C",

@@ -229,19 +229,26 @@ class GfMClient:
 
     def import_model(self, weights: bytes | Path, camera_id: str | None = None, parent_id: int | None = None,
                      note: str | None = None) -> ModelVersionPublic:
+        """Register a checkpoint, or an adapter file whose base is a version of the service
+        (409 ``base_not_found`` otherwise), as an accepted version."""
         content = Path(weights).read_bytes() if isinstance(weights, Path) else weights
         r = self._request("POST", "/v1/models", files={"weights": ("model.safetensors", content)},
                           data=_multipart_fields({"camera_id": camera_id, "parent_id": parent_id, "note": note}))
         return ModelVersionPublic.model_validate(r.json())
 
-    def download_weights(self, version: int, path: Path) -> str:
+    def download_weights(self, version: int, path: Path, format: str = "merged") -> str:  # noqa: A002
         """Stream a version's safetensors to ``path`` (temp file + rename), verifying the
-        sha256 against the registry record and the ETag; returns the digest."""
-        expected = self.get_model(version).sha256
+        sha256 against the registry record and the ETag; returns the digest.
+
+        ``format="merged"`` (the default) is a standalone checkpoint for every version (an
+        adapter version's base with it merged in: ``merged_sha256``); ``"adapter"`` is an
+        adapter version's own 170 kB file (``sha256``), which needs its base to be used."""
+        record = self.get_model(version)
+        expected = record.sha256 if format == "adapter" else record.merged_sha256
         path = Path(path)
         tmp = path.with_name(path.name + ".part")
         digest = hashlib.sha256()
-        with self.http.stream("GET", f"/v1/models/{version}/weights") as r:
+        with self.http.stream("GET", f"/v1/models/{version}/weights", params={"format": format}) as r:
             if r.status_code >= 400:
                 r.read()
                 self._raise_for(r)

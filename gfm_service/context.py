@@ -43,7 +43,8 @@ def build_context(settings: Settings) -> AppContext:
     store = DataStore.from_settings(settings)
     cameras = CameraService(store.db)
     registry = ModelRegistry(store)
-    cache = ModelCache(registry, settings.model_cache_size, onnx_exports(settings), (settings.model_width, settings.model_height))
+    cache = ModelCache(registry, settings.model_cache_size, onnx_exports(settings), (settings.model_width, settings.model_height),
+                       adapter_bytes=settings.adapter_cache_bytes)
     batcher = MicroBatcher(settings.batch_window_ms, settings.max_batch) if settings.batch_window_ms > 0 else None
     engine = InferenceEngine(cameras, registry, cache, settings.model_width, settings.model_height,
                              settings.max_image_pixels, batcher)

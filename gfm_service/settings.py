@@ -13,7 +13,7 @@ from typing import Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from adaptation.adapt import DEVICE_PATTERN
+from adaptation.adapt import DEVICE_PATTERN, AdaptConfig, AdaptMode
 from adaptation.gate import GateConfig
 from models.registry import DEFAULT_VARIANT
 
@@ -83,7 +83,9 @@ class Settings(BaseSettings):
     model_height: int | None = Field(None, ge=32)
     base_weights: Path | None = Field(None, description="None: models' shipped weights")
     seed: int = 0
-    model_cache_size: int = Field(4, ge=1)
+    model_cache_size: int = Field(4, ge=1, description="whole-network versions kept loaded (LRU)")
+    adapter_cache_bytes: int = Field(256 * 1024 * 1024, ge=1024 * 1024,
+                                     description="bytes of prepared adapters kept loaded (LRU; about 170 kB each)")
 
     # Inference runtime and batching (gfm_service/services/runtimes.py, batching.py).
     runtime: Literal["auto", "torch", "onnx"] = Field(
@@ -99,6 +101,10 @@ class Settings(BaseSettings):
     default_steps: int = Field(200, ge=1)
     max_steps: int = Field(20000, ge=1)
     learning_rate: float = Field(1e-4, gt=0)
+    adapt_mode: AdaptMode = Field(AdaptConfig.mode, description="adapter: train and store a 170 kB adapter on the "
+                                  "parent's base; full: every weight (a 21.8 MB version)")
+    adapter_lr_scale: float = Field(AdaptConfig.adapter_lr_scale, gt=0,
+                                    description="learning-rate multiplier of adapter mode")
     batch_size: int = Field(2, ge=1)
     progress_every_s: float = Field(0.5, gt=0)
     min_motion: float = Field(0.01, ge=0, description="mean |dI| in [0,1] below: static")

@@ -34,6 +34,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import re
 from dataclasses import dataclass
 from enum import Enum
@@ -47,6 +48,7 @@ from torch import nn
 
 from models.checkpoint import (
     ArchitectureMismatchError,
+    load_checkpoint,
     CheckpointError,
     CorruptCheckpointError,
     NonFiniteWeightsError,
@@ -58,7 +60,7 @@ from models.config import ConfigError, GfMConfig, config_from_dict
 from models.gfm import GfM
 
 __all__ = ["ADAPTER_FORMAT", "PARAMETRISATION", "AdaptMode", "Adapter", "AdapterError", "adapter_bytes",
-           "adapter_parameter_names", "is_adapter", "load_adapter", "merge_adapter", "set_trainable"]
+           "adapter_parameter_names", "is_adapter", "load_adapter", "load_network", "merge_adapter", "set_trainable"]
 
 ADAPTER_FORMAT = "gfm-adapter/1"
 PARAMETRISATION = "affine"
@@ -205,3 +207,27 @@ def merge_adapter(base: GfM, adapter: Adapter) -> GfM:
     merged = GfM(adapter.config)
     merged.load_state_dict({**base.state_dict(), **adapter.tensors}, strict=True)
     return merged.eval()
+
+
+def load_network(source: Source, base: Source | None = None) -> nn.Module:
+    """The network a file holds: a checkpoint's, or an adapter's merged onto ``base`` (whose
+    bytes must hash to the sha256 the adapter names).
+
+    Raises:
+        AdapterError: an adapter without a base, or with a base it was not made on.
+        CheckpointError: either file unreadable or inconsistent.
+    """
+    if not is_adapter(source):
+        return load_checkpoint(source).model
+    adapter = load_adapter(source)
+    if base is None:
+        raise AdapterError(f"adapter: made on the base checkpoint with sha256 {adapter.base_sha256}; give that base")
+    data = bytes(base) if isinstance(base, (bytes, bytearray, memoryview)) else Path(base).read_bytes()
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != adapter.base_sha256:
+        raise AdapterError(f"adapter: made on the base with sha256 {adapter.base_sha256}, but the base given hashes to "
+                           f"{digest}")
+    base_model = load_checkpoint(data).model
+    if not isinstance(base_model, GfM):
+        raise AdapterError(f"adapter: the base holds a {type(base_model).__name__}, not a GfM network")
+    return merge_adapter(base_model, adapter)

@@ -81,6 +81,6 @@ def _metrics(ctx) -> Response:  # noqa: ANN001 - AppContext
     body = ctx.metrics.render(
         job_counts=lambda: job_states.job_counts(ctx.store.db),
         steps_per_s=lambda: job_states.running_steps_per_s(ctx.store.db),
-        loaded_versions=lambda: len(ctx.cache.loaded_versions()),
+        cache_stats=ctx.cache.stats,
     )
     return Response(body, media_type=CONTENT_TYPE)

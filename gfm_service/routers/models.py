@@ -10,7 +10,8 @@ from fastapi.responses import FileResponse
 from gfm_service.deps import HeldoutDep, RegistryDep, SettingsDep, require_admin, require_infer
 from gfm_service.schemas.common import ERROR_RESPONSES, MAX_ID, ListPublic
 from gfm_service.schemas.heldout import HeldoutPublic
-from gfm_service.schemas.models import ModelVersionPublic, VersionStatus
+from gfm_service.errors import BadInput
+from gfm_service.schemas.models import ModelVersionPublic, VersionStatus, WeightsFormat
 from gfm_service.services.uploads import read_limited
 
 VersionId = Annotated[int, Path(ge=1, le=MAX_ID)]
@@ -32,14 +33,27 @@ def get_model(version: VersionId, registry: RegistryDep) -> ModelVersionPublic:
 
 @router.get("/{version}/weights", response_class=FileResponse,
             responses={200: {"content": {"application/octet-stream": {}}}, 304: {}})
-def get_weights(version: VersionId, registry: RegistryDep,
+def get_weights(version: VersionId, registry: RegistryDep, format: WeightsFormat = "merged",  # noqa: A002 - the query name
                 if_none_match: Annotated[str | None, Header()] = None) -> Response:
-    v, path = registry.weights_path(version)
-    etag = f'"{v.sha256}"'
-    if if_none_match is not None and if_none_match.strip() in (etag, v.sha256):
+    """A standalone checkpoint (the default; for an adapter version its base with it merged in,
+    ``merged_sha256``), or with ``format=adapter`` an adapter version's own file (``sha256``).
+    ETag: the sha256 of the body; If-None-Match -> 304."""
+    v = registry.get(version)
+    if format == "adapter" and v.kind != "adapter":
+        raise BadInput(f"format: model version {v.id} is a whole network, not an adapter", code="not_an_adapter")
+    digest = v.sha256 if format == "adapter" or v.kind == "full" else v.merged_sha256
+    etag = f'"{digest}"'
+    if if_none_match is not None and if_none_match.strip() in (etag, digest):
+        registry.weights_path(v.id)  # a damaged blob is 503, not a 304 for bytes nobody can serve
         return Response(status_code=304, headers={"ETag": etag})
-    return FileResponse(path, media_type="application/octet-stream", filename=f"gfm-v{v.id}.safetensors",
-                        headers={"ETag": etag, "X-GfM-SHA256": v.sha256})
+    headers = {"ETag": etag, "X-GfM-SHA256": digest}
+    name = f"gfm-v{v.id}{'-adapter' if format == 'adapter' else ''}.safetensors"
+    if digest == v.sha256:
+        _, path = registry.weights_path(v.id)
+        return FileResponse(path, media_type="application/octet-stream", filename=name, headers=headers)
+    _, merged = registry.merged_weights(v.id)
+    return Response(merged, media_type="application/octet-stream",
+                    headers={**headers, "Content-Disposition": f'attachment; filename="{name}"'})
 
 
 @router.get("/{version}/heldout", response_model=HeldoutPublic)
@@ -50,7 +64,8 @@ def get_heldout(version: VersionId, heldout: HeldoutDep) -> HeldoutPublic:
 
 @router.post("", response_model=ModelVersionPublic, status_code=201, dependencies=[Depends(require_admin)])
 def import_model(registry: RegistryDep, settings: SettingsDep,
-                 weights: Annotated[UploadFile, File(description="safetensors GfM checkpoint")],
+                 weights: Annotated[UploadFile, File(description="safetensors GfM checkpoint, or an adapter file "
+                                                               "whose base is a version here")],
                  camera_id: Annotated[str | None, Form(max_length=64)] = None,
                  parent_id: Annotated[int | None, Form(ge=1, le=MAX_ID)] = None,
                  note: Annotated[str | None, Form(max_length=500)] = None) -> ModelVersionPublic:

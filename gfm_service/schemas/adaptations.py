@@ -9,6 +9,7 @@ from pydantic import BaseModel, Field, model_validator
 
 from gfm_service.schemas.common import MAX_STEPS, DbId, Strict
 from gfm_service.schemas.models import GateReport
+from models.adapters import AdaptMode
 
 __all__ = ["JobState", "TERMINAL_STATES", "PoseMode", "DataSource", "AdaptationCreate", "JobSpec", "JobPublic", "JobEvent"]
 
@@ -59,6 +60,8 @@ class AdaptationCreate(Strict):
     poses: PoseMode = PoseMode.auto
     promote: bool = False
     learning_rate: float | None = Field(None, gt=0, le=1.0, allow_inf_nan=False, description="AdamW learning rate, (0, 1]")
+    adapt_mode: AdaptMode | None = Field(None, description="adapter (a 170 kB version on the parent's base) or full; "
+                                         "default: the service's GFM_ADAPT_MODE")
     retry_of: DbId | None = None
 
     @model_validator(mode="after")
@@ -89,6 +92,15 @@ class JobSpec(BaseModel):
     promote: bool
     learning_rate: float
     seed: int = 0
+    adapt_mode: AdaptMode
+
+    @model_validator(mode="before")
+    @classmethod
+    def _stored_before_adapters(cls, data: Any) -> Any:
+        # specs stored before adapter versions existed trained every weight
+        if isinstance(data, dict) and "adapt_mode" not in data:
+            data = {**data, "adapt_mode": AdaptMode.full}
+        return data
 
     @model_validator(mode="before")
     @classmethod

@@ -14,6 +14,8 @@ __all__ = [
     "Provenance",
     "VersionStatus",
     "VersionSource",
+    "VersionKind",
+    "WeightsFormat",
     "ModelVersionPublic",
     "ProductionUpdate",
     "ProductionEvent",
@@ -22,6 +24,12 @@ __all__ = [
 
 VersionStatus = Literal["candidate", "rejected", "accepted"]
 VersionSource = Literal["base", "import", "adaptation"]
+VersionKind = Literal["full", "adapter"]
+"""``full``: a whole network; ``adapter``: a few parameters on the full version ``base_id``
+(:mod:`models.adapters`)."""
+WeightsFormat = Literal["merged", "adapter"]
+"""What ``GET /v1/models/{id}/weights`` returns for an adapter version: the whole merged
+network (the default: the same file format as a full version's), or the adapter file."""
 
 
 class HeldoutRef(BaseModel):
@@ -92,10 +100,14 @@ class ModelVersionPublic(BaseModel):
     config: dict[str, Any]
     provenance: Provenance
     gate: GateReport | None
-    sha256: str
-    size: int
+    sha256: str = Field(description="sha256 of the stored file (for an adapter version, of the adapter file)")
+    size: int = Field(description="bytes of the stored file")
     job_id: int | None
     created: float
+    kind: VersionKind = Field("full", description="full: a whole network; adapter: parameters on base_id")
+    base_id: int | None = Field(None, description="the full version an adapter applies to")
+    merged_sha256: str = Field(description="sha256 of the standalone checkpoint GET /v1/models/{id}/weights returns "
+                               "by default (a full version: its sha256; an adapter: its base with it merged in)")
 
 
 class ProductionUpdate(Strict):

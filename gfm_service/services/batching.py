@@ -4,6 +4,9 @@ Request threads decode their image and resolve their version themselves, then ha
 prediction to one inference thread: it waits up to ``window_ms`` after the first request
 for more (at most ``max_batch``), runs each group of requests that share a runtime and
 input size as one batched forward, and hands every request its own :class:`Prediction`.
+Requests of *different* cameras whose adapter versions share one base
+(:class:`models.adapter_runtime.AdapterRuntime`) are one group too: their forward is one
+:class:`~models.adapter_runtime.MixedBatchRuntime` pass, each sample through its own adapter.
 So the two cores split into the request threads (decode, encode, closed forms of other
 requests) and one forward at a time on all intra-op threads, instead of several forwards
 fighting over the same cores.
@@ -21,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from models.adapter_runtime import AdapterRuntime, MixedBatchRuntime
 from models.camera import PinholeCamera
 from models.predict import Prediction, predict_batch
 from models.runtime import GfmRuntime
@@ -36,6 +40,11 @@ class _Pending:
     input_size: tuple[int, int]
     output_size: tuple[int, int] | None
     future: Future[Prediction] = field(default_factory=Future)
+
+
+def _forward_owner(runtime: GfmRuntime) -> object:
+    """What one forward can serve together: an adapter's shared base, else the runtime itself."""
+    return runtime.shared if isinstance(runtime, AdapterRuntime) else runtime
 
 
 class MicroBatcher:
@@ -80,13 +89,16 @@ class MicroBatcher:
             batch = self._collect()
             groups: dict[tuple[int, tuple[int, int]], list[_Pending]] = {}
             for item in batch:
-                groups.setdefault((id(item.runtime), item.input_size), []).append(item)
+                groups.setdefault((id(_forward_owner(item.runtime)), item.input_size), []).append(item)
             for items in groups.values():
                 self._run(items)
 
     def _run(self, items: list[_Pending]) -> None:
+        runtime = items[0].runtime
+        if any(i.runtime is not runtime for i in items):  # adapters of one shared base
+            runtime = MixedBatchRuntime(tuple(i.runtime for i in items))  # type: ignore[arg-type]
         try:
-            preds = predict_batch(items[0].runtime, [i.image for i in items], [i.camera for i in items],
+            preds = predict_batch(runtime, [i.image for i in items], [i.camera for i in items],
                                   input_size=items[0].input_size, output_sizes=[i.output_size for i in items])
         except Exception as e:  # noqa: BLE001 - the failing request raises it, the others still get maps
             if len(items) > 1:

@@ -65,14 +65,14 @@ class HeldoutRenderer:
         spec = self.cameras.spec(version.camera_id)
         camera = spec.intrinsics.camera(spec.camera_height)
         parent, candidate = self.cache.get(version.parent_id), self.cache.get(version_id)
-        size = serving_size(candidate.model.config, self.model_width, self.model_height)
+        size = serving_size(candidate.config, self.model_width, self.model_height)
         frames, decoded = [], {}
         for ref in held[:MAX_FRAMES]:
             clip_id, index = ref.clip_id, ref.frame
             if clip_id not in decoded:
                 decoded[clip_id] = self.clips.load(clip_id).frames
             rgb = decoded[clip_id][index]
-            before, after = (predict(m.model, rgb, camera, input_size=size) for m in (parent, candidate))
+            before, after = (predict(m.runtime, rgb, camera, input_size=size) for m in (parent, candidate))
             bgr = np.ascontiguousarray(resize_rgb(rgb, *size)[:, :, ::-1])  # PNGs take OpenCV's BGR
             frames.append(HeldoutFrame(clip_id=clip_id, frame=index, parent=_maps(before), candidate=_maps(after),
                                        image_png_b64=png_b64(bgr)))

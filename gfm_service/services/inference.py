@@ -131,7 +131,7 @@ class InferenceEngine:
         loaded = self.cache.get(version_id)  # one resolve per request: hot swap never splits it
         camera = intr.camera(h_c)
         t1 = time.perf_counter()
-        size = serving_size(loaded.model.config, self.model_width, self.model_height)
+        size = serving_size(loaded.config, self.model_width, self.model_height)
         out_size = camera.size if req.output_size is OutputSize.input else None
         if self.batcher is None:
             pred = predict(loaded.runtime, rgb, camera, input_size=size, output_size=out_size)

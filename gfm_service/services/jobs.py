@@ -98,7 +98,7 @@ class JobService:
             base_version=base, steps=steps, time_budget_s=req.time_budget_s,
             pose_mode=PoseMode(TripletPoseMode.default(poses_known).value) if req.poses is PoseMode.auto else req.poses,
             promote=req.promote, learning_rate=req.learning_rate or self.settings.learning_rate,
-            seed=self.settings.seed_adaptation,
+            seed=self.settings.seed_adaptation, adapt_mode=req.adapt_mode or self.settings.adapt_mode,
         )
 
     def _check_queue(self, conn: Connection | None = None) -> None:

@@ -1,5 +1,10 @@
 """The model registry: immutable versions in the blob store, per-camera production pointers.
 
+A version is ``full`` (a whole checkpoint) or an ``adapter`` (:mod:`models.adapters`: a
+170 kB file of the parameters adaptation trains, on the full version ``base_id``, whose
+sha256 the file names). Everything else (status, gate, lineage, pointers) is the same for
+both; :meth:`ModelRegistry.merged_weights` rebuilds an adapter version's whole checkpoint.
+
 Version numbers come from the database's auto-numbered key (SQLite ``AUTOINCREMENT``,
 PostgreSQL identity) inside the registering transaction, so they only go up and are never reused. Weights blobs are written (atomically) before the
 row, so a row always points at a complete blob. Deletes would be soft (``deleted`` flag).
@@ -15,8 +20,14 @@ from typing import Any, TypeVar
 
 from gfm_service.errors import BadInput, Conflict, NotFound, ServiceUnavailable
 from gfm_service.schemas.models import ModelVersionPublic, ProductionEvent, ProductionPublic, VersionStatus
-from gfm_service.services.weights import load_weights_bytes, provenance_of
-from gfm_service.store import BlobCorrupt, BlobNotFound, DataStore, loads
+from gfm_service.services.weights import (
+    is_adapter_bytes,
+    load_adapter_bytes,
+    load_weights_bytes,
+    merged_checkpoint,
+    provenance_of,
+)
+from gfm_service.store import BlobCorrupt, BlobNotFound, DataStore, loads, sha256_hex
 from gfm_service.store.repositories import CameraRepository, NewVersion, VersionRepository
 
 T = TypeVar("T")
@@ -43,14 +54,26 @@ class ModelRegistry:
 
     def import_weights(self, data: bytes, camera_id: str | None, parent_id: int | None,
                        note: str | None) -> ModelVersionPublic:
-        """Validate uploaded checkpoint bytes and register them as an accepted version.
+        """Validate uploaded checkpoint or adapter bytes and register them as an accepted version.
 
-        Nothing is written unless the camera and parent exist and the weights load.
+        Nothing is written unless the camera and parent exist and the weights load; an adapter
+        also needs its base (a full version with the sha256 its header names: 409
+        ``base_not_found`` otherwise) and must fit it.
         """
         if camera_id is not None and not self.camera_repo.exists(camera_id):
             raise NotFound(f"camera {camera_id!r} does not exist", code="camera_not_found")
         if parent_id is not None:
             self.get(parent_id)
+        if is_adapter_bytes(data):
+            adapter = load_adapter_bytes(data)
+            base = self.full_version(adapter.base_sha256)
+            _, base_bytes = self.verified_weights(base.id)
+            provenance = provenance_of(adapter.provenance, source="import", note=note)
+            merged = merged_checkpoint(base_bytes, data, provenance)  # 422 unless it fits the base
+            return self.register(data, NewVersion(source="import", status="accepted", config=adapter.config.to_dict(),
+                                                  provenance=provenance, parent_id=parent_id or base.id,
+                                                  camera_id=camera_id, kind="adapter", base_id=base.id,
+                                                  merged_sha256=sha256_hex(merged)))
         loaded = load_weights_bytes(data)
         provenance = provenance_of(loaded.provenance, source="import", note=note)
         return self.register(data, NewVersion(source="import", status="accepted", config=loaded.config,
@@ -71,6 +94,33 @@ class ModelRegistry:
 
     def list(self, camera_id: str | None = None, status: VersionStatus | None = None) -> list[ModelVersionPublic]:
         return [_public(r) for r in self.repo.list(camera_id, status)]
+
+    def full_version(self, sha256: str) -> ModelVersionPublic:
+        """The whole-network version whose weights hash to ``sha256`` (an adapter's base).
+
+        Raises:
+            Conflict: none is registered (``base_not_found``).
+        """
+        row = self.repo.find_full(sha256)
+        if row is None:
+            raise Conflict(f"the adapter's base (weights sha256 {sha256}) is not a version of this registry: import "
+                           "the base checkpoint first", code="base_not_found")
+        return _public(row)
+
+    def merged_weights(self, version_id: int) -> tuple[ModelVersionPublic, bytes]:
+        """A standalone checkpoint of the version: its stored bytes for a full version; for an
+        adapter, its base's weights with the adapter's in place (float32, with the adapter
+        version's provenance; the same bytes on every call). Both blobs are sha256-checked.
+
+        Raises:
+            ServiceUnavailable: the version's or its base's blob is missing or damaged.
+        """
+        v, data = self.verified_weights(version_id)
+        if v.kind == "full":
+            return v, data
+        assert v.base_id is not None, "an adapter version names its base"
+        _, base_bytes = self.verified_weights(v.base_id)
+        return v, merged_checkpoint(base_bytes, data, v.provenance)
 
     def find_base(self, sha256: str) -> ModelVersionPublic | None:
         row = self.repo.find_base(sha256)
@@ -202,4 +252,7 @@ def _public(row: Any) -> ModelVersionPublic:
         size=row["size"],
         job_id=row["job_id"],
         created=row["created"],
+        kind=row["kind"],
+        base_id=row["base_id"],
+        merged_sha256=row["merged_sha256"] or row["sha256"],
     )

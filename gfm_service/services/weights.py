@@ -19,12 +19,15 @@ from pydantic import ValidationError
 from gfm_service.errors import BadInput
 from gfm_service.schemas.models import Provenance
 from gfm_service.settings import Settings
+from models.adapters import Adapter, adapter_bytes, is_adapter, load_adapter, merge_adapter
 from models.checkpoint import CheckpointError, NonFiniteWeightsError, checkpoint_bytes, load_checkpoint
 from models.config import GfMConfig
 from models.gfm import GfM
 from models.registry import build_model, default_weights_path, variant_config
 
-__all__ = ["LoadedWeights", "base_weights", "checkpoint_to_bytes", "fresh_config", "load_weights", "load_weights_bytes", "provenance_of"]
+__all__ = ["LoadedWeights", "adapter_to_bytes", "base_weights", "checkpoint_to_bytes", "fresh_config",
+           "is_adapter_bytes", "load_adapter_bytes", "load_weights", "load_weights_bytes", "merged_checkpoint", "merged_network",
+           "provenance_of"]
 
 log = logging.getLogger("gfm_service.weights")
 
@@ -41,6 +44,56 @@ class LoadedWeights:
 def checkpoint_to_bytes(model: GfM, provenance: Provenance) -> bytes:
     """Serialise ``model`` as a safetensors checkpoint (float32) that carries ``provenance``."""
     return checkpoint_bytes(model, provenance.model_dump(mode="json", exclude_none=True), dtype=torch.float32)
+
+
+def adapter_to_bytes(model: GfM, base_sha256: str, provenance: Provenance) -> bytes:
+    """The adapter file of ``model`` on the base whose stored weights hash to ``base_sha256``."""
+    return adapter_bytes(model, base_sha256, provenance.model_dump(mode="json", exclude_none=True))
+
+
+def is_adapter_bytes(data: bytes) -> bool:
+    """True for an adapter file, False for a whole checkpoint.
+
+    Raises:
+        BadInput: neither (``invalid_weights``).
+    """
+    try:
+        return is_adapter(data)
+    except CheckpointError as e:
+        raise BadInput(f"weights: not a valid GfM checkpoint ({e})", code="invalid_weights") from e
+
+
+def load_adapter_bytes(data: bytes) -> Adapter:
+    """Validate uploaded adapter bytes (format, base digest, finite tensors).
+
+    Raises:
+        BadInput: ``invalid_weights`` or ``nonfinite_weights``.
+    """
+    try:
+        return load_adapter(data)
+    except NonFiniteWeightsError as e:
+        raise BadInput(f"weights: not a valid GfM adapter ({e})", code="nonfinite_weights") from e
+    except CheckpointError as e:
+        raise BadInput(f"weights: not a valid GfM adapter ({e})", code="invalid_weights") from e
+
+
+def merged_network(base: bytes, adapter: bytes) -> GfM:
+    """The whole network of an adapter version: its base's weights with the adapter's in place.
+
+    Raises:
+        BadInput: the adapter does not fit the base (``invalid_weights``).
+    """
+    try:
+        return merge_adapter(load_weights(base).model, load_adapter(adapter))
+    except CheckpointError as e:
+        raise BadInput(f"weights: the adapter does not fit its base ({e})", code="invalid_weights") from e
+
+
+def merged_checkpoint(base: bytes, adapter: bytes, provenance: Provenance) -> bytes:
+    """The standalone checkpoint of an adapter version (its base with it merged in, float32,
+    carrying the version's ``provenance``): the same bytes wherever and whenever it is built,
+    so its sha256 is recorded at registration (``merged_sha256``) and checked on download."""
+    return checkpoint_to_bytes(merged_network(base, adapter), provenance)
 
 
 def load_weights(source: Path | bytes) -> LoadedWeights:

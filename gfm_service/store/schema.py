@@ -16,7 +16,9 @@ Tables:
   (list of frame blob digests), poses JSON or NULL, timestamps JSON or NULL, created.
 - ``model_versions``: id (auto-numbered: only goes up, never reused), parent_id, camera_id, clip_ids
   JSON, source (base/import/adaptation), config JSON, provenance JSON, gate JSON, status
-  (candidate/rejected/accepted), sha256, size, job_id, created, deleted.
+  (candidate/rejected/accepted), sha256, size, job_id, created, deleted; kind (``full``: a whole
+  network; ``adapter``: the adapter's parameters only, on the full version ``base_id``), merged_sha256
+  (an adapter's: the sha256 of the whole checkpoint its default download is).
 - ``production``: one row per camera (camera_id, version_id, updated); ``production_history``:
   every move of a pointer.
 - ``jobs``: the adaptation state machine, its progress and its lease (``lease_s``,
@@ -164,9 +166,16 @@ def _add_columns(table: str, columns: dict[str, str]) -> Callable[[Database, Con
     return apply
 
 
+def _adapter_versions(db: Database, conn: Connection) -> None:
+    _add_columns("model_versions", {"kind": "TEXT NOT NULL DEFAULT 'full'",
+                                    "base_id": "BIGINT REFERENCES model_versions(id)", "merged_sha256": "TEXT"})(db, conn)
+    conn.execute("CREATE INDEX IF NOT EXISTS versions_sha256 ON model_versions(sha256)")  # an adapter's base by digest
+
+
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "baseline schema", _baseline),
     Migration(2, "job leases", _add_columns("jobs", {"lease_s": "{real}", "lease_expires_at": "{real}"})),
+    Migration(3, "adapter versions", _adapter_versions),
 )
 
 

@@ -4,8 +4,11 @@ Reads the job from the database (SQLite or PostgreSQL), loads the base version's
 and the clips from the blob store, and runs the library's one adaptation entry point
 (:func:`adaptation.adapt.adapt`: the triplet source with its pose mode and motion gate, the
 training loop, the gate on held-out triplets) with callbacks that write progress and stop on cancel (or when the
-parent API process is gone). An accepted candidate is then exported for the runtime the
-service serves it with (ONNX Runtime by default on a CPU), so its promotion swaps at once.
+parent API process is gone). In the default ``adapter`` mode (``JobSpec.adapt_mode``) the
+candidate is stored as an adapter on the parent's base (the full version at the root of its
+lineage); in ``full`` mode as a whole checkpoint, which, when accepted, is first exported for
+the runtime the service serves it with (ONNX Runtime by default on a CPU), so its promotion
+swaps at once.
 Then, in one transaction conditional on the run token the runner issued, it registers the
 candidate (accepted or rejected with the gate's reasons), promotes it when asked and
 accepted, and finishes the job. A run in which no update was applied is no new version.
@@ -34,16 +37,17 @@ from adaptation.triplets import ClipFrames, SourceConfig, StaticClipError, Tripl
 from adaptation.triplets import PoseMode as TripletPoseMode
 from gfm_service.logs import configure_logging
 from gfm_service.schemas.adaptations import JobSpec, JobState, PoseMode
-from gfm_service.schemas.models import GateReport, HeldoutRef, Provenance
+from gfm_service.schemas.models import GateReport, HeldoutRef, ModelVersionPublic, Provenance
 from gfm_service.services import jobs as job_states
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService, motion_config
 from gfm_service.services.registry import ModelRegistry, NewVersion
 from gfm_service.services.runtimes import export_for_registration, serving_size
-from gfm_service.services.weights import checkpoint_to_bytes, load_weights
+from gfm_service.services.weights import adapter_to_bytes, checkpoint_to_bytes, load_weights, merged_checkpoint
 from gfm_service.settings import Settings
 from gfm_service.store import Database, DataStore, sha256_hex
 from gfm_service.store.repositories import JobRepository
+from models.adapters import AdaptMode
 from models.checks import GeometryInputError
 from models.gfm import GfM
 
@@ -76,7 +80,7 @@ def adapt_config(settings: Settings, spec: JobSpec) -> AdaptConfig:
     train = TrainConfig(steps=spec.steps, batch_size=settings.batch_size, lr=spec.learning_rate, seed=spec.seed,
                         time_budget_s=spec.time_budget_s, checkpoint_every=spec.steps + 1)
     return AdaptConfig(train=train, loss=LossConfig(), gate=settings.gate_config(), use_canary=settings.gate_canary,
-                       device=settings.adapt_device)
+                       device=settings.adapt_device, mode=spec.adapt_mode, adapter_lr_scale=settings.adapter_lr_scale)
 
 
 def source_config(settings: Settings, pose_mode: PoseMode) -> SourceConfig:
@@ -115,19 +119,25 @@ class _Progress:
 
 @dataclass(frozen=True)
 class JobInputs:
-    """What one job adapts: the parent network (with the camera's gamma range) and the
-    camera's triplets."""
+    """What one job adapts: the parent network (with the camera's gamma range; an adapter
+    parent merged onto its base), the camera's triplets, and the full version an adapter
+    candidate applies to (the parent itself, or the parent's base)."""
 
     parent: GfM
     source: TripletSource
+    root: ModelVersionPublic
+    root_bytes: bytes
 
 
 def load_inputs(settings: Settings, store: DataStore, spec: JobSpec) -> JobInputs:
     """The parent's weights (sha256-checked) and the clips, as the library's triplet source."""
     cameras = CameraService(store.db)
     camera = cameras.spec(spec.camera_id)
-    _, base_bytes = ModelRegistry(store).verified_weights(spec.base_version)
-    parent = with_gamma_range(load_weights(base_bytes).model, camera.gamma_min, camera.gamma_max)
+    registry = ModelRegistry(store)
+    parent_version, parent_bytes = registry.merged_weights(spec.base_version)  # sha256-checked
+    root, root_bytes = ((parent_version, parent_bytes) if parent_version.base_id is None
+                        else registry.verified_weights(parent_version.base_id))
+    parent = with_gamma_range(load_weights(parent_bytes).model, camera.gamma_min, camera.gamma_max)
     size = serving_size(parent.config, settings.model_width, settings.model_height)
     K = np.array(camera.intrinsics.matrix(), dtype=np.float64)
     normal_ref = np.asarray(camera.mounting.reference_normal(), dtype=np.float64)
@@ -135,7 +145,8 @@ def load_inputs(settings: Settings, store: DataStore, spec: JobSpec) -> JobInput
     frames = [ClipFrames(frames=d.frames, K=K, camera_height=camera.camera_height, normal_ref=normal_ref,
                          poses=d.poses, name=f"clip {cid}")
               for cid, d in ((cid, clips.load(cid)) for cid in spec.clip_ids)]
-    return JobInputs(parent=parent, source=TripletSource(frames, size, source_config(settings, spec.pose_mode)))
+    return JobInputs(parent=parent, source=TripletSource(frames, size, source_config(settings, spec.pose_mode)), root=root,
+                     root_bytes=root_bytes)
 
 
 def provenance(job_id: int, spec: JobSpec, outcome: AdaptOutcome, source: TripletSource) -> Provenance:
@@ -154,11 +165,13 @@ def provenance(job_id: int, spec: JobSpec, outcome: AdaptOutcome, source: Triple
 
 
 def record_outcome(settings: Settings, store: DataStore, job_id: int, token: str, spec: JobSpec,
-                   outcome: AdaptOutcome, source: TripletSource) -> JobState:
+                   outcome: AdaptOutcome, inputs: JobInputs) -> JobState:
     """The job's one final write (:func:`gfm_service.services.jobs.complete_job`): a candidate
-    version, accepted or rejected by the gate and promoted when asked and accepted, or no
-    version with the reason. An accepted candidate is first exported for the runtime the
-    service serves it with, so promoting it is an instant swap."""
+    version (an adapter on ``inputs.root``, or a whole checkpoint), accepted or rejected by the
+    gate and promoted when asked and accepted, or no version with the reason. An accepted
+    whole checkpoint is first exported for the runtime the service serves it with, so
+    promoting it is an instant swap (adapters are served on their shared base)."""
+    source = inputs.source
     reason = outcome.no_model_reason()
     gate = None if outcome.gate is None else gate_report(outcome.gate)
     if reason is not None or gate is None:
@@ -168,15 +181,22 @@ def record_outcome(settings: Settings, store: DataStore, job_id: int, token: str
         return JobState.rejected
     prov = provenance(job_id, spec, outcome, source)
     state = JobState.succeeded if gate.passed else JobState.rejected
-    weights = checkpoint_to_bytes(outcome.model, prov)
-    if gate.passed:
-        _export(settings, outcome.model, weights)
+    adapter = spec.adapt_mode is AdaptMode.adapter
+    merged_sha256 = None
+    if adapter:
+        weights = adapter_to_bytes(outcome.model, inputs.root.sha256, prov)
+        merged_sha256 = sha256_hex(merged_checkpoint(inputs.root_bytes, weights, prov))
+    else:
+        weights = checkpoint_to_bytes(outcome.model, prov)
+        if gate.passed:
+            _export(settings, outcome.model, weights)
     version_id = job_states.complete_job(
         store, job_id, token, weights=weights,
         new_version=NewVersion(
             source="adaptation", status="candidate", config=outcome.model.config.to_dict(), provenance=prov,
             parent_id=spec.base_version, camera_id=spec.camera_id, clip_ids=tuple(spec.clip_ids),
-            gate=gate, job_id=job_id,
+            gate=gate, job_id=job_id, kind="adapter" if adapter else "full",
+            base_id=inputs.root.id if adapter else None, merged_sha256=merged_sha256,
         ),
         status="accepted" if gate.passed else "rejected", promote=gate.passed and spec.promote, state=state,
         gate=gate, error=None if gate.passed else "; ".join(gate.reasons),
@@ -215,7 +235,7 @@ def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None 
         outcome = adapt(inputs.parent, inputs.source, adapt_config(settings, spec), callbacks=[progress],
                         should_stop=progress.should_stop)
         progress.should_stop()  # re-check before the gate's result is written
-        return record_outcome(settings, store, job_id, token, spec, outcome, inputs.source)
+        return record_outcome(settings, store, job_id, token, spec, outcome, inputs)
     except _Stop as stop:
         if str(stop) == "cancel":
             job_states.finish(db, job_id, token, JobState.cancelled, error="cancelled on request")

@@ -8,7 +8,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from gfm_service.schemas.models import GateReport, Provenance, VersionSource, VersionStatus
+from gfm_service.schemas.models import GateReport, Provenance, VersionKind, VersionSource, VersionStatus
 from gfm_service.store.db import Connection, Row, dumps
 from gfm_service.store.repositories.base import Repository
 
@@ -28,6 +28,9 @@ class NewVersion:
     clip_ids: tuple[int, ...] = ()
     gate: GateReport | None = None
     job_id: int | None = None
+    kind: VersionKind = "full"
+    base_id: int | None = None
+    merged_sha256: str | None = None
 
 
 class VersionRepository(Repository):
@@ -36,11 +39,13 @@ class VersionRepository(Repository):
         """Insert a version row for the weights blob ``sha256``; returns its new id (the next number)."""
         cur = conn.execute(
             "INSERT INTO model_versions (parent_id, camera_id, clip_ids, source, config, provenance,"
-            " gate, status, sha256, size, job_id, created) VALUES (?,?,?,?,?,?,?,?,?,?,?,?) RETURNING id",
+            " gate, status, sha256, size, job_id, created, kind, base_id, merged_sha256)"
+            " VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)"
+            " RETURNING id",
             (meta.parent_id, meta.camera_id, dumps(list(meta.clip_ids)), meta.source, dumps(meta.config),
              dumps(meta.provenance.model_dump(mode="json", exclude_none=True)),
              None if meta.gate is None else dumps(meta.gate.model_dump(mode="json")), meta.status, sha256, size,
-             meta.job_id, time.time()),
+             meta.job_id, time.time(), meta.kind, meta.base_id, meta.merged_sha256),
         )
         return int(cur.fetchone()[0])
 
@@ -64,6 +69,11 @@ class VersionRepository(Repository):
         """The base version whose weights are ``sha256``, or None."""
         return self.db.query_one("SELECT * FROM model_versions WHERE source = 'base' AND sha256 = ? AND deleted = 0",
                                  (sha256,))
+
+    def find_full(self, sha256: str) -> Row | None:
+        """The oldest whole-network version whose weights are ``sha256`` (an adapter's base), or None."""
+        return self.db.query_one("SELECT * FROM model_versions WHERE kind = 'full' AND sha256 = ? AND deleted = 0"
+                                 " ORDER BY id LIMIT 1", (sha256,))
 
     def newest_base(self) -> Row | None:
         """The newest base version's row, or None when no base is registered."""
