@@ -162,6 +162,7 @@ def test_client_example(server: LiveServer, tmp_path: Path, monkeypatch: pytest.
     with redirect_stdout(out):
         exec(compile(on_port(code, server.port), "docs/CLIENT.md py block", "exec"), {"__name__": "doc_client"})  # noqa: S102
     printed = out.getvalue()
+    (tmp_path / ".doc-client-output").write_text(printed)  # to compare with the docs
     assert "gate passed: True" in printed and "409 nothing_to_roll_back" in printed, printed
     assert (tmp_path / "cam2-candidate.safetensors").is_file()
 
