@@ -28,11 +28,11 @@ from adaptation.gate import GateConfig, GateResult, evaluate_gate, load_canary
 from adaptation.losses import LossConfig
 from adaptation.training import Callback, ShouldStop, TrainConfig, TrainSummary, self_supervised_step, train
 from adaptation.triplets import PoseMode, TripletSource
-from models.adapters import AdaptMode, set_trainable
+from models.adapters import Adapter, AdaptMode, adapter_ready, extract_adapter, merge_lora, set_trainable
 from models.config import PoseNetConfig
 from models.registry import build_model
 
-__all__ = ["DEVICE_PATTERN", "AdaptConfig", "AdaptMode", "AdaptOutcome", "adapt", "build_posenet", "weights_digest"]
+__all__ = ["DEVICE_PATTERN", "AdaptConfig", "AdaptMode", "AdapterStart", "AdaptOutcome", "adapt", "build_posenet", "weights_digest"]
 
 DEVICE_PATTERN = r"auto|cpu|cuda(?::\d+)?"
 """The device names :attr:`AdaptConfig.device` takes (a full match)."""
@@ -52,10 +52,10 @@ class AdaptConfig:
         device: where the training steps run: ``auto`` (CUDA when this process sees a GPU,
             e.g. a Ray task that declared one, else the CPU), ``cpu``, ``cuda`` or
             ``cuda:N``. The gate and the returned model are always on the CPU.
-        mode: ``adapter`` (the default) trains only the adapter's parameters
-            (:mod:`models.adapters`: normalisation affines, biases, the normal head's output),
-            so the candidate is stored and served as a 170 kB adapter on its base; ``full``
-            trains every weight.
+        mode: ``adapter`` (the default) trains only an adapter's tensors
+            (:mod:`models.adapters`: a low-rank update of the decoder's deepest convolutions,
+            the conv biases, the normal head's output), so the candidate is stored and served
+            as a 0.9 MB adapter on its base; ``full`` trains every weight.
         adapter_lr_scale: the learning-rate multiplier of ``adapter`` mode (per-channel
             affines move less per unit of LR than kernels do; chosen by
             ``benchmarks/adapter_modes.py``).
@@ -67,7 +67,7 @@ class AdaptConfig:
     use_canary: bool = True
     device: str = "auto"
     mode: AdaptMode = AdaptMode.adapter
-    adapter_lr_scale: float = 10.0
+    adapter_lr_scale: float = 6.0
 
     def __post_init__(self) -> None:
         if self.mode is AdaptMode.adapter and not self.train.freeze_batchnorm:
@@ -93,7 +93,9 @@ class AdaptOutcome:
     """The adapted copy, what the loop did, and the gate's decision.
 
     Attributes:
-        model: the candidate (eval mode).
+        model: the candidate (eval mode), a plain network (an adapter's factors merged in).
+        adapter: in adapter mode the candidate's adapter tensors (:func:`models.adapters.adapter_bytes`
+            stores them), else None.
         posenet: the co-trained PoseNet in learned-pose mode, else None.
         summary: steps done / applied / skipped, loss history.
         gate: the gate's result (None when the source has no held-out triplets).
@@ -105,6 +107,7 @@ class AdaptOutcome:
     summary: TrainSummary
     gate: GateResult | None
     source: dict[str, object]
+    adapter: dict[str, torch.Tensor] | None = None
 
     @property
     def changed(self) -> bool:
@@ -147,8 +150,18 @@ def weights_digest(model: torch.nn.Module) -> str:
     return digest.hexdigest()
 
 
+@dataclass(frozen=True)
+class AdapterStart:
+    """Where an adapter-mode run on an adapter parent starts: the parent's base and its adapter
+    (so the new adapter applies to the same base and continues from the parent's factors)."""
+
+    base: torch.nn.Module
+    adapter: Adapter
+
+
 def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
-          callbacks: list[Callback] | None = None, should_stop: ShouldStop | None = None) -> AdaptOutcome:
+          callbacks: list[Callback] | None = None, should_stop: ShouldStop | None = None,
+          start: AdapterStart | None = None) -> AdaptOutcome:
     """Adapt a copy of ``parent`` on ``source``'s training triplets, then gate it on the
     held-out ones.
 
@@ -159,13 +172,21 @@ def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
         cfg: loop, objective and gate settings.
         callbacks: after every step (progress); returning True stops the run.
         should_stop: before every step (cancellation).
+        start: in adapter mode, when ``parent`` is itself an adapter on a base: that base and
+            adapter (``parent`` is their merged network, what the gate compares with).
 
     Returns:
         :class:`AdaptOutcome`. Deterministic given ``cfg.train.seed`` on one thread.
     """
     torch.manual_seed(cfg.train.seed)  # PoseNet init and the auto-mask's tie-breaking noise
     device = cfg.training_device()
-    model = copy.deepcopy(parent).to(device)
+    if cfg.mode is AdaptMode.full:
+        model = copy.deepcopy(parent)
+    elif start is None:
+        model = adapter_ready(parent)
+    else:
+        model = adapter_ready(start.base, start.adapter, parent.config)
+    model = model.to(device)
     set_trainable(model, cfg.mode)
     posenet = build_posenet(source.size).to(device) if source.cfg.pose_mode is PoseMode.learned else None
     summary = train(
@@ -174,9 +195,13 @@ def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
         callbacks=callbacks, should_stop=should_stop,
     )
     model = model.cpu().eval()  # the gate, the weights file and serving are on the CPU
+    adapter = None
+    if cfg.mode is AdaptMode.adapter:
+        adapter = extract_adapter(model)
+        model = merge_lora(model)
     posenet = None if posenet is None else posenet.cpu()
     gate = None
     if source.heldout:
         canary = load_canary() if cfg.use_canary else None
         gate = evaluate_gate(model, parent, source.heldout_batch(), cfg.loss, cfg.gate, canary)
-    return AdaptOutcome(model=model, posenet=posenet, summary=summary, gate=gate, source=source.report)
+    return AdaptOutcome(model=model, posenet=posenet, summary=summary, gate=gate, source=source.report, adapter=adapter)

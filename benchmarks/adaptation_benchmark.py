@@ -94,7 +94,7 @@ def run_gfm(checkpoint: Path, target: str, mode: str, seed: int, args: argparse.
     outcome = adapt(parent, source, cfg)
     if cfg.mode is AdaptMode.adapter:
         base_sha = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
-        version_bytes = len(adapter_bytes(outcome.model, base_sha, {}))
+        version_bytes = len(adapter_bytes(outcome.adapter, outcome.model.config, base_sha, {}))
     else:
         version_bytes = len(checkpoint_bytes(outcome.model, {}))
     if args.save_models is not None:

@@ -24,6 +24,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from benchmarks_common import RESULTS  # noqa: E402
+from report_fleet import adapter_section, clip_section, fleet_section  # noqa: E402
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 IMG = DOCS / "img"
@@ -695,7 +696,8 @@ def adaptation_section(runs: Runs) -> list[str]:
     present = sum(len(g) for g in runs.values())
     expected = (len(TARGETS) * len(MODES) + 1) * len(SEEDS)
     out = ["## Adaptation, pose modes side by side", "",
-           "Each run adapts the shipped base `gfm-effnet-lite0` (320x96 input) for 100 steps through "
+           "Each run (`--adapt-mode full`: every weight; the adapter runs are in the next section) adapts the "
+           "shipped base `gfm-effnet-lite0` (320x96 input) for 100 steps through "
            "`adaptation.adapt.adapt` (the code `gfm adapt` and the service worker run: triplet source, loop, "
            "gate), with ground-truth (*given*), *estimated* (`adaptation.pose_estimation`) or *learned* poses "
            "(a PoseNet anchored to the estimated metric poses), seeds 0, 1, 2. Synthetic targets adapt on a "
@@ -907,6 +909,7 @@ def main() -> None:
         lines += resolution_section(resolution)
     if runs:
         lines += adaptation_section(runs)
+    lines += adapter_section() + clip_section(load("clip_to_version")) + fleet_section(load("fleet"))
     if poses:
         lines += poses_section(poses)
     if speed:

@@ -457,20 +457,26 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_adapt(args: argparse.Namespace) -> int:
-    from adaptation.adapt import AdaptConfig, AdaptMode, adapt, weights_digest
+    from adaptation.adapt import AdaptConfig, AdapterStart, AdaptMode, adapt, weights_digest
     from adaptation.training import config_dict
     from gfm_service.store import sha256_hex
     from models.adapters import adapter_bytes, is_adapter, load_adapter
-    from models.checkpoint import save_checkpoint
+    from models.checkpoint import load_checkpoint, save_checkpoint
     from models.files import atomic_write_bytes
 
     parent_path = _checkpoint_path(args.checkpoint)
     if Path(args.out).resolve() == parent_path.resolve():
         raise CliError("--out must differ from --checkpoint (adaptation never overwrites its parent)")
     parent, parent_label = _network(args.checkpoint, args.base)
-    # an adapter written here applies to the whole network at the root of the parent's lineage
-    root_sha = (load_adapter(parent_path).base_sha256 if is_adapter(parent_path)
-                else sha256_hex(parent_path.read_bytes()))
+    # an adapter written here applies to the whole network at the root of the parent's lineage,
+    # and an adapter parent's factors go on training there
+    start = None
+    root_sha = sha256_hex(parent_path.read_bytes())
+    if is_adapter(parent_path):
+        adapter = load_adapter(parent_path)
+        base_path = _base_path(args.base)
+        assert base_path is not None, "_network merged the adapter onto a base"
+        start, root_sha = AdapterStart(base=load_checkpoint(base_path).model, adapter=adapter), adapter.base_sha256
     clips = [_open_clip(args, args.clip)]
     poses = _default_poses(args, clips)
     source = _triplet_source(clips, (parent.config.width, parent.config.height), poses,
@@ -478,7 +484,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     cfg = AdaptConfig(train=_train_config(args, freeze_batchnorm=True), device=args.device,
                       mode=AdaptMode(args.adapt_mode))
     bar = _progress(args.steps, args.command, args.quiet)
-    outcome = adapt(parent, source, cfg, callbacks=[_step_callback(bar)])
+    outcome = adapt(parent, source, cfg, callbacks=[_step_callback(bar)], start=start)
     bar.close()
     if not outcome.changed:
         raise CliError(f"no update was applied ({outcome.summary.skipped_steps} steps skipped: non-finite loss or "
@@ -492,8 +498,8 @@ def cmd_adapt(args: argparse.Namespace) -> int:
         **config_dict(cfg.effective_train()), "applied_steps": str(outcome.summary.applied_steps),
         "weights_digest": weights_digest(outcome.model), "gate_passed": str(gate["passed"] if gate else None),
     }
-    if cfg.mode is AdaptMode.adapter:  # 180 kB on the root base; gfm predict --checkpoint takes it as is
-        atomic_write_bytes(out, adapter_bytes(outcome.model, root_sha, provenance))
+    if outcome.adapter is not None:  # 0.9 MB on the root base; gfm predict --checkpoint takes it as is
+        atomic_write_bytes(out, adapter_bytes(outcome.adapter, outcome.model.config, root_sha, provenance))
     else:
         save_checkpoint(out, outcome.model, provenance)
     report = out.with_suffix(".adapt.json")
@@ -720,7 +726,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="C2", help="adapted checkpoint to write (and C2's .adapt.json: "
                                                               "gate report, triplets, loss history)")
     p.add_argument("--adapt-mode", choices=[m.value for m in AdaptMode], default=AdaptConfig.mode.value,
-                   help=f"adapter: train the adapter's parameters and write a 180 kB adapter file on the parent's base "
+                   help=f"adapter: train the adapter's parameters and write a 0.9 MB adapter file on the parent's base "
                         f"(default: {AdaptConfig.mode.value}); full: every weight, a whole checkpoint")
     p.add_argument("--device", type=_device, default="auto",
                    help="where the training steps run: auto (a GPU when torch sees one, else the CPU), cpu, cuda, cuda:N")

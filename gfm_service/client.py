@@ -241,10 +241,11 @@ class GfMClient:
         sha256 against the registry record and the ETag; returns the digest.
 
         ``format="merged"`` (the default) is a standalone checkpoint for every version (an
-        adapter version's base with it merged in: ``merged_sha256``); ``"adapter"`` is an
-        adapter version's own 170 kB file (``sha256``), which needs its base to be used."""
+        adapter version's base with it merged in: ``merged_sha256``, recorded by the service
+        when it first builds it; before that the body is checked against the ETag alone);
+        ``"adapter"`` is an adapter version's own 0.9 MB file (``sha256``), which needs its base."""
         record = self.get_model(version)
-        expected = record.sha256 if format == "adapter" else record.merged_sha256
+        expected = record.sha256 if format == "adapter" else record.merged_sha256  # None: first build, ETag only
         path = Path(path)
         tmp = path.with_name(path.name + ".part")
         digest = hashlib.sha256()
@@ -258,7 +259,7 @@ class GfMClient:
                     digest.update(chunk)
                     f.write(chunk)
         got = digest.hexdigest()
-        if got != expected or (etag and etag != expected):
+        if (expected is not None and got != expected) or (etag and etag != got):
             tmp.unlink(missing_ok=True)
             raise ChecksumError(f"version {version}: sha256 {got}, registry {expected}, ETag {etag or '-'}")
         tmp.replace(path)

@@ -84,8 +84,9 @@ class Settings(BaseSettings):
     base_weights: Path | None = Field(None, description="None: models' shipped weights")
     seed: int = 0
     model_cache_size: int = Field(4, ge=1, description="whole-network versions kept loaded (LRU)")
-    adapter_cache_bytes: int = Field(256 * 1024 * 1024, ge=1024 * 1024,
-                                     description="bytes of prepared adapters kept loaded (LRU; about 170 kB each)")
+    adapter_cache_bytes: int = Field(1024 * 1024 * 1024, ge=1024 * 1024,
+                                     description="bytes of prepared adapters kept loaded (LRU; 0.87 MB each for the "
+                                                 "shipped base: about 1,200 cameras in the default 1 GiB)")
 
     # Inference runtime and batching (gfm_service/services/runtimes.py, batching.py).
     runtime: Literal["auto", "torch", "onnx"] = Field(
@@ -101,7 +102,7 @@ class Settings(BaseSettings):
     default_steps: int = Field(200, ge=1)
     max_steps: int = Field(20000, ge=1)
     learning_rate: float = Field(1e-4, gt=0)
-    adapt_mode: AdaptMode = Field(AdaptConfig.mode, description="adapter: train and store a 170 kB adapter on the "
+    adapt_mode: AdaptMode = Field(AdaptConfig.mode, description="adapter: train and store a 0.9 MB adapter on the "
                                   "parent's base; full: every weight (a 21.8 MB version)")
     adapter_lr_scale: float = Field(AdaptConfig.adapter_lr_scale, gt=0,
                                     description="learning-rate multiplier of adapter mode")

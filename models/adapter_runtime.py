@@ -1,15 +1,16 @@
 """Many adapters on one base: each sample of a batch with its own adapter, in one forward.
 
-:class:`SharedBase` wraps one base GfM without copying its weights (its convolution kernels
-and the normal head's projection matrices are the base's own tensors) and swaps the layers
-an adapter touches (:mod:`models.adapters`) for per-sample ones: each BatchNorm becomes
-``y = x * scale[b] + shift[b]`` (the adapter's affine folded with the base's running
-statistics), each biased convolution adds ``bias[b]``, the normal head uses sample ``b``'s
-query, biases and output layer, and gamma uses sample ``b``'s gamma range. What sample ``b``
-uses is a :class:`PreparedAdapter`, made once per adapter by :meth:`SharedBase.prepare`
-(tens of kB); a forward then only stacks the batch's vectors. A forward of one adapter
-equals :func:`models.adapters.merge_adapter`'s network up to float rounding (the BatchNorm is
-folded: 1e-6 in gamma, tested in tests/models/test_adapters.py).
+:class:`SharedBase` wraps one base GfM without copying its weights (every kernel, BatchNorm
+and projection matrix is the base's own tensor) and swaps the layers an adapter touches
+(:mod:`models.adapters`) for per-sample ones: each biased convolution adds sample ``b``'s
+bias, each LoRA target adds ``conv(x_b, B_b A_b)`` (as ``B_b (A_b * x_b)``: the rank-32 path,
+one grouped convolution for a batch of different adapters), the normal head uses sample
+``b``'s query, biases and output layer, and gamma uses sample ``b``'s gamma range. What
+sample ``b`` uses is a :class:`PreparedAdapter`, made once per adapter by
+:meth:`SharedBase.prepare` (0.87 MB); a forward then only stacks the batch's tensors. A
+forward of one adapter equals :func:`models.adapters.merge_adapter`'s network up to float
+rounding (the low-rank path is not folded into the kernel: about 1e-6 in gamma, tested in
+tests/models/test_adapters.py).
 
 Convention:
     input ``(B, 3, H, W)`` float32 RGB in ``[0, 1]``; outputs gamma ``(B, 1, H, W)``
@@ -38,21 +39,27 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from models.adapters import NORMAL_HEAD_PARAMETERS, Adapter, check_fits
+from models.adapters import LORA_RANK, LORA_TARGETS, NORMAL_HEAD_PARAMETERS, Adapter, check_fits, shapes_of
 from models.config import GfMConfig
 from models.gamma_map import GammaRange, _signed_log_scalar, signed_log_inv
 from models.gfm import GfM, check_image
 
 __all__ = ["AdapterRuntime", "PreparedAdapter", "SharedBase"]
 
-_BATCH: contextvars.ContextVar[dict[str, torch.Tensor]] = contextvars.ContextVar("gfm_adapter_batch")
-"""The per-sample values of the forward running in this thread: key -> ``(B, ...)``."""
+_BATCH: contextvars.ContextVar[_Batch] = contextvars.ContextVar("gfm_adapter_batch")
+"""The per-sample values of the forward running in this thread."""
+
+
+@dataclass(frozen=True)
+class _Batch:
+    values: dict[str, torch.Tensor]  # key -> (B, ...)
+    same: bool  # every sample has the same adapter (the common case: no grouped convolution)
 
 
 @dataclass(frozen=True)
 class PreparedAdapter:
-    """What one adapter contributes to a forward: key -> tensor (BatchNorm ``<name>.scale`` /
-    ``<name>.shift``, conv ``<name>.bias``, the normal head's parameters, ``gamma.lo`` /
+    """What one adapter contributes to a forward: key -> tensor (conv ``<name>.bias``, LoRA
+    ``<name>.lora_a`` / ``<name>.lora_b``, the normal head's parameters, ``gamma.lo`` /
     ``gamma.hi``), and the config its outputs follow."""
 
     values: dict[str, torch.Tensor]
@@ -63,24 +70,37 @@ class PreparedAdapter:
         return sum(t.numel() * t.element_size() for t in self.values.values())
 
 
-class _PerSampleBatchNorm(nn.Module):
-    def __init__(self, key: str) -> None:
-        super().__init__()
-        self.key = key
+class _PerSampleConv(nn.Module):
+    """A biased convolution with sample ``b``'s bias, and for a LoRA target sample ``b``'s
+    low-rank update ``B_b (A_b * x_b)`` added."""
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        values = _BATCH.get()
-        return torch.addcmul(values[self.key + ".shift"], x, values[self.key + ".scale"])
-
-
-class _PerSampleBiasConv(nn.Module):
-    def __init__(self, conv: nn.Conv2d, key: str) -> None:
+    def __init__(self, conv: nn.Conv2d, key: str, lora: bool) -> None:
         super().__init__()
         self.conv = conv
         self.key = key
+        self.lora = lora
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.conv._conv_forward(x, self.conv.weight, None) + _BATCH.get()[self.key + ".bias"]
+        batch = _BATCH.get()
+        v = batch.values
+        out = self.conv._conv_forward(x, self.conv.weight, None) + v[self.key + ".bias"]
+        if not self.lora:
+            return out
+        a, b = v[self.key + ".lora_a"], v[self.key + ".lora_b"]  # (B, r, C, kh, kw), (B, O, r)
+        if batch.same:
+            low = self.conv._conv_forward(x, a[0], None)
+            return out + F.conv2d(low, b[0][:, :, None, None])
+        n, c, h, w = x.shape
+        conv = self.conv
+        if conv.padding_mode != "zeros":
+            x = F.pad(x, conv._reversed_padding_repeated_twice, mode=conv.padding_mode)
+            padding: object = 0
+        else:
+            padding = conv.padding
+        low = F.conv2d(x.reshape(1, n * c, *x.shape[-2:]), a.reshape(n * LORA_RANK, *a.shape[2:]), None,
+                       conv.stride, padding, conv.dilation, groups=n)
+        low = low.reshape(n, LORA_RANK, *low.shape[-2:])
+        return out + torch.einsum("brhw,bor->bohw", low, b)
 
 
 class _PerSampleNormalHead(nn.Module):
@@ -93,7 +113,7 @@ class _PerSampleNormalHead(nn.Module):
         self.scale = head.pool.scale
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        v = _BATCH.get()
+        v = _BATCH.get().values
         tokens = features.flatten(2).transpose(1, 2)  # (B, N, C)
         keys = F.linear(tokens, self.key_weight) + v["normal_head.pool.key.bias"][:, None, :]
         weights = (torch.einsum("bnc,bc->bn", keys, v["normal_head.pool.query"]) * self.scale).softmax(dim=1)
@@ -115,18 +135,18 @@ class SharedBase:
         self.config = base.config
         shared_tensors = {id(t): t for t in itertools.chain(base.parameters(), base.buffers())}
         net = copy.deepcopy(base, memo=dict(shared_tensors)).eval()
-        self._bn: dict[str, nn.BatchNorm2d] = {}
         self._biased: list[str] = []
         for name, module in list(base.named_modules()):
-            if isinstance(module, nn.BatchNorm2d):
-                self._bn[name] = module
-                net.set_submodule(name, _PerSampleBatchNorm(name))
-            elif isinstance(module, nn.Conv2d) and module.bias is not None:
+            if isinstance(module, nn.Conv2d) and module.bias is not None:
                 self._biased.append(name)
-                net.set_submodule(name, _PerSampleBiasConv(net.get_submodule(name), name))
+                net.set_submodule(name, _PerSampleConv(net.get_submodule(name), name, lora=name in LORA_TARGETS))
+        missing = [t for t in LORA_TARGETS if t not in self._biased]
+        if missing:
+            raise ValueError(f"base: no biased convolution {missing[0]!r} to adapt")
         net.normal_head = _PerSampleNormalHead(base.normal_head)
         self.net = net
         self._state = base.state_dict()
+        self._shapes = shapes_of(base)
 
     def prepare(self, adapter: Adapter | None) -> PreparedAdapter:
         """The per-layer values of ``adapter`` (None: the base itself), ready for :meth:`forward`.
@@ -135,15 +155,19 @@ class SharedBase:
             models.adapters.AdapterError: the adapter was made for another architecture.
         """
         if adapter is not None:
-            check_fits(adapter, self.base)
+            check_fits(adapter, self.config, self._shapes)
         tensors = {**self._state, **(adapter.tensors if adapter is not None else {})}
         config = adapter.config if adapter is not None else self.config
         values: dict[str, torch.Tensor] = {}
         with torch.no_grad():
-            for name, bn in self._bn.items():
-                scale = tensors[f"{name}.weight"] / torch.sqrt(bn.running_var + bn.eps)
-                values[f"{name}.scale"] = scale.reshape(-1, 1, 1).float().contiguous()
-                values[f"{name}.shift"] = (tensors[f"{name}.bias"] - bn.running_mean * scale).reshape(-1, 1, 1).float()
+            for target in LORA_TARGETS:
+                if adapter is None:  # the base itself: a zero update
+                    conv = self.base.get_submodule(target)
+                    a = torch.zeros(LORA_RANK, conv.in_channels // conv.groups, *conv.kernel_size)
+                    b = torch.zeros(conv.out_channels, LORA_RANK)
+                else:
+                    a, b = adapter.tensors[f"{target}.lora_a"], adapter.tensors[f"{target}.lora_b"]
+                values[f"{target}.lora_a"], values[f"{target}.lora_b"] = a.float().contiguous(), b.float().contiguous()
             for name in self._biased:
                 values[f"{name}.bias"] = tensors[f"{name}.bias"].reshape(-1, 1, 1).float().contiguous()
             for name in NORMAL_HEAD_PARAMETERS:
@@ -160,17 +184,18 @@ class SharedBase:
         if len(adapters) != x.shape[0]:
             raise ValueError(f"adapters: one per sample expected, got {len(adapters)} for a batch of {x.shape[0]}")
         first = adapters[0]
-        if all(a is first for a in adapters):
-            batch = {k: v.unsqueeze(0).expand(x.shape[0], *v.shape) for k, v in first.values.items()}
+        same = all(a is first for a in adapters)
+        if same:
+            values = {k: v.unsqueeze(0).expand(x.shape[0], *v.shape) for k, v in first.values.items()}
         else:
-            batch = {k: torch.stack([a.values[k] for a in adapters]) for k in first.values}
-        token = _BATCH.set(batch)
+            values = {k: torch.stack([a.values[k] for a in adapters]) for k in first.values}
+        token = _BATCH.set(_Batch(values, same=same))
         try:
             with torch.inference_mode():
                 x = x.contiguous(memory_format=torch.channels_last)
                 features = self.net.encoder(x)
                 logits = self.net.decoder.logits(features, 1)[0]
-                lo, hi = batch["gamma.lo"], batch["gamma.hi"]
+                lo, hi = values["gamma.lo"], values["gamma.hi"]
                 gamma = signed_log_inv(lo + (hi - lo) * torch.sigmoid(logits), self.config.alpha)
                 normal = self.net.normal_head(features[-1])
         finally:

@@ -46,9 +46,11 @@ __all__ = [
     "LoadedCheckpoint",
     "NonFiniteWeightsError",
     "AdapterCheckpointError",
+    "adapter_file_bytes",
     "checkpoint_bytes",
     "load_checkpoint",
     "read_checkpoint_meta",
+    "read_tensor_shapes",
     "save_checkpoint",
 ]
 
@@ -194,8 +196,7 @@ def _meta_for(config: ModelConfig, provenance: dict[str, Any], dtype: str,
 
 
 def checkpoint_bytes(
-    model: nn.Module, provenance: dict[str, Any], dtype: torch.dtype = torch.float32,
-    *, adapter: dict[str, Any] | None = None, only: frozenset[str] | None = None,
+    model: nn.Module, provenance: dict[str, Any], dtype: torch.dtype = torch.float32
 ) -> bytes:
     """Serialise ``model`` (weights + config + provenance) to safetensors bytes.
 
@@ -205,8 +206,6 @@ def checkpoint_bytes(
         provenance: JSON-serialisable dict describing where the weights come from.
         dtype: storage dtype of floating tensors, ``torch.float32`` or ``torch.float16``
             (integer buffers are kept as they are).
-        adapter, only: an adapter file (:mod:`models.adapters`): its header entry, and the
-            state-dict names it stores.
 
     Return:
         the file content; identical inputs give identical bytes.
@@ -217,11 +216,19 @@ def checkpoint_bytes(
     """
     if dtype not in _DTYPES:
         raise CheckpointError(f"dtype: expected torch.float32 or torch.float16, got {dtype}")
-    meta = _meta_for(_model_config(model), provenance, _DTYPES[dtype], adapter)
+    return _serialise(_meta_for(_model_config(model), provenance, _DTYPES[dtype]), model.state_dict(), dtype)
+
+
+def adapter_file_bytes(config: ModelConfig, tensors: dict[str, torch.Tensor], provenance: dict[str, Any],
+                       adapter: dict[str, Any]) -> bytes:
+    """An adapter file (:mod:`models.adapters`): ``tensors`` (float32) with the adapted
+    network's ``config``, ``provenance`` and the ``adapter`` header entry; deterministic."""
+    return _serialise(_meta_for(config, provenance, "float32", adapter), tensors, torch.float32)
+
+
+def _serialise(meta: CheckpointMeta, state: dict[str, torch.Tensor], dtype: torch.dtype) -> bytes:
     tensors: dict[str, torch.Tensor] = {}
-    for name, value in model.state_dict().items():
-        if only is not None and name not in only:
-            continue
+    for name, value in state.items():
         value = value.detach().cpu()
         if value.is_floating_point():
             value = value.to(dtype)
@@ -288,6 +295,22 @@ def _check_data_length(data: bytes) -> None:
     if have < need:
         raise CorruptCheckpointError(f"checkpoint: truncated: the header describes {need} bytes of tensor data, "
                               f"the file holds {have}")
+
+
+def read_tensor_shapes(source: Source) -> dict[str, tuple[int, ...]]:
+    """Name -> shape of every tensor a checkpoint file path or bytes holds, from its header
+    alone (no tensor read, no model built).
+
+    Raises:
+        CheckpointError: unreadable or not a gfm checkpoint.
+    """
+    data = _read(source, header_only=True)
+    _parse_meta(data)
+    header = json.loads(data[8 : 8 + int.from_bytes(data[:8], "little")])
+    try:
+        return {k: tuple(int(d) for d in v["shape"]) for k, v in header.items() if k != "__metadata__"}
+    except (TypeError, KeyError, ValueError) as e:
+        raise CorruptCheckpointError(f"checkpoint: malformed tensor entry in the header ({e!r})") from e
 
 
 def read_checkpoint_meta(source: Source) -> CheckpointMeta:

@@ -37,23 +37,27 @@ def get_weights(version: VersionId, registry: RegistryDep, format: WeightsFormat
                 if_none_match: Annotated[str | None, Header()] = None) -> Response:
     """A standalone checkpoint (the default; for an adapter version its base with it merged in,
     ``merged_sha256``), or with ``format=adapter`` an adapter version's own file (``sha256``).
-    ETag: the sha256 of the body; If-None-Match -> 304."""
+    ETag: the sha256 of the body; If-None-Match -> 304 (after both blobs are checked)."""
     v = registry.get(version)
     if format == "adapter" and v.kind != "adapter":
         raise BadInput(f"format: model version {v.id} is a whole network, not an adapter", code="not_an_adapter")
-    digest = v.sha256 if format == "adapter" or v.kind == "full" else v.merged_sha256
-    etag = f'"{digest}"'
-    if if_none_match is not None and if_none_match.strip() in (etag, digest):
+    stored = format == "adapter" or v.kind == "full"
+    digest = v.sha256 if stored else v.merged_sha256
+    if if_none_match is not None and digest is not None and if_none_match.strip() in (f'"{digest}"', digest):
         registry.weights_path(v.id)  # a damaged blob is 503, not a 304 for bytes nobody can serve
-        return Response(status_code=304, headers={"ETag": etag})
-    headers = {"ETag": etag, "X-GfM-SHA256": digest}
+        if v.base_id is not None and not stored:
+            registry.weights_path(v.base_id)
+        return Response(status_code=304, headers={"ETag": f'"{digest}"'})
     name = f"gfm-v{v.id}{'-adapter' if format == 'adapter' else ''}.safetensors"
-    if digest == v.sha256:
+    if stored:
         _, path = registry.weights_path(v.id)
-        return FileResponse(path, media_type="application/octet-stream", filename=name, headers=headers)
-    _, merged = registry.merged_weights(v.id)
+        return FileResponse(path, media_type="application/octet-stream", filename=name,
+                            headers={"ETag": f'"{v.sha256}"', "X-GfM-SHA256": v.sha256})
+    v, merged = registry.merged_weights(v.id)  # records merged_sha256 the first time
+    assert v.merged_sha256 is not None
     return Response(merged, media_type="application/octet-stream",
-                    headers={**headers, "Content-Disposition": f'attachment; filename="{name}"'})
+                    headers={"ETag": f'"{v.merged_sha256}"', "X-GfM-SHA256": v.merged_sha256,
+                             "Content-Disposition": f'attachment; filename="{name}"'})
 
 
 @router.get("/{version}/heldout", response_model=HeldoutPublic)

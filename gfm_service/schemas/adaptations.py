@@ -60,7 +60,7 @@ class AdaptationCreate(Strict):
     poses: PoseMode = PoseMode.auto
     promote: bool = False
     learning_rate: float | None = Field(None, gt=0, le=1.0, allow_inf_nan=False, description="AdamW learning rate, (0, 1]")
-    adapt_mode: AdaptMode | None = Field(None, description="adapter (a 170 kB version on the parent's base) or full; "
+    adapt_mode: AdaptMode | None = Field(None, description="adapter (a 0.9 MB version on the parent's base) or full; "
                                          "default: the service's GFM_ADAPT_MODE")
     retry_of: DbId | None = None
 

@@ -106,8 +106,9 @@ class ModelVersionPublic(BaseModel):
     created: float
     kind: VersionKind = Field("full", description="full: a whole network; adapter: parameters on base_id")
     base_id: int | None = Field(None, description="the full version an adapter applies to")
-    merged_sha256: str = Field(description="sha256 of the standalone checkpoint GET /v1/models/{id}/weights returns "
-                               "by default (a full version: its sha256; an adapter: its base with it merged in)")
+    merged_sha256: str | None = Field(None, description="sha256 of the standalone checkpoint GET "
+                                      "/v1/models/{id}/weights returns by default: a full version's sha256; for an "
+                                      "adapter (its base with it merged in) recorded when first built, null before")
 
 
 class ProductionUpdate(Strict):

@@ -12,8 +12,8 @@ Two kinds of entry:
   on disk; the switch replaces the cache entry, so a request keeps the runtime it resolved.
 - An **adapter** version (:mod:`models.adapters`) is served on its base's one
   :class:`~models.adapter_runtime.SharedBase` (built once per base, from the base's cached
-  network, without copying it): its entry is the adapter's prepared per-layer values, about
-  170 kB, kept LRU by bytes (``adapter_cache_bytes``). Loading an adapter re-checks its base's
+  network, without copying it): its entry is the adapter's prepared tensors, 0.87 MB for the
+  shipped base, kept LRU by bytes (``adapter_cache_bytes``). Loading an adapter re-checks its base's
   blob, so a base whose file went missing or was damaged takes its adapters out of service
   (503 ``weights_missing`` / ``weights_corrupt``) as they load, never a silent fallback.
   Adapter versions run on torch: one ONNX export per base would have to take the adapter's
@@ -78,7 +78,7 @@ class ModelCache:
     """
 
     def __init__(self, registry: ModelRegistry, capacity: int, exports: OnnxExports | None = None,
-                 size: tuple[int | None, int | None] = (None, None), adapter_bytes: int = 256 * 1024 * 1024) -> None:
+                 size: tuple[int | None, int | None] = (None, None), adapter_bytes: int = 1024 * 1024 * 1024) -> None:
         self.registry = registry
         self.capacity = capacity
         self.exports = exports

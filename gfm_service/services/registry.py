@@ -1,7 +1,7 @@
 """The model registry: immutable versions in the blob store, per-camera production pointers.
 
 A version is ``full`` (a whole checkpoint) or an ``adapter`` (:mod:`models.adapters`: a
-170 kB file of the parameters adaptation trains, on the full version ``base_id``, whose
+0.9 MB file of the parameters adaptation trains, on the full version ``base_id``, whose
 sha256 the file names). Everything else (status, gate, lineage, pointers) is the same for
 both; :meth:`ModelRegistry.merged_weights` rebuilds an adapter version's whole checkpoint.
 
@@ -21,6 +21,7 @@ from typing import Any, TypeVar
 from gfm_service.errors import BadInput, Conflict, NotFound, ServiceUnavailable
 from gfm_service.schemas.models import ModelVersionPublic, ProductionEvent, ProductionPublic, VersionStatus
 from gfm_service.services.weights import (
+    check_adapter_fits,
     is_adapter_bytes,
     load_adapter_bytes,
     load_weights_bytes,
@@ -65,15 +66,13 @@ class ModelRegistry:
         if parent_id is not None:
             self.get(parent_id)
         if is_adapter_bytes(data):
-            adapter = load_adapter_bytes(data)
-            base = self.full_version(adapter.base_sha256)
+            base = self.full_version(load_adapter_bytes(data).base_sha256)
             _, base_bytes = self.verified_weights(base.id)
+            adapter = check_adapter_fits(data, base_bytes)  # 422 unless it fits the base
             provenance = provenance_of(adapter.provenance, source="import", note=note)
-            merged = merged_checkpoint(base_bytes, data, provenance)  # 422 unless it fits the base
             return self.register(data, NewVersion(source="import", status="accepted", config=adapter.config.to_dict(),
                                                   provenance=provenance, parent_id=parent_id or base.id,
-                                                  camera_id=camera_id, kind="adapter", base_id=base.id,
-                                                  merged_sha256=sha256_hex(merged)))
+                                                  camera_id=camera_id, kind="adapter", base_id=base.id))
         loaded = load_weights_bytes(data)
         provenance = provenance_of(loaded.provenance, source="import", note=note)
         return self.register(data, NewVersion(source="import", status="accepted", config=loaded.config,
@@ -110,17 +109,30 @@ class ModelRegistry:
     def merged_weights(self, version_id: int) -> tuple[ModelVersionPublic, bytes]:
         """A standalone checkpoint of the version: its stored bytes for a full version; for an
         adapter, its base's weights with the adapter's in place (float32, with the adapter
-        version's provenance; the same bytes on every call). Both blobs are sha256-checked.
+        version's provenance; the same bytes on every call). Both blobs are sha256-checked; the
+        first build records the checkpoint's sha256 (``merged_sha256``), every later one must
+        match it. Returns the version as recorded after that.
 
         Raises:
-            ServiceUnavailable: the version's or its base's blob is missing or damaged.
+            ServiceUnavailable: the version's or its base's blob is missing or damaged, or a
+                build that differs from the recorded digest (``weights_corrupt``).
         """
         v, data = self.verified_weights(version_id)
         if v.kind == "full":
             return v, data
         assert v.base_id is not None, "an adapter version names its base"
         _, base_bytes = self.verified_weights(v.base_id)
-        return v, merged_checkpoint(base_bytes, data, v.provenance)
+        merged = merged_checkpoint(base_bytes, data, v.provenance)
+        digest = sha256_hex(merged)
+        if v.merged_sha256 is None:
+            with self.db.transaction() as conn:
+                self.repo.record_merged_sha256(conn, v.id, digest)
+            v = self.get(v.id)
+        if v.merged_sha256 != digest:
+            self.integrity_failures["corrupt"] += 1
+            raise ServiceUnavailable(f"model version {v.id}: its merged checkpoint does not hash to the recorded "
+                                     "merged_sha256; the version is out of service", code="weights_corrupt")
+        return v, merged
 
     def find_base(self, sha256: str) -> ModelVersionPublic | None:
         row = self.repo.find_base(sha256)
@@ -254,5 +266,5 @@ def _public(row: Any) -> ModelVersionPublic:
         created=row["created"],
         kind=row["kind"],
         base_id=row["base_id"],
-        merged_sha256=row["merged_sha256"] or row["sha256"],
+        merged_sha256=row["merged_sha256"] if row["kind"] == "adapter" else row["sha256"],
     )

@@ -19,14 +19,21 @@ from pydantic import ValidationError
 from gfm_service.errors import BadInput
 from gfm_service.schemas.models import Provenance
 from gfm_service.settings import Settings
-from models.adapters import Adapter, adapter_bytes, is_adapter, load_adapter, merge_adapter
-from models.checkpoint import CheckpointError, NonFiniteWeightsError, checkpoint_bytes, load_checkpoint
-from models.config import GfMConfig
+from models.adapters import Adapter, adapter_bytes, check_fits, is_adapter, load_adapter, merge_adapter
+from models.checkpoint import (
+    CheckpointError,
+    NonFiniteWeightsError,
+    checkpoint_bytes,
+    load_checkpoint,
+    read_checkpoint_meta,
+    read_tensor_shapes,
+)
+from models.config import ConfigError, GfMConfig, config_from_dict
 from models.gfm import GfM
 from models.registry import build_model, default_weights_path, variant_config
 
 __all__ = ["LoadedWeights", "adapter_to_bytes", "base_weights", "checkpoint_to_bytes", "fresh_config",
-           "is_adapter_bytes", "load_adapter_bytes", "load_weights", "load_weights_bytes", "merged_checkpoint", "merged_network",
+           "check_adapter_fits", "is_adapter_bytes", "load_adapter_bytes", "load_weights", "load_weights_bytes", "merged_checkpoint", "merged_network",
            "provenance_of"]
 
 log = logging.getLogger("gfm_service.weights")
@@ -46,9 +53,11 @@ def checkpoint_to_bytes(model: GfM, provenance: Provenance) -> bytes:
     return checkpoint_bytes(model, provenance.model_dump(mode="json", exclude_none=True), dtype=torch.float32)
 
 
-def adapter_to_bytes(model: GfM, base_sha256: str, provenance: Provenance) -> bytes:
-    """The adapter file of ``model`` on the base whose stored weights hash to ``base_sha256``."""
-    return adapter_bytes(model, base_sha256, provenance.model_dump(mode="json", exclude_none=True))
+def adapter_to_bytes(tensors: dict[str, torch.Tensor], config: GfMConfig, base_sha256: str,
+                     provenance: Provenance) -> bytes:
+    """The adapter file of ``tensors`` (an adapter-mode run's ``AdaptOutcome.adapter``) for a
+    network of ``config`` on the base whose stored weights hash to ``base_sha256``."""
+    return adapter_bytes(tensors, config, base_sha256, provenance.model_dump(mode="json", exclude_none=True))
 
 
 def is_adapter_bytes(data: bytes) -> bool:
@@ -77,6 +86,25 @@ def load_adapter_bytes(data: bytes) -> Adapter:
         raise BadInput(f"weights: not a valid GfM adapter ({e})", code="invalid_weights") from e
 
 
+def check_adapter_fits(adapter: bytes, base: bytes) -> Adapter:
+    """The adapter of ``adapter`` bytes, checked against the base checkpoint's header alone
+    (config and tensor shapes: no network is built).
+
+    Raises:
+        BadInput: not a valid adapter, or one that does not fit the base (``invalid_weights``).
+    """
+    loaded = load_adapter_bytes(adapter)
+    try:
+        meta = read_checkpoint_meta(base)
+        config = config_from_dict(meta.architecture, meta.config)
+        if not isinstance(config, GfMConfig):
+            raise CheckpointError(f"the base is a {meta.architecture!r} network, not a GfM")
+        check_fits(loaded, config, read_tensor_shapes(base))
+    except (CheckpointError, ConfigError) as e:
+        raise BadInput(f"weights: the adapter does not fit its base ({e})", code="invalid_weights") from e
+    return loaded
+
+
 def merged_network(base: bytes, adapter: bytes) -> GfM:
     """The whole network of an adapter version: its base's weights with the adapter's in place.
 
@@ -92,7 +120,7 @@ def merged_network(base: bytes, adapter: bytes) -> GfM:
 def merged_checkpoint(base: bytes, adapter: bytes, provenance: Provenance) -> bytes:
     """The standalone checkpoint of an adapter version (its base with it merged in, float32,
     carrying the version's ``provenance``): the same bytes wherever and whenever it is built,
-    so its sha256 is recorded at registration (``merged_sha256``) and checked on download."""
+    so its sha256 is recorded the first time (``merged_sha256``) and checked every later time."""
     return checkpoint_to_bytes(merged_network(base, adapter), provenance)
 
 

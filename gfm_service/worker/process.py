@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from adaptation.adapt import AdaptConfig, AdaptOutcome, adapt, weights_digest
+from adaptation.adapt import AdaptConfig, AdapterStart, AdaptOutcome, adapt, weights_digest
 from adaptation.gate import GateResult
 from adaptation.losses import LossConfig
 from adaptation.training import StepLog, TrainConfig
@@ -43,7 +43,7 @@ from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService, motion_config
 from gfm_service.services.registry import ModelRegistry, NewVersion
 from gfm_service.services.runtimes import export_for_registration, serving_size
-from gfm_service.services.weights import adapter_to_bytes, checkpoint_to_bytes, load_weights, merged_checkpoint
+from gfm_service.services.weights import adapter_to_bytes, checkpoint_to_bytes, load_adapter_bytes, load_weights
 from gfm_service.settings import Settings
 from gfm_service.store import Database, DataStore, sha256_hex
 from gfm_service.store.repositories import JobRepository
@@ -126,7 +126,7 @@ class JobInputs:
     parent: GfM
     source: TripletSource
     root: ModelVersionPublic
-    root_bytes: bytes
+    start: AdapterStart | None = None
 
 
 def load_inputs(settings: Settings, store: DataStore, spec: JobSpec) -> JobInputs:
@@ -135,9 +135,12 @@ def load_inputs(settings: Settings, store: DataStore, spec: JobSpec) -> JobInput
     camera = cameras.spec(spec.camera_id)
     registry = ModelRegistry(store)
     parent_version, parent_bytes = registry.merged_weights(spec.base_version)  # sha256-checked
-    root, root_bytes = ((parent_version, parent_bytes) if parent_version.base_id is None
-                        else registry.verified_weights(parent_version.base_id))
     parent = with_gamma_range(load_weights(parent_bytes).model, camera.gamma_min, camera.gamma_max)
+    root, start = parent_version, None
+    if parent_version.base_id is not None:  # an adapter parent: the new adapter continues its factors on its base
+        root, root_bytes = registry.verified_weights(parent_version.base_id)
+        _, adapter = registry.verified_weights(parent_version.id)
+        start = AdapterStart(base=load_weights(root_bytes).model, adapter=load_adapter_bytes(adapter))
     size = serving_size(parent.config, settings.model_width, settings.model_height)
     K = np.array(camera.intrinsics.matrix(), dtype=np.float64)
     normal_ref = np.asarray(camera.mounting.reference_normal(), dtype=np.float64)
@@ -146,7 +149,7 @@ def load_inputs(settings: Settings, store: DataStore, spec: JobSpec) -> JobInput
                          poses=d.poses, name=f"clip {cid}")
               for cid, d in ((cid, clips.load(cid)) for cid in spec.clip_ids)]
     return JobInputs(parent=parent, source=TripletSource(frames, size, source_config(settings, spec.pose_mode)), root=root,
-                     root_bytes=root_bytes)
+                     start=start)
 
 
 def provenance(job_id: int, spec: JobSpec, outcome: AdaptOutcome, source: TripletSource) -> Provenance:
@@ -182,10 +185,9 @@ def record_outcome(settings: Settings, store: DataStore, job_id: int, token: str
     prov = provenance(job_id, spec, outcome, source)
     state = JobState.succeeded if gate.passed else JobState.rejected
     adapter = spec.adapt_mode is AdaptMode.adapter
-    merged_sha256 = None
     if adapter:
-        weights = adapter_to_bytes(outcome.model, inputs.root.sha256, prov)
-        merged_sha256 = sha256_hex(merged_checkpoint(inputs.root_bytes, weights, prov))
+        assert outcome.adapter is not None, "an adapter-mode run returns its adapter"
+        weights = adapter_to_bytes(outcome.adapter, outcome.model.config, inputs.root.sha256, prov)
     else:
         weights = checkpoint_to_bytes(outcome.model, prov)
         if gate.passed:
@@ -196,7 +198,7 @@ def record_outcome(settings: Settings, store: DataStore, job_id: int, token: str
             source="adaptation", status="candidate", config=outcome.model.config.to_dict(), provenance=prov,
             parent_id=spec.base_version, camera_id=spec.camera_id, clip_ids=tuple(spec.clip_ids),
             gate=gate, job_id=job_id, kind="adapter" if adapter else "full",
-            base_id=inputs.root.id if adapter else None, merged_sha256=merged_sha256,
+            base_id=inputs.root.id if adapter else None,
         ),
         status="accepted" if gate.passed else "rejected", promote=gate.passed and spec.promote, state=state,
         gate=gate, error=None if gate.passed else "; ".join(gate.reasons),
@@ -233,7 +235,7 @@ def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None 
         inputs = load_inputs(settings, store, spec)
         progress = _Progress(db, job_id, token, spec.steps, settings.progress_every_s, parent_pid)
         outcome = adapt(inputs.parent, inputs.source, adapt_config(settings, spec), callbacks=[progress],
-                        should_stop=progress.should_stop)
+                        should_stop=progress.should_stop, start=inputs.start)
         progress.should_stop()  # re-check before the gate's result is written
         return record_outcome(settings, store, job_id, token, spec, outcome, inputs)
     except _Stop as stop:

@@ -1,4 +1,4 @@
-"""Adapter versions through the service: imported as 180 kB files on a base version, served
+"""Adapter versions through the service: imported as 0.9 MB files on a base version, served
 per camera on one shared base (each answer names the version the camera's pointer holds and
 equals ``predict()`` with the merged checkpoint the service hands out), downloaded merged or
 as the adapter, refused when their base is unknown or damaged; and, slow, the same on real
@@ -23,7 +23,7 @@ from fastapi.testclient import TestClient
 from gfm_service.app import create_app
 from gfm_service.schemas.inference import META_HEADER
 from live_server import LiveServer
-from models.adapters import adapter_bytes, adapter_parameter_names, is_adapter
+from models.adapters import adapter_bytes, extract_adapter, is_adapter, perturbed
 from models.camera import PinholeCamera
 from models.checkpoint import checkpoint_bytes, load_checkpoint
 from models.predict import for_inference, predict
@@ -34,14 +34,8 @@ CAMERAS = 6
 
 def make_adapter(base: bytes, seed: int) -> bytes:
     """An adapter file on ``base``: every adapter parameter of it moved by a seeded amount."""
-    model = load_checkpoint(base).model
-    g = torch.Generator().manual_seed(seed)
-    names = adapter_parameter_names(model)
-    with torch.no_grad():
-        for name, p in model.named_parameters():
-            if name in names:
-                p.add_(0.05 * torch.randn(p.shape, generator=g))
-    return adapter_bytes(model, hashlib.sha256(base).hexdigest(), {"note": f"seed {seed}"})
+    model = perturbed(load_checkpoint(base).model, seed)
+    return adapter_bytes(extract_adapter(model), model.config, hashlib.sha256(base).hexdigest(), {"note": f"seed {seed}"})
 
 
 def infer(post, url: str, image: bytes, camera_id: str) -> tuple[dict, dict[str, np.ndarray]]:  # noqa: ANN001
@@ -85,7 +79,7 @@ def test_each_camera_is_served_its_adapter_on_the_shared_base(app: TestClient, s
     for cam, data in adapters.items():
         v = _import(app, data, cam)
         assert v["kind"] == "adapter" and v["base_id"] == 1 and v["size"] == len(data) < 1_000_000
-        assert v["sha256"] == hashlib.sha256(data).hexdigest() != v["merged_sha256"]
+        assert v["sha256"] == hashlib.sha256(data).hexdigest() and v["merged_sha256"] is None  # built on demand
         assert app.put(f"/v1/cameras/{cam}/production", json={"version": v["id"]}).status_code == 200
         versions[cam] = v
     rgb = synthetic_clip.images[1]
@@ -98,9 +92,12 @@ def test_each_camera_is_served_its_adapter_on_the_shared_base(app: TestClient, s
         assert meta["model_version"] == versions[cam]["id"]
         if cam not in merged:
             r = app.get(f"/v1/models/{versions[cam]['id']}/weights")
-            assert r.status_code == 200 and r.headers["etag"] == f'"{versions[cam]["merged_sha256"]}"'
-            assert hashlib.sha256(r.content).hexdigest() == versions[cam]["merged_sha256"]  # recorded at import
+            recorded = app.get(f"/v1/models/{versions[cam]['id']}").json()["merged_sha256"]  # on the first build
+            assert r.status_code == 200 and r.headers["etag"] == f'"{recorded}"'
+            assert hashlib.sha256(r.content).hexdigest() == recorded
+            assert app.get(f"/v1/models/{versions[cam]['id']}/weights").content == r.content  # the same bytes again
             assert not is_adapter(r.content)  # a standalone checkpoint, as fleet tooling expects
+            versions[cam]["merged_sha256"] = recorded
             merged[cam] = r.content
         assert_matches_merged(meta, maps, merged[cam], rgb, synthetic_clip)
     first, second = (infer(app.post, "", image, cam)[1]["gamma"] for cam in ("cam0", "cam1"))
@@ -115,19 +112,18 @@ def test_each_camera_is_served_its_adapter_on_the_shared_base(app: TestClient, s
     assert metrics['gfm_loaded_model_versions{kind="adapter"}'] == CAMERAS
     assert metrics['gfm_model_cache_misses{kind="adapter"}'] == CAMERAS and metrics["gfm_model_cache_shared_bases"] == 1
     assert metrics['gfm_model_cache_hits{kind="adapter"}'] >= len(order) - CAMERAS
-    assert 0 < metrics["gfm_model_cache_adapter_bytes"] < CAMERAS * 200_000
+    assert 0 < metrics["gfm_model_cache_adapter_bytes"] < CAMERAS * 1_000_000
 
 
 @pytest.mark.parametrize("backend", ["sqlite"], indirect=True)
 def test_adapters_without_their_base_or_that_do_not_fit_are_refused(app: TestClient):
     base = app.get("/v1/models/1/weights").content
-    model = load_checkpoint(base).model
-    foreign = adapter_bytes(model, "ab" * 32, {})
+    model = perturbed(load_checkpoint(base).model, 0)
+    tensors = extract_adapter(model)
+    foreign = adapter_bytes(tensors, model.config, "ab" * 32, {})
     assert_error(app.post("/v1/models", files={"weights": ("a", foreign)}), 409, "base_not_found")
-    resized = load_checkpoint(base).model
-    with torch.no_grad():  # an adapter that names the base but whose tensors are not its shapes
-        resized.decoder.heads[0].bias = torch.nn.Parameter(torch.zeros(2))
-    wrong = adapter_bytes(resized, hashlib.sha256(base).hexdigest(), {})
+    tensors["decoder.heads.0.bias"] = torch.zeros(2)  # names the base, but a tensor is not its shape
+    wrong = adapter_bytes(tensors, model.config, hashlib.sha256(base).hexdigest(), {})
     assert_error(app.post("/v1/models", files={"weights": ("a", wrong)}), 422, "invalid_weights")
     before = app.get("/v1/models").json()["count"]
     assert before == 1  # nothing refused was registered
@@ -160,15 +156,15 @@ def test_a_damaged_or_missing_base_takes_its_adapters_out_of_service(app: TestCl
 @pytest.mark.slow
 @pytest.mark.parametrize("backend", ["sqlite", "postgres-s3"], indirect=True)
 def test_fifty_cameras_on_two_replicas(tmp_path: Path, backend, synthetic_clip: SyntheticClip):  # noqa: ANN001
-    """Two real servers on one store: 50 cameras with adapter versions, inferred in random
-    order through either replica, each answer the camera's production version and equal to
-    predict() with its merged checkpoint; promotion and rollback on one replica are seen on the
-    next request through the other."""
-    env = {k.upper() if k != "data_dir" else k: str(v) for k, v in backend.overrides(tmp_path / "store").items()}
-    env = {f"GFM_{k}": v for k, v in env.items()}
+    """Real servers on one store (two replicas on PostgreSQL + S3; the embedded SQLite store
+    has one server): 50 cameras with adapter versions, inferred in random order through either
+    replica, each answer the camera's production version and equal to predict() with its merged
+    checkpoint; promotion and rollback on one replica are seen on the next request through the
+    other."""
+    env = {f"GFM_{k.upper()}": str(v) for k, v in backend.overrides(tmp_path / "store").items()}
     env["GFM_MODEL_WIDTH"], env["GFM_MODEL_HEIGHT"] = str(W), str(H)
     a = LiveServer(tmp_path / "a", env).start()
-    b = LiveServer(tmp_path / "b", env).start()
+    b = LiveServer(tmp_path / "b", env).start() if backend.name == "postgres-s3" else a
     try:
         cams = [f"fleet{i:02d}" for i in range(50)]
         base = httpx.get(f"{a.url}/v1/models/1/weights", timeout=60).content
@@ -194,7 +190,8 @@ def test_fifty_cameras_on_two_replicas(tmp_path: Path, backend, synthetic_clip: 
             assert meta["model_version"] == versions[cam]["id"]
             if cam not in checked and len(checked) < 10:  # ten cameras against their merged download
                 merged = httpx.get(f"{server.url}/v1/models/{versions[cam]['id']}/weights", timeout=60).content
-                assert hashlib.sha256(merged).hexdigest() == versions[cam]["merged_sha256"]
+                recorded = httpx.get(f"{a.url}/v1/models/{versions[cam]['id']}", timeout=30).json()["merged_sha256"]
+                assert hashlib.sha256(merged).hexdigest() == recorded  # recorded by whichever replica built it
                 assert_matches_merged(meta, maps, merged, rgb, synthetic_clip)
                 checked.add(cam)
         # a second adapter for one camera: promoted on A, seen through B; rolled back on B, seen through A

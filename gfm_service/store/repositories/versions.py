@@ -30,7 +30,6 @@ class NewVersion:
     job_id: int | None = None
     kind: VersionKind = "full"
     base_id: int | None = None
-    merged_sha256: str | None = None
 
 
 class VersionRepository(Repository):
@@ -39,13 +38,13 @@ class VersionRepository(Repository):
         """Insert a version row for the weights blob ``sha256``; returns its new id (the next number)."""
         cur = conn.execute(
             "INSERT INTO model_versions (parent_id, camera_id, clip_ids, source, config, provenance,"
-            " gate, status, sha256, size, job_id, created, kind, base_id, merged_sha256)"
-            " VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)"
+            " gate, status, sha256, size, job_id, created, kind, base_id)"
+            " VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)"
             " RETURNING id",
             (meta.parent_id, meta.camera_id, dumps(list(meta.clip_ids)), meta.source, dumps(meta.config),
              dumps(meta.provenance.model_dump(mode="json", exclude_none=True)),
              None if meta.gate is None else dumps(meta.gate.model_dump(mode="json")), meta.status, sha256, size,
-             meta.job_id, time.time(), meta.kind, meta.base_id, meta.merged_sha256),
+             meta.job_id, time.time(), meta.kind, meta.base_id),
         )
         return int(cur.fetchone()[0])
 
@@ -53,6 +52,12 @@ class VersionRepository(Repository):
         """Set a candidate's status; False when the version is not (or no longer) a candidate."""
         cur = conn.execute("UPDATE model_versions SET status = ? WHERE id = ? AND status = 'candidate'",
                            (status, version_id))
+        return cur.rowcount == 1
+
+    def record_merged_sha256(self, conn: Connection, version_id: int, sha256: str) -> bool:
+        """Record an adapter version's merged checkpoint digest once; False when one is recorded."""
+        cur = conn.execute("UPDATE model_versions SET merged_sha256 = ? WHERE id = ? AND kind = 'adapter'"
+                           " AND merged_sha256 IS NULL", (sha256, version_id))
         return cur.rowcount == 1
 
     def get(self, version_id: int) -> Row | None:
