@@ -113,8 +113,11 @@ def test_full_flow_restart_and_kill9(server: Server, synthetic_clip: SyntheticCl
     v = client.get_model(job.version_id)
     assert (v.parent_id, v.camera_id, v.clip_ids, v.status, v.source) == (1, "cam", [clip.id], "accepted", "adaptation")
     assert v.gate is not None and v.gate.metrics["heldout_triplets"] >= 1
-    digest = client.download_weights(v.id, tmp_path / "v.safetensors")
-    assert digest == v.sha256 and (tmp_path / "v.safetensors").stat().st_size == v.size
+    assert v.kind == "adapter" and v.base_id == 1  # the default adaptation mode
+    digest = client.download_weights(v.id, tmp_path / "v.adapter.safetensors", format="adapter")
+    assert digest == v.sha256 and (tmp_path / "v.adapter.safetensors").stat().st_size == v.size
+    merged = client.download_weights(v.id, tmp_path / "v.safetensors")  # a standalone checkpoint
+    assert merged == client.get_model(v.id).merged_sha256  # recorded when the service first built it
 
     # promote, infer on it, roll back, promote again
     assert client.promote("cam", v.id).version == v.id
