@@ -26,7 +26,7 @@ For clips that come without poses. Per consecutive pair of frames ``(k, k+1)``:
    nearest good pair's motion (constant velocity) and flags it.
 
 Convention:
-    ``../shared/METHOD.md``. OpenCV camera frame (x right, y down, z forward), pixel centres
+    ``docs/METHOD.md``. OpenCV camera frame (x right, y down, z forward), pixel centres
     at integer coordinates, K in pixels of the given frames. Road normal ``n`` is unit and
     points UP (a level camera has ``n = [0, -1, 0]``); the road plane is ``n . P + h_c = 0``.
     Relative pose of a pair: ``T`` (4, 4) with ``P_{k+1} = R P_k + t`` (t in metres).

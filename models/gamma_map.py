@@ -12,7 +12,7 @@ where precision matters; the paper's ablation finds that a linear map diverges.
 
 Convention:
     gamma = h / d, dimensionless: 0 on the road plane, > 0 above it, < 0 below it
-    (potholes). See ``../shared/METHOD.md``.
+    (potholes). See ``docs/METHOD.md``.
 
 Example:
     >>> import torch

@@ -1,6 +1,6 @@
 """Road geometry of Gamma-from-Mono: pure, shape-checked functions.
 
-Everything here follows ``../shared/METHOD.md``:
+Everything here follows ``docs/METHOD.md``:
 
 Convention:
     - Camera frame: OpenCV, x right, y down, z forward. Pixel ``p = [u, v, 1]`` with ``u``

@@ -6,7 +6,7 @@
 Convention:
     input ``(B, 3, H, W)`` RGB float in ``[0, 1]``, ``H`` and ``W`` multiples of 32;
     gamma = h / d (0 on the road, > 0 above it); ``normal`` is a unit vector in the
-    OpenCV camera frame pointing up, away from the road (see ``../shared/METHOD.md``).
+    OpenCV camera frame pointing up, away from the road (see ``docs/METHOD.md``).
 
 Example:
     >>> model = GfM(GfMConfig()).eval()

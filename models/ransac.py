@@ -12,7 +12,7 @@ Convention:
       ``P = d * K^-1 [u, v, 1]`` with ``d`` the z-depth (m).
     - The fitted plane is ``n . P + h_c = 0`` with unit ``n`` flipped to agree with "up",
       ``[0, -1, 0]`` by default, so ``h_c > 0`` is the camera height above the road and
-      ``h(P) = n . P + h_c`` is positive above the road (``../shared/METHOD.md``).
+      ``h(P) = n . P + h_c`` is positive above the road (``docs/METHOD.md``).
 
 Example:
     >>> import numpy as np

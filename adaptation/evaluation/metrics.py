@@ -6,7 +6,7 @@ modified delta). Every function takes one image (or any pooled set of pixels) an
 frozen dataclass; :func:`mean_metrics` averages per-image results the way Monodepth2 does.
 
 Convention:
-    - Depth is z-depth in metres (``../shared/METHOD.md``).
+    - Depth is z-depth in metres (``docs/METHOD.md``).
     - Evaluated pixels: ``mask & isfinite(gt) & (gt > DEPTH_MIN) & (gt <= DEPTH_CAP)``,
       i.e. ground truth beyond the 80 m cap is left out, never clipped into range.
     - Predictions are clamped to ``[DEPTH_MIN, DEPTH_CAP]`` (after median scaling, if any).
