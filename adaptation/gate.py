@@ -17,7 +17,7 @@ check                  passes when
 ``finite_outputs``     every held-out gamma / normal and the photometric error are finite
 ``photometric``        relative gain ``(e_parent - e_cand) / e_parent > margin`` (strict: ties
                        fail); ``e`` is the sum of the photometric terms (``photo_*``) of
-                       :func:`adaptation.step.compute_step_losses`, no_grad, fixed seed
+                       :func:`adaptation.step.losses_of` of one forward, no_grad, fixed seed
 ``normal``             worst held-out frame's predicted normal within ``max_normal_deg`` of
                        ``heldout.normal_ref``
 ``plane_height``       road plane: depth from the predicted gamma and normal, road ROI pixels
@@ -81,7 +81,7 @@ from models.images import resize_rgb
 from adaptation.losses import LossConfig
 from adaptation.evaluation.metrics import DEPTH_CAP, depth_metrics, evaluation_mask, gamma_metrics, mean_metrics
 from models.ransac import fit_road_plane, lower_trapezoid_roi, pixel_points
-from adaptation.step import compute_step_losses
+from adaptation.step import losses_of
 from models.checks import GeometryInputError
 from models.geometry import depth_from_gamma
 
@@ -491,14 +491,15 @@ class _Score:
 
 def _score(model: torch.nn.Module, batch: TripletBatch, loss_cfg: LossConfig, cfg: GateConfig) -> _Score:
     def forward():
+        output = model(batch.target)  # one forward: the photometric score and the road geometry read it
         # Auto-masking breaks ties with random noise: both networks get the same draw.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
             try:
-                terms = compute_step_losses(model, batch, loss_cfg).as_dict()
+                terms = losses_of(output, batch, loss_cfg).as_dict()
             except GeometryInputError:  # the loss refuses non-finite outputs (e.g. a NaN normal)
                 terms = {"photo": math.nan}
-        return model(batch.target), terms
+        return output, terms
 
     out, terms = _run(model, forward)
     photometric = float(sum(v for k, v in terms.items() if k.startswith("photo")))

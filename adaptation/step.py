@@ -18,10 +18,11 @@ import torch
 from adaptation.batch import TripletBatch
 from adaptation.losses import LossConfig, LossTerms, SourceView, compute_depth_losses, compute_losses
 from models.depth_net import DepthNetOutput
+from models.gfm import GfMOutput
 from models.checks import GeometryInputError
 from models.geometry import pose_vec_to_matrix
 
-__all__ = ["StepResult", "adaptation_step", "compute_step_losses", "pose_anchor_loss", "source_views", "train_mode"]
+__all__ = ["StepResult", "adaptation_step", "compute_step_losses", "losses_of", "pose_anchor_loss", "source_views", "train_mode"]
 
 
 class _PoseOutput(Protocol):
@@ -95,7 +96,14 @@ def compute_step_losses(
     A depth-only baseline (output :class:`DepthNetOutput`) gets Monodepth2's objective.
     With a PoseNet, ``cfg.w_pose_anchor`` times :func:`pose_anchor_loss` is added.
     """
-    output = model(batch.target)
+    return losses_of(model(batch.target), batch, cfg, posenet)
+
+
+def losses_of(
+    output: GfMOutput | DepthNetOutput, batch: TripletBatch, cfg: LossConfig, posenet: torch.nn.Module | None = None
+) -> LossTerms:
+    """:func:`compute_step_losses` of a network's ``output`` on ``batch.target``, already computed
+    (the gate scores the same forward it reads the road geometry from)."""
     views = source_views(batch, posenet)
     if isinstance(output, DepthNetOutput):
         terms = compute_depth_losses(

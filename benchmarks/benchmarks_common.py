@@ -11,7 +11,10 @@ from adaptation.evaluation.evaluate import EvaluationReport
 from adaptation.synthetic.domains import write_domain_clip
 
 RESULTS = Path(__file__).resolve().parent / "results"
-KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti-odometry-04"
+KITTI = Path(os.environ.get("GFM_KITTI_DIR")
+             or Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti-odometry-04")
+"""KITTI odometry 04 (its calib.txt, poses, LiDAR depth): ``GFM_KITTI_DIR``, else ``../shared/data``
+beside the clone, where this project keeps it."""
 
 
 def synthetic_clip(root: Path, domain: str, frames: int, seed: int, width: int, height: int) -> Clip:

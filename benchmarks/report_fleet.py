@@ -144,7 +144,10 @@ def fleet_section(fleet: dict | None) -> list[str]:
             f"Goals ({args['cameras']} cameras against one camera on its adapter, same run): p50 {p50:.2f}x "
             f"({'met' if p50 <= 1.25 else 'NOT met'}: <= 1.25x), throughput {tput:.2f}x "
             f"({'met' if tput >= 0.8 else 'NOT met'}: >= 0.8x), RSS +{rss_delta:.0f} MB "
-            f"({'met' if rss_delta <= 1024 else 'NOT met'}: <= +1 GB). Cache counters after the run: "
+            f"({'met' if rss_delta <= 1024 else 'NOT met'}: <= +1 GB). Against one camera on the base version, which "
+            f"runs on ONNX Runtime: p50 {rr['p50_ms']['mean'] / u['one_camera_base']['p50_ms']['mean']:.2f}x, throughput "
+            f"{rr['requests_per_s']['mean'] / u['one_camera_base']['requests_per_s']['mean']:.2f}x (adapters run on "
+            "torch: the gap is torch's against ONNX Runtime's forward, not the adapters'). Cache counters after the run: "
             f"`{'`, `'.join(u['metrics'])}`.", ""]
     return out
 
