@@ -11,8 +11,9 @@ that one server, closed-loop clients send ``POST /v1/infer`` (640x192 PNG, .npz 
 
 - ``one_camera_base``: one camera on the base version (what a fleet without adapters runs,
   on ONNX Runtime, the CPU default; its export is made before the server starts);
-- ``one_camera_adapter``: one camera on its adapter version (adapters run on torch, on the
-  shared base: the figure the fleet goals compare with);
+- ``one_camera_adapter``: one camera on its adapter version (on the base's adapter graph on
+  ONNX Runtime, exported before the server starts as the worker would have: the figure the
+  fleet goals compare with);
 - ``round_robin``: every request the next of the ``--cameras`` cameras, after one warm pass
   over all of them (each camera's first request loads its adapter: ``first_pass``);
 - the same at 4 clients with micro-batching (``GFM_BATCH_WINDOW_MS``) in a second server, so
@@ -45,10 +46,13 @@ from benchmarks_common import RESULTS, write_json
 
 from adaptation.synthetic.domains import render_clip
 from gfm_service.client import GfMClient
+from models.adapter_runtime import SharedBase
 from models.adapters import adapter_bytes, extract_adapter, perturbed
 from models.checkpoint import load_checkpoint
 from models.images import png_bytes
+from models.onnx_adapters import export_shared_onnx, shared_onnx_file_name
 from models.onnx_runtime import cached_onnx
+from models.predict import for_inference
 from models.registry import default_weights_path
 
 W, H = 640, 192
@@ -179,7 +183,10 @@ def main() -> None:
         # load, in the background): the base camera runs on the default CPU runtime throughout
         shipped = default_weights_path().read_bytes()
         base = load_checkpoint(shipped).model
-        cached_onnx(base, hashlib.sha256(shipped).hexdigest(), base.config.width, base.config.height, Path(tmp) / "onnx")
+        digest = hashlib.sha256(shipped).hexdigest()
+        cached_onnx(base, digest, base.config.width, base.config.height, Path(tmp) / "onnx")
+        export_shared_onnx(SharedBase(for_inference(base)), base.config.width, base.config.height,
+                           Path(tmp) / "onnx" / shared_onnx_file_name(digest, base.config.width, base.config.height))
         env["GFM_ONNX_DIR"] = str(Path(tmp) / "onnx")
         results["unbatched"] = phase_server(Path(tmp) / "a", env, args, image, body, batching=False)
         write_json(args.out, results)

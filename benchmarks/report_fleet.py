@@ -124,7 +124,7 @@ def fleet_section(fleet: dict | None) -> list[str]:
            f"{args['repeats']} runs of {args['seconds']} s.", "",
            "| requests | p50 ms | p95 ms | req/s | |", "|---|---|---|---|---|",
            row("one camera, base version (ONNX Runtime)", u["one_camera_base"], "what one camera without adapters costs"),
-           row("one camera, its adapter version", solo, "adapters run on torch, on the shared base"),
+           row("one camera, its adapter version", solo, "on the base's adapter graph (ONNX Runtime)"),
            row(f"{args['cameras']} cameras round-robin (1 client)", rr, f"after one warm pass ({u['first_pass']['seconds']} s "
                f"for {u['first_pass']['cameras']} first requests)")]
     if "registered" in u:
@@ -144,10 +144,9 @@ def fleet_section(fleet: dict | None) -> list[str]:
             f"Goals ({args['cameras']} cameras against one camera on its adapter, same run): p50 {p50:.2f}x "
             f"({'met' if p50 <= 1.25 else 'NOT met'}: <= 1.25x), throughput {tput:.2f}x "
             f"({'met' if tput >= 0.8 else 'NOT met'}: >= 0.8x), RSS +{rss_delta:.0f} MB "
-            f"({'met' if rss_delta <= 1024 else 'NOT met'}: <= +1 GB). Against one camera on the base version, which "
-            f"runs on ONNX Runtime: p50 {rr['p50_ms']['mean'] / u['one_camera_base']['p50_ms']['mean']:.2f}x, throughput "
-            f"{rr['requests_per_s']['mean'] / u['one_camera_base']['requests_per_s']['mean']:.2f}x (adapters run on "
-            "torch: the gap is torch's against ONNX Runtime's forward, not the adapters'). Cache counters after the run: "
+            f"({'met' if rss_delta <= 1024 else 'NOT met'}: <= +1 GB). Against one camera on the base version "
+            f"(no adapter): p50 {rr['p50_ms']['mean'] / u['one_camera_base']['p50_ms']['mean']:.2f}x, throughput "
+            f"{rr['requests_per_s']['mean'] / u['one_camera_base']['requests_per_s']['mean']:.2f}x. Cache counters after the run: "
             f"`{'`, `'.join(u['metrics'])}`.", ""]
     return out
 

@@ -32,8 +32,9 @@ from __future__ import annotations
 import contextvars
 import copy
 import itertools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import torch
 import torch.nn.functional as F
@@ -44,7 +45,7 @@ from models.config import GfMConfig
 from models.gamma_map import GammaRange, _signed_log_scalar, signed_log_inv
 from models.gfm import GfM, check_image
 
-__all__ = ["AdapterRuntime", "PreparedAdapter", "SharedBase"]
+__all__ = ["AdapterGraph", "AdapterRuntime", "MixedBatchRuntime", "PreparedAdapter", "SharedBase"]
 
 _BATCH: contextvars.ContextVar[_Batch] = contextvars.ContextVar("gfm_adapter_batch")
 """The per-sample values of the forward running in this thread."""
@@ -145,6 +146,7 @@ class SharedBase:
             raise ValueError(f"base: no biased convolution {missing[0]!r} to adapt")
         net.normal_head = _PerSampleNormalHead(base.normal_head)
         self.net = net
+        self.graph: AdapterGraph | None = None  # set once the base's ONNX export is loaded
         self._state = base.state_dict()
         self._shapes = shapes_of(base)
 
@@ -179,28 +181,63 @@ class SharedBase:
 
     def forward(self, x: torch.Tensor, adapters: Sequence[PreparedAdapter]) -> tuple[torch.Tensor, torch.Tensor]:
         """Gamma ``(B, 1, H, W)`` and normal ``(B, 3)`` of ``x`` ``(B, 3, H, W)``, sample ``b``
-        through ``adapters[b]`` (inference mode, channels-last, on the CPU)."""
+        through ``adapters[b]`` (inference mode, on the CPU): on :attr:`graph` where one is set
+        and ``x`` has its size, else on torch (channels-last)."""
         check_image(x)
         if len(adapters) != x.shape[0]:
             raise ValueError(f"adapters: one per sample expected, got {len(adapters)} for a batch of {x.shape[0]}")
+        graph = self.graph
+        if graph is not None and tuple(x.shape[-2:]) == (graph.fixed_size[1], graph.fixed_size[0]):
+            return _by_adapter(x, adapters, graph.forward)
         first = adapters[0]
         same = all(a is first for a in adapters)
         if same:
             values = {k: v.unsqueeze(0).expand(x.shape[0], *v.shape) for k, v in first.values.items()}
         else:
             values = {k: torch.stack([a.values[k] for a in adapters]) for k in first.values}
+        with torch.inference_mode():
+            gamma, normal = self.forward_values(x.contiguous(memory_format=torch.channels_last), values, same)
+        return gamma.float(), normal.float()
+
+    def forward_values(self, x: torch.Tensor, values: dict[str, torch.Tensor],
+                       same: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """The forward with the per-sample ``values`` (key -> ``(B, ...)``; ``same``: one adapter
+        for every sample) of :meth:`PreparedAdapter.values`: what the ONNX export traces."""
         token = _BATCH.set(_Batch(values, same=same))
         try:
-            with torch.inference_mode():
-                x = x.contiguous(memory_format=torch.channels_last)
-                features = self.net.encoder(x)
-                logits = self.net.decoder.logits(features, 1)[0]
-                lo, hi = values["gamma.lo"], values["gamma.hi"]
-                gamma = signed_log_inv(lo + (hi - lo) * torch.sigmoid(logits), self.config.alpha)
-                normal = self.net.normal_head(features[-1])
+            features = self.net.encoder(x)
+            logits = self.net.decoder.logits(features, 1)[0]
+            lo, hi = values["gamma.lo"], values["gamma.hi"]
+            gamma = signed_log_inv(lo + (hi - lo) * torch.sigmoid(logits), self.config.alpha)
+            return gamma, self.net.normal_head(features[-1])
         finally:
             _BATCH.reset(token)
-        return gamma.float(), normal.float()
+
+
+class AdapterGraph(Protocol):
+    """A compiled forward of a :class:`SharedBase` at one input size, the adapter's values as
+    inputs (:class:`models.onnx_adapters.OnnxSharedBase`)."""
+
+    fixed_size: tuple[int, int]
+
+    def forward(self, x: torch.Tensor, adapter: PreparedAdapter) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+
+def _by_adapter(x: torch.Tensor, adapters: Sequence[PreparedAdapter],
+                run: Callable[[torch.Tensor, PreparedAdapter], tuple[torch.Tensor, torch.Tensor]]
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+    """``run`` once per distinct adapter on its samples, the answers put back in batch order."""
+    groups: dict[int, list[int]] = {}
+    for i, a in enumerate(adapters):
+        groups.setdefault(id(a), []).append(i)
+    if len(groups) == 1:
+        return run(x, adapters[0])
+    gamma = torch.empty(x.shape[0], 1, *x.shape[-2:])
+    normal = torch.empty(x.shape[0], 3)
+    for rows in groups.values():
+        g, n = run(x[rows], adapters[rows[0]])
+        gamma[rows], normal[rows] = g, n
+    return gamma, normal
 
 
 class AdapterRuntime:
@@ -209,13 +246,17 @@ class AdapterRuntime:
     Runtimes of the same ``shared`` base can run as one mixed batch: :meth:`forward_mixed`.
     """
 
-    name = "torch-adapter"
     fixed_size = None
 
     def __init__(self, shared: SharedBase, prepared: PreparedAdapter) -> None:
         self.shared = shared
         self.prepared = prepared
         self.config = prepared.config
+
+    @property
+    def name(self) -> str:
+        """``onnx-adapter`` once the base's graph is loaded (at its size), else ``torch-adapter``."""
+        return "torch-adapter" if self.shared.graph is None else "onnx-adapter"
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.shared.forward(x, [self.prepared] * x.shape[0])
@@ -228,8 +269,11 @@ class MixedBatchRuntime:
     :func:`models.predict.predict_batch` for requests of different cameras."""
 
     runtimes: tuple[AdapterRuntime, ...]
-    name = "torch-adapter"
     fixed_size = None
+
+    @property
+    def name(self) -> str:
+        return self.runtimes[0].name
 
     @property
     def config(self) -> GfMConfig:

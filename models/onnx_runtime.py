@@ -35,11 +35,11 @@ from models.checks import GeometryInputError
 from models.config import INPUT_MULTIPLE, GfMConfig
 from models.gfm import GfM
 
-__all__ = ["OPSET", "OnnxRuntime", "cached_onnx", "export_onnx", "onnx_file_name"]
+__all__ = ["EXPORT_LOCK", "OPSET", "OnnxRuntime", "cached_onnx", "export_onnx", "onnx_file_name", "session_options"]
 
 OPSET = 18
 _INPUT, _OUTPUTS = "image", ("gamma", "normal")
-_EXPORT_LOCK = threading.Lock()  # torch.export is not safe to run from two threads at once
+EXPORT_LOCK = threading.Lock()  # torch.export is not safe to run from two threads at once
 
 
 class _InferenceForward(nn.Module):
@@ -76,7 +76,7 @@ def export_onnx(model: GfM, width: int, height: int, path: Path) -> Path:
     example = torch.rand(2, 3, height, width)  # batch 2: torch.export specialises sizes 0 and 1
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    with _EXPORT_LOCK, warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+    with EXPORT_LOCK, warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
         warnings.simplefilter("ignore")
         program = torch.onnx.export(_InferenceForward(copy.eval()), (example,), dynamo=True, opset_version=OPSET,
                                     input_names=[_INPUT], output_names=list(_OUTPUTS), verbose=False,
@@ -98,6 +98,17 @@ def cached_onnx(model: GfM, key: str, width: int, height: int, cache_dir: Path) 
     return path
 
 
+def session_options(threads: int | None) -> ort.SessionOptions:
+    """Every graph's session: full graph optimisation, ``threads`` intra-op threads (None: one
+    per core), one inter-op thread."""
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.inter_op_num_threads = 1
+    if threads is not None:
+        options.intra_op_num_threads = threads
+    return options
+
+
 class OnnxRuntime:
     """An exported GfM on ONNX Runtime's CPU provider (thread-safe: sessions allow concurrent runs).
 
@@ -110,12 +121,7 @@ class OnnxRuntime:
     name = "onnx"
 
     def __init__(self, path: Path, config: GfMConfig, threads: int | None = None) -> None:
-        options = ort.SessionOptions()
-        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        options.inter_op_num_threads = 1
-        if threads is not None:
-            options.intra_op_num_threads = threads
-        self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        self.session = ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
         self.config = config
         self.path = path
         _, _, height, width = self.session.get_inputs()[0].shape

@@ -16,8 +16,10 @@ Two kinds of entry:
   shipped base, kept LRU by bytes (``adapter_cache_bytes``). Loading an adapter re-checks its base's
   blob, so a base whose file went missing or was damaged takes its adapters out of service
   (503 ``weights_missing`` / ``weights_corrupt``) as they load, never a silent fallback.
-  Adapter versions run on torch: one ONNX export per base would have to take the adapter's
-  values as inputs, which this build does not do (docs/BENCHMARKS.md has both runtimes' figures).
+  Where the base serves on ONNX Runtime, its adapters do too, once: one graph per base and
+  serving size takes the adapter's values as inputs (:mod:`models.onnx_adapters`, exported in
+  the background when the base's shared network is first built; torch until then, and for
+  other input sizes). A batch of different cameras runs once per adapter on that graph.
 
 Hits, misses and bytes held are counted per kind (:meth:`ModelCache.stats`, ``/metrics``).
 """
@@ -34,7 +36,7 @@ from gfm_service.schemas.models import ModelVersionPublic, VersionKind
 from gfm_service.services.registry import ModelRegistry
 from gfm_service.services.runtimes import OnnxExports, serving_size
 from gfm_service.services.weights import load_adapter_bytes, load_weights
-from models.adapter_runtime import AdapterRuntime, SharedBase
+from models.adapter_runtime import AdapterGraph, AdapterRuntime, SharedBase
 from models.config import GfMConfig
 from models.gfm import GfM
 from models.predict import for_inference
@@ -172,10 +174,29 @@ class ModelCache:
         assert base.model is not None, "an adapter's base is a full version"
         shared = SharedBase(base.model)
         with self._lock:
-            shared = self._shared.setdefault(base_id, shared)
+            if base_id in self._shared:  # another request built it meanwhile
+                return self._shared[base_id]
+            self._shared[base_id] = shared
             while len(self._shared) > self.capacity:
                 self._shared.popitem(last=False)
+        self._attach_graph(shared, base.version)
         return shared
+
+    def _attach_graph(self, shared: SharedBase, base: ModelVersionPublic) -> None:
+        """The base's adapter graph on ONNX Runtime if its export is on disk; else its adapters
+        serve with torch and the export starts in the background (set on ``shared`` when ready)."""
+        if self.exports is None or not self.exports.wants(shared.config):
+            return
+        size = serving_size(shared.config, *self.size)
+        graph = self.exports.shared_ready(base.sha256, size)
+        if graph is not None:
+            shared.graph = graph
+            return
+
+        def attach(ready: AdapterGraph) -> None:
+            shared.graph = ready
+
+        self.exports.export_shared_later(shared, base.sha256, size, attach)
 
     def _runtime(self, version: ModelVersionPublic, model: GfM) -> GfmRuntime:
         """ONNX Runtime if the export is on disk; else torch, and the export starts in the background."""

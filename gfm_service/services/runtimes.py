@@ -10,6 +10,11 @@ torch until its graph is ready, then with ONNX Runtime (maps within 1e-4 in gamm
 worker exports each candidate before it registers it (:func:`export_for_registration`), so
 promoting an adapted version is a hot swap straight onto ONNX Runtime; an earlier run's
 export counts too. ``GFM_RUNTIME=torch``, or a CUDA machine, serves with torch only.
+
+Adapter versions follow their base: one more graph per base and size,
+``<sha256>-adapters-<W>x<H>.onnx`` (:mod:`models.onnx_adapters`), takes an adapter's values
+as inputs and serves every adapter on that base (torch until it is loaded, and for other
+sizes); the worker exports it with the first adapter it registers on the base.
 """
 
 from __future__ import annotations
@@ -19,19 +24,24 @@ import queue
 import threading
 from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import torch
 
 from gfm_service.settings import Settings
 from models.config import GfMConfig
+from models.adapter_runtime import AdapterGraph, SharedBase
 from models.gfm import GfM
+from models.onnx_adapters import OnnxSharedBase, export_shared_onnx, shared_onnx_file_name
 from models.onnx_runtime import OnnxRuntime, cached_onnx, onnx_file_name
+from models.predict import for_inference
 from models.runtime import GfmRuntime
 
 __all__ = ["ONNX_FASTER_ENCODERS", "OnnxExports", "export_encoders", "export_for_registration", "onnx_exports", "serving_size",
            "use_onnx"]
 
 log = logging.getLogger("gfm.runtimes")
+T = TypeVar("T")
 
 ONNX_FASTER_ENCODERS = frozenset({"effnet-lite0"})
 """Encoders ``auto`` serves on ONNX Runtime: faster there than torch channels-last on this CPU
@@ -68,7 +78,7 @@ class OnnxExports:
         self.threads = threads
         self.encoders = encoders
         self._jobs: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
-        self._pending: set[tuple[str, tuple[int, int]]] = set()
+        self._pending: set[tuple[str, str, tuple[int, int]]] = set()  # (graph kind, sha256, size)
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None  # started by the first export_later
 
@@ -82,11 +92,20 @@ class OnnxExports:
 
     def ready(self, model: GfM, sha256: str, size: tuple[int, int]) -> GfmRuntime | None:
         """The ONNX runtime of these weights at ``size`` if its file exists (a bad file is deleted)."""
-        path = self.directory / onnx_file_name(sha256, *size)
+        return self._load(self.directory / onnx_file_name(sha256, *size),
+                          lambda path: OnnxRuntime(path, model.config, threads=self.threads))
+
+    def shared_ready(self, base_sha256: str, size: tuple[int, int]) -> AdapterGraph | None:
+        """The adapter graph of the base with digest ``base_sha256`` at ``size`` if its file
+        exists (:mod:`models.onnx_adapters`; a bad file is deleted)."""
+        return self._load(self.directory / shared_onnx_file_name(base_sha256, *size),
+                          lambda path: OnnxSharedBase(path, threads=self.threads))
+
+    def _load(self, path: Path, session: Callable[[Path], T]) -> T | None:
         if not path.exists():
             return None
         try:
-            return OnnxRuntime(path, model.config, threads=self.threads)
+            return session(path)
         except Exception:  # noqa: BLE001 - a truncated or foreign file: export again
             log.warning("unreadable ONNX export, exporting again", extra={"path": str(path)})
             path.unlink(missing_ok=True)
@@ -103,11 +122,30 @@ class OnnxExports:
             raise RuntimeError(f"the ONNX export of {sha256} at {size[0]}x{size[1]} is unreadable")
         return runtime
 
+    def export_shared_now(self, shared: SharedBase, base_sha256: str, size: tuple[int, int]) -> AdapterGraph:
+        """:meth:`export_now` of a base's adapter graph."""
+        graph = self.shared_ready(base_sha256, size)
+        if graph is None:
+            export_shared_onnx(shared, *size, self.directory / shared_onnx_file_name(base_sha256, *size))
+            graph = self.shared_ready(base_sha256, size)
+        if graph is None:
+            raise RuntimeError(f"the adapter graph of {base_sha256} at {size[0]}x{size[1]} is unreadable")
+        return graph
+
     def export_later(self, model: GfM, sha256: str, size: tuple[int, int],
                      on_ready: Callable[[GfmRuntime], None]) -> None:
         """Export in the background and call ``on_ready`` with the runtime; failures are logged and
         leave the version on torch."""
-        key = (sha256, size)
+        self._in_background(("full", sha256, size), lambda: self.export_now(model, sha256, size), on_ready)
+
+    def export_shared_later(self, shared: SharedBase, base_sha256: str, size: tuple[int, int],
+                            on_ready: Callable[[AdapterGraph], None]) -> None:
+        """:meth:`export_later` of a base's adapter graph: its adapters serve with torch until then."""
+        self._in_background(("adapters", base_sha256, size),
+                            lambda: self.export_shared_now(shared, base_sha256, size), on_ready)
+
+    def _in_background(self, key: tuple[str, str, tuple[int, int]], make: Callable[[], T],
+                       on_ready: Callable[[T], None]) -> None:
         with self._lock:
             if key in self._pending:
                 return
@@ -119,9 +157,9 @@ class OnnxExports:
 
         def job() -> None:
             try:
-                on_ready(self.export_now(model, sha256, size))
+                on_ready(make())
             except Exception:  # noqa: BLE001 - serving continues on torch
-                log.exception("ONNX export failed; serving with torch", extra={"sha256": sha256})
+                log.exception("ONNX export failed; serving with torch", extra={"sha256": key[1], "graph": key[0]})
             finally:
                 with self._lock:
                     self._pending.discard(key)
@@ -138,9 +176,11 @@ def onnx_exports(settings: Settings) -> OnnxExports | None:
                        export_encoders(settings.runtime))
 
 
-def export_for_registration(settings: Settings, model: GfM, sha256: str) -> Path | None:
+def export_for_registration(settings: Settings, model: GfM, sha256: str, adapter_graph: bool = False) -> Path | None:
     """Export the weights with digest ``sha256`` (``model``) where the service will look for
-    them, before they are registered, so loading them later needs no export.
+    them, before they are registered, so loading them later needs no export; with
+    ``adapter_graph``, the adapter graph of that base (:mod:`models.onnx_adapters`) instead,
+    for an adapter version on it.
 
     Returns:
         The ``.onnx`` file, or None when these settings serve this version with torch.
@@ -149,4 +189,7 @@ def export_for_registration(settings: Settings, model: GfM, sha256: str) -> Path
     if exports is None or not exports.wants(model.config):
         return None
     width, height = serving_size(model.config, settings.model_width, settings.model_height)
-    return cached_onnx(model, sha256, width, height, exports.directory)
+    if not adapter_graph:
+        return cached_onnx(model, sha256, width, height, exports.directory)
+    path = exports.directory / shared_onnx_file_name(sha256, width, height)
+    return path if path.exists() else export_shared_onnx(SharedBase(for_inference(model)), width, height, path)

@@ -188,10 +188,13 @@ def record_outcome(settings: Settings, store: DataStore, job_id: int, token: str
     if adapter:
         assert outcome.adapter is not None, "an adapter-mode run returns its adapter"
         weights = adapter_to_bytes(outcome.adapter, outcome.model.config, inputs.root.sha256, prov)
+        if gate.passed:  # the base's adapter graph, if it has none yet: one per base serves every camera
+            _export(settings, inputs.parent if inputs.start is None else inputs.start.base, inputs.root.sha256,
+                    adapter_graph=True)
     else:
         weights = checkpoint_to_bytes(outcome.model, prov)
         if gate.passed:
-            _export(settings, outcome.model, weights)
+            _export(settings, outcome.model, sha256_hex(weights))
     version_id = job_states.complete_job(
         store, job_id, token, weights=weights,
         new_version=NewVersion(
@@ -207,10 +210,11 @@ def record_outcome(settings: Settings, store: DataStore, job_id: int, token: str
     return state
 
 
-def _export(settings: Settings, model: GfM, weights: bytes) -> None:
-    """The serving runtime's export of ``weights`` (a failure leaves the export to the first load)."""
+def _export(settings: Settings, model: GfM, sha256: str, adapter_graph: bool = False) -> None:
+    """The serving runtime's export of the weights ``sha256`` (``model``), or of that base's adapter
+    graph (a failure leaves the export to the first load)."""
     try:
-        path = export_for_registration(settings, model, sha256_hex(weights))
+        path = export_for_registration(settings, model, sha256, adapter_graph)
     except Exception:  # noqa: BLE001 - the version is still good; the service exports it on load
         log.exception("ONNX export at registration failed; the service will export on first load")
         return

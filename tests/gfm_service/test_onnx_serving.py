@@ -1,7 +1,8 @@
 """The service on ONNX Runtime: a version serves with torch until its export is ready, then
 with ONNX Runtime (same maps within 1e-4 in gamma on the road range); a restart finds the
 export on disk and serves with it at once; the worker exports an adapted version before it
-registers it, so it serves on ONNX Runtime from its first load."""
+registers it (an adapter version: its base's adapter graph), so it serves on ONNX Runtime from
+its first load."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from gfm_service.schemas.adaptations import JobState
 from gfm_service.services import jobs as job_states
 from gfm_service.worker.process import run_job
 from models.images import png_bytes
-from models.onnx_runtime import onnx_file_name
+from models.onnx_adapters import shared_onnx_file_name
 from service_support import H, W, SyntheticClip, make_settings, zip_bytes
 
 pytestmark = pytest.mark.slow
@@ -74,7 +75,9 @@ def test_an_adapted_version_is_exported_before_it_is_registered(tmp_path: Path,
         job_id, token = job_states.claim_next(client.app.state.ctx.store.db)
         assert run_job(settings, job_id, token) is JobState.succeeded
         version = client.get(f"/v1/models/{client.get(f'/v1/adaptations/{job_id}').json()['version_id']}").json()
-    assert (tmp_path / "onnx" / onnx_file_name(version["sha256"], W, H)).is_file()
+        base = client.get(f"/v1/models/{version['base_id']}").json()
+    assert version["kind"] == "adapter"  # the default adapt mode: the base's adapter graph is what serves it
+    assert (tmp_path / "onnx" / shared_onnx_file_name(base["sha256"], W, H)).is_file()
     with TestClient(create_app(settings, start_runner=False)) as client:
         ctx = client.app.state.ctx
-        assert ctx.cache.get(ctx.registry.production_version("cam")).runtime.name == "onnx"  # no export waited for
+        assert ctx.cache.get(ctx.registry.production_version("cam")).runtime.name == "onnx-adapter"  # no export waited for

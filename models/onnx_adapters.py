@@ -1,0 +1,131 @@
+"""One ONNX graph per base that serves every adapter on it: the adapter's values are inputs.
+
+:func:`export_shared_onnx` exports :meth:`models.adapter_runtime.SharedBase.forward_values`
+of one adapter (every sample of a batch through it) at a fixed ``(H, W)`` with a dynamic
+batch. The base's kernels, BatchNorm layers and projections are the graph's initializers; the
+adapter's tensors (:attr:`PreparedAdapter.values`: conv biases, the LoRA factors, the normal
+head's query, biases and output layer, the gamma range) are graph inputs, so one file and
+one ONNX Runtime session serve any number of cameras, and a camera's first request needs no
+export. :class:`OnnxSharedBase` is what :attr:`SharedBase.graph` holds once the export is
+loaded; a batch of different adapters runs once per adapter (``SharedBase.forward``).
+
+Its maps match the torch forward of the same adapter to float rounding
+(``tests/models/test_onnx_adapters.py``: 1e-5 in gamma on a random image).
+
+Example:
+    >>> from models.config import GfMConfig
+    >>> from models.gfm import GfM
+    >>> from models.adapter_runtime import SharedBase
+    >>> import tempfile
+    >>> shared = SharedBase(GfM(GfMConfig(encoder="effnet-lite0", width=96, height=64)).eval())
+    >>> path = export_shared_onnx(shared, 96, 64, Path(tempfile.mkdtemp()) / "b.onnx")   # doctest: +SKIP
+    >>> OnnxSharedBase(path).forward(torch.rand(2, 3, 64, 96), shared.prepare(None))[0].shape  # doctest: +SKIP
+    torch.Size([2, 1, 64, 96])
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import threading
+import warnings
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+import torch
+from torch import nn
+
+from models.adapter_runtime import PreparedAdapter, SharedBase
+from models.checks import GeometryInputError
+from models.config import INPUT_MULTIPLE
+from models.onnx_runtime import EXPORT_LOCK, OPSET, session_options
+
+__all__ = ["OnnxSharedBase", "export_shared_onnx", "shared_onnx_file_name"]
+
+_INPUT, _OUTPUTS = "image", ("gamma", "normal")
+
+
+def shared_onnx_file_name(base_sha256: str, width: int, height: int) -> str:
+    """``{sha256}-adapters-{W}x{H}.onnx``: beside the base's own export, never confused with it."""
+    return f"{base_sha256}-adapters-{width}x{height}.onnx"
+
+
+def _value_names(keys: list[str]) -> list[str]:
+    """ONNX input names of the adapter's values, in sorted key order (the graph's contract)."""
+    return [f"adapter.{k}" for k in keys]
+
+
+class _SharedForward(nn.Module):
+    """``(image (B, 3, H, W), values) -> (gamma (B, 1, H, W), normal (B, 3))``, ``values`` in
+    sorted key order without a batch axis: what gets exported."""
+
+    def __init__(self, shared: SharedBase, keys: list[str]) -> None:
+        super().__init__()
+        self.net = shared.net  # registered, so the base's tensors become the graph's initializers
+        self.shared = [shared]  # in a list: not a submodule
+        self.keys = keys
+
+    def forward(self, x: torch.Tensor, values: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        batch = {k: v.unsqueeze(0).expand(x.shape[0], *v.shape) for k, v in zip(self.keys, values)}
+        return self.shared[0].forward_values(x, batch, same=True)
+
+
+def export_shared_onnx(shared: SharedBase, width: int, height: int, path: Path) -> Path:
+    """Export ``shared``'s one-adapter forward at ``width x height`` (dynamic batch) to ``path``
+    (atomically). The base's tensors must be float32 on the CPU (the service's are).
+
+    Raises:
+        GeometryInputError: a size that is not a positive multiple of 32.
+    """
+    if width <= 0 or height <= 0 or width % INPUT_MULTIPLE or height % INPUT_MULTIPLE:
+        raise GeometryInputError(f"size: width and height must be positive multiples of {INPUT_MULTIPLE}, "
+                                 f"got {width}x{height}")
+    example = shared.prepare(None)
+    keys = sorted(example.values)
+    image = torch.rand(2, 3, height, width)  # batch 2: torch.export specialises sizes 0 and 1
+    values = [example.values[k].clone() for k in keys]  # the base's values alias its parameters: no aliased inputs
+    dynamic = ({0: torch.export.Dim("batch", min=1, max=1024)}, [{} for _ in keys])  # (image, values)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    with EXPORT_LOCK, warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()), torch.no_grad():
+        warnings.simplefilter("ignore")
+        program = torch.onnx.export(_SharedForward(shared, keys).eval(), (image, values), dynamo=True,
+                                    opset_version=OPSET, input_names=[_INPUT, *_value_names(keys)],
+                                    output_names=list(_OUTPUTS), verbose=False, dynamic_shapes=dynamic)
+    program.save(str(tmp), external_data=False)
+    os.replace(tmp, path)
+    return path
+
+
+class OnnxSharedBase:
+    """:func:`export_shared_onnx`'s graph on ONNX Runtime's CPU provider: an
+    :class:`models.adapter_runtime.AdapterGraph` (thread-safe: sessions allow concurrent runs).
+
+    Args:
+        path: the ``.onnx`` file.
+        threads: intra-op threads (None: ONNX Runtime's default, one per core).
+    """
+
+    def __init__(self, path: Path, threads: int | None = None) -> None:
+        self.session = ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
+        self.path = path
+        inputs = self.session.get_inputs()
+        _, _, height, width = inputs[0].shape
+        self.fixed_size: tuple[int, int] = (int(width), int(height))
+        self._names = [i.name for i in inputs[1:]]
+
+    def forward(self, x: torch.Tensor, adapter: PreparedAdapter) -> tuple[torch.Tensor, torch.Tensor]:
+        """Gamma ``(B, 1, H, W)`` and normal ``(B, 3)`` of ``x`` through ``adapter``."""
+        if tuple(x.shape[-2:]) != (self.fixed_size[1], self.fixed_size[0]):
+            raise GeometryInputError(f"image: this ONNX graph runs at {self.fixed_size[0]}x{self.fixed_size[1]}, "
+                                     f"got {x.shape[-1]}x{x.shape[-2]}")
+        feed = {_INPUT: np.ascontiguousarray(x.detach().float().cpu().numpy())}
+        names = _value_names(sorted(adapter.values))
+        if names != self._names:
+            raise ValueError("adapter: its values are not the inputs this graph was exported with")
+        for name, key in zip(names, sorted(adapter.values)):
+            feed[name] = adapter.values[key].numpy()
+        gamma, normal = self.session.run(list(_OUTPUTS), feed)
+        return torch.from_numpy(gamma), torch.from_numpy(normal)
