@@ -25,11 +25,6 @@ Example:
 
 from __future__ import annotations
 
-import contextlib
-import io
-import os
-import threading
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -39,12 +34,11 @@ from torch import nn
 
 from models.adapter_runtime import PreparedAdapter, SharedBase
 from models.checks import GeometryInputError
-from models.config import INPUT_MULTIPLE
-from models.onnx_runtime import EXPORT_LOCK, OPSET, session_options
+from models.onnx_runtime import check_export_size, export_to, session_options
 
 __all__ = ["OnnxSharedBase", "export_shared_onnx", "shared_onnx_file_name"]
 
-_INPUT, _OUTPUTS = "image", ("gamma", "normal")
+_INPUT, _OUTPUTS = "image", ("gamma", "normal")  # models.onnx_runtime's names
 
 
 def shared_onnx_file_name(base_sha256: str, width: int, height: int) -> str:
@@ -79,24 +73,13 @@ def export_shared_onnx(shared: SharedBase, width: int, height: int, path: Path) 
     Raises:
         GeometryInputError: a size that is not a positive multiple of 32.
     """
-    if width <= 0 or height <= 0 or width % INPUT_MULTIPLE or height % INPUT_MULTIPLE:
-        raise GeometryInputError(f"size: width and height must be positive multiples of {INPUT_MULTIPLE}, "
-                                 f"got {width}x{height}")
+    check_export_size(width, height)
     example = shared.prepare(None)
     keys = sorted(example.values)
     image = torch.rand(2, 3, height, width)  # batch 2: torch.export specialises sizes 0 and 1
     values = [example.values[k].clone() for k in keys]  # the base's values alias its parameters: no aliased inputs
     dynamic = ({0: torch.export.Dim("batch", min=1, max=1024)}, [{} for _ in keys])  # (image, values)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    with EXPORT_LOCK, warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()), torch.no_grad():
-        warnings.simplefilter("ignore")
-        program = torch.onnx.export(_SharedForward(shared, keys).eval(), (image, values), dynamo=True,
-                                    opset_version=OPSET, input_names=[_INPUT, *_value_names(keys)],
-                                    output_names=list(_OUTPUTS), verbose=False, dynamic_shapes=dynamic)
-    program.save(str(tmp), external_data=False)
-    os.replace(tmp, path)
-    return path
+    return export_to(_SharedForward(shared, keys).eval(), (image, values), [_INPUT, *_value_names(keys)], dynamic, path)
 
 
 class OnnxSharedBase:

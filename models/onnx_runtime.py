@@ -35,11 +35,12 @@ from models.checks import GeometryInputError
 from models.config import INPUT_MULTIPLE, GfMConfig
 from models.gfm import GfM
 
-__all__ = ["EXPORT_LOCK", "OPSET", "OnnxRuntime", "cached_onnx", "export_onnx", "onnx_file_name", "session_options"]
+__all__ = ["OPSET", "OnnxRuntime", "cached_onnx", "check_export_size", "export_onnx", "export_to", "onnx_file_name",
+           "session_options"]
 
 OPSET = 18
 _INPUT, _OUTPUTS = "image", ("gamma", "normal")
-EXPORT_LOCK = threading.Lock()  # torch.export is not safe to run from two threads at once
+_EXPORT_LOCK = threading.Lock()  # torch.export is not safe to run from two threads at once
 
 
 class _InferenceForward(nn.Module):
@@ -68,20 +69,31 @@ def export_onnx(model: GfM, width: int, height: int, path: Path) -> Path:
     Raises:
         GeometryInputError: a size that is not a positive multiple of 32.
     """
-    if width <= 0 or height <= 0 or width % INPUT_MULTIPLE or height % INPUT_MULTIPLE:
-        raise GeometryInputError(f"size: width and height must be positive multiples of {INPUT_MULTIPLE}, "
-                                 f"got {width}x{height}")
+    check_export_size(width, height)
     copy = GfM(model.config)
     copy.load_state_dict({k: v.detach().float().cpu() for k, v in model.state_dict().items()})
     example = torch.rand(2, 3, height, width)  # batch 2: torch.export specialises sizes 0 and 1
+    return export_to(_InferenceForward(copy.eval()), (example,), [_INPUT],
+                     ({0: torch.export.Dim("batch", min=1, max=1024)},), path)
+
+
+def check_export_size(width: int, height: int) -> None:
+    """Raise GeometryInputError unless ``width x height`` is a size the networks take."""
+    if width <= 0 or height <= 0 or width % INPUT_MULTIPLE or height % INPUT_MULTIPLE:
+        raise GeometryInputError(f"size: width and height must be positive multiples of {INPUT_MULTIPLE}, "
+                                 f"got {width}x{height}")
+
+
+def export_to(module: nn.Module, args: tuple, input_names: list[str], dynamic_shapes: tuple, path: Path) -> Path:
+    """``torch.onnx.export`` (dynamo, :data:`OPSET`, outputs gamma and normal) of ``module`` on
+    ``args``, saved as one self-contained file (weights inside) that appears atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    with EXPORT_LOCK, warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+    with _EXPORT_LOCK, warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()), torch.no_grad():
         warnings.simplefilter("ignore")
-        program = torch.onnx.export(_InferenceForward(copy.eval()), (example,), dynamo=True, opset_version=OPSET,
-                                    input_names=[_INPUT], output_names=list(_OUTPUTS), verbose=False,
-                                    dynamic_shapes=({0: torch.export.Dim("batch", min=1, max=1024)},))
-    program.save(str(tmp), external_data=False)  # one self-contained file (weights inside)
+        program = torch.onnx.export(module, args, dynamo=True, opset_version=OPSET, input_names=input_names,
+                                    output_names=list(_OUTPUTS), verbose=False, dynamic_shapes=dynamic_shapes)
+    program.save(str(tmp), external_data=False)
     os.replace(tmp, path)
     return path
 
