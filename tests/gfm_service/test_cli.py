@@ -134,19 +134,22 @@ def test_eval_json_and_table(work: Path, capsys: pytest.CaptureFixture[str]) -> 
 def test_adapt_two_steps(work: Path, wide_clip: Path, capsys: pytest.CaptureFixture[str]) -> None:
     import json
 
+    from models.adapters import is_adapter, load_adapter, load_network
     from models.checkpoint import load_checkpoint
 
     out = work / "adapted.safetensors"
     assert _gfm("adapt", "--checkpoint", str(work / "base.safetensors"), "--clip", str(wide_clip),
                 "--steps", "2", "--batch-size", "1", "--out", str(out), "--plot", str(work / "adapt.png")) == 0
-    adapted, parent = load_checkpoint(out), load_checkpoint(work / "base.safetensors")
-    assert adapted.meta.provenance["parent"] == str(work / "base.safetensors")
-    assert adapted.meta.provenance["steps"] == "2" and adapted.meta.provenance["poses"] == "given"
+    assert is_adapter(out)  # the default adapt mode: an adapter file on its parent
+    provenance = load_adapter(out).provenance
+    adapted, parent = load_network(out, base=work / "base.safetensors"), load_checkpoint(work / "base.safetensors")
+    assert provenance["parent"] == str(work / "base.safetensors")
+    assert provenance["steps"] == "2" and provenance["poses"] == "given"
     report = json.loads(out.with_suffix(".adapt.json").read_text())
     assert report["applied_steps"] == 2 and report["triplets"]["heldout_triplets"] >= 1
     assert {c["name"] for c in report["gate"]["checks"]} >= {"photometric", "normal", "plane_height", "canary_gamma"}
     assert "gate (held-out triplets" in capsys.readouterr().out
-    a, p = adapted.model.state_dict(), parent.model.state_dict()
+    a, p = adapted.state_dict(), parent.model.state_dict()
     assert all(np.isfinite(v.numpy()).all() for v in a.values())
     assert any(not np.array_equal(a[k].numpy(), p[k].numpy()) for k in a)
     assert cv2.imread(str(work / "adapt.png")) is not None
@@ -187,7 +190,7 @@ def test_train_self_supervised_with_learned_poses(work: Path, wide_clip: Path,
     out = work / "selfsup.safetensors"
     assert _gfm("train", "--clips", str(wide_clip), "--out", str(out), "--width", str(W), "--height", str(H),
                 "--batch-size", "1", "--steps", "1", "--poses", "learned") == 0
-    prov = load_checkpoint(out).meta.provenance
+    prov = load_adapter(out).provenance
     assert (prov["mode"], prov["poses"]) == ("self-supervised", "learned")
     assert "photo" in capsys.readouterr().out  # the printed last loss terms
 
@@ -438,7 +441,7 @@ def test_a_hand_written_clip_json_is_told_what_it_needs(work: Path, frames: dict
 @pytest.mark.parametrize("kind", ["folder", "video"])
 def test_adapt_on_an_image_folder_or_video(work: Path, wide_clip: Path, kind: str,
                                            capsys: pytest.CaptureFixture[str]) -> None:
-    from models.checkpoint import load_checkpoint
+    from models.adapters import load_adapter
 
     src = work / f"wide-{kind}"
     if kind == "folder":
@@ -453,7 +456,7 @@ def test_adapt_on_an_image_folder_or_video(work: Path, wide_clip: Path, kind: st
     out = work / f"adapted-{kind}.safetensors"
     assert _gfm("adapt", "--checkpoint", str(work / "base.safetensors"), "--clip", str(src), *_camera_flags(wide_clip),
                 "--pitch", "6", "--steps", "2", "--batch-size", "1", "--out", str(out)) == 0
-    prov = load_checkpoint(out).meta.provenance
+    prov = load_adapter(out).provenance
     assert prov["poses"] == "estimated" and prov["clip"] == str(src) and prov["camera_pitch"] == "6.0"
     assert float(prov["camera_fx"]) == json.loads((wide_clip / "clip.json").read_text())["K"][0][0]
     report = json.loads(out.with_suffix(".adapt.json").read_text())
