@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -14,7 +15,9 @@ from adaptation.data.clips import ClipError, load_resized, read_clip, write_clip
 from models.camera import scale_intrinsics
 from adaptation.synthetic import render_clip
 
-KITTI = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "kitti-odometry-04"
+# beside the clone (tests/adaptation/data -> the clone is parents[3]), or GFM_KITTI_DIR as the benchmarks take it
+KITTI = Path(os.environ.get("GFM_KITTI_DIR")
+             or Path(__file__).resolve().parents[3].parent / "shared" / "data" / "kitti-odometry-04")
 
 
 @pytest.fixture(scope="module")
