@@ -24,6 +24,7 @@ import os
 import sys
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,6 +106,17 @@ class _Progress:
             raise _Stop("parent gone")
         return False
 
+    def pose_pair(self, done: int, total: int) -> None:
+        """After each frame pair of pose estimation (before the first step): stop on cancel, and
+        report ``pose_pairs_done`` / ``pose_pairs_total`` as the job's terms at step 0."""
+        self.should_stop()
+        now = time.monotonic()
+        if now - self.last >= self.every_s or done == total:
+            terms = {"pose_pairs_done": float(done), "pose_pairs_total": float(total)}
+            if not job_states.report_progress(self.db, self.job_id, self.token, 0, terms, 0.0, None):
+                raise _Stop("lost")
+            self.last = now
+
     def __call__(self, log: StepLog) -> bool:
         now = time.monotonic()
         if now - self.last >= self.every_s or log.step == self.total:
@@ -129,8 +141,10 @@ class JobInputs:
     start: AdapterStart | None = None
 
 
-def load_inputs(settings: Settings, store: DataStore, spec: JobSpec) -> JobInputs:
-    """The parent's weights (sha256-checked) and the clips, as the library's triplet source."""
+def load_inputs(settings: Settings, store: DataStore, spec: JobSpec,
+                pose_progress: Callable[[int, int], None] | None = None) -> JobInputs:
+    """The parent's weights (sha256-checked) and the clips, as the library's triplet source
+    (``pose_progress(done, total)`` after each frame pair whose pose is estimated)."""
     cameras = CameraService(store.db)
     camera = cameras.spec(spec.camera_id)
     registry = ModelRegistry(store)
@@ -148,8 +162,8 @@ def load_inputs(settings: Settings, store: DataStore, spec: JobSpec) -> JobInput
     frames = [ClipFrames(frames=d.frames, K=K, camera_height=camera.camera_height, normal_ref=normal_ref,
                          poses=d.poses, name=f"clip {cid}")
               for cid, d in ((cid, clips.load(cid)) for cid in spec.clip_ids)]
-    return JobInputs(parent=parent, source=TripletSource(frames, size, source_config(settings, spec.pose_mode)), root=root,
-                     start=start)
+    source = TripletSource(frames, size, source_config(settings, spec.pose_mode), progress=pose_progress)
+    return JobInputs(parent=parent, source=source, root=root, start=start)
 
 
 def provenance(job_id: int, spec: JobSpec, outcome: AdaptOutcome, source: TripletSource) -> Provenance:
@@ -236,8 +250,9 @@ def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None 
         raise RuntimeError(f"job {job_id} does not exist")
     spec = job_states.job_from_row(row).spec
     try:
-        inputs = load_inputs(settings, store, spec)
         progress = _Progress(db, job_id, token, spec.steps, settings.progress_every_s, parent_pid)
+        inputs = load_inputs(settings, store, spec, pose_progress=progress.pose_pair)
+        progress.start = time.monotonic()  # steps per second count from the first step
         outcome = adapt(inputs.parent, inputs.source, adapt_config(settings, spec), callbacks=[progress],
                         should_stop=progress.should_stop, start=inputs.start)
         progress.should_stop()  # re-check before the gate's result is written

@@ -1,6 +1,7 @@
 """One adaptation loop: the service worker and ``gfm adapt`` give the same weights for the
 same clip, seed and thread count; clips without poses adapt with estimated poses (and a
-PoseNet anchored to them) through the same worker."""
+PoseNet anchored to them) through the same worker, which reports pose estimation pair by pair
+and stops there on cancel."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import json
 import os
 import subprocess
 import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -102,5 +105,28 @@ def test_clip_without_poses_adapts_with_estimated_poses(tmp_path: Path, textured
         terms = version["provenance"]["final_terms"]
         assert (terms["pose_anchor"] > 0) == (mode == "learned")
         assert np.isfinite(terms["total"])
+    finally:
+        client.__exit__(None, None, None)
+
+
+def test_pose_estimation_reports_its_pairs_and_stops_on_cancel(tmp_path: Path,
+                                                               tmp_path_factory: pytest.TempPathFactory) -> None:
+    long_clip = write_domain_clip(tmp_path_factory.mktemp("clips") / "long", "high-wide-potholes", 40, seed=1,
+                                  width=256, height=128)
+    settings, client, clip = _client(tmp_path, long_clip, with_poses=False, progress_every_s=0.001, **RELAXED)
+    try:
+        job = client.post("/v1/adaptations", json={"camera_id": "cam", "clip_ids": [clip], "steps": 50}).json()
+        job_id, token = job_states.claim_next(client.app.state.ctx.store.db)
+        with ThreadPoolExecutor(1) as pool:
+            state = pool.submit(run_job, settings, job_id, token)
+            deadline = time.monotonic() + 120
+            while not (client.get(f"/v1/adaptations/{job_id}").json()["terms"] or {}).get("pose_pairs_done"):
+                assert not state.done() and time.monotonic() < deadline, "no pose-estimation progress was reported"
+                time.sleep(0.005)
+            assert client.post(f"/v1/adaptations/{job_id}/cancel").status_code == 200
+            assert state.result(timeout=120) is JobState.cancelled
+        final = client.get(f"/v1/adaptations/{job_id}").json()
+        assert final["state"] == "cancelled" and final["step"] == 0  # stopped before training
+        assert final["terms"]["pose_pairs_done"] < final["terms"]["pose_pairs_total"] == 39  # mid-estimation
     finally:
         client.__exit__(None, None, None)
