@@ -191,7 +191,7 @@ def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
     posenet = build_posenet(source.size).to(device) if source.cfg.pose_mode is PoseMode.learned else None
     summary = train(
         model, source, cfg.effective_train(), self_supervised_step(model, cfg.loss, posenet),
-        extra_params=list(posenet.parameters()) if posenet is not None else None,
+        extra=posenet,
         callbacks=callbacks, should_stop=should_stop,
     )
     model = model.cpu().eval()  # the gate, the weights file and serving are on the CPU

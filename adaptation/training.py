@@ -271,8 +271,11 @@ def _state_path(out_path: Path) -> Path:
     return out_path.with_suffix(".state.safetensors")
 
 
-def save_training_state(path: Path, optimizer: torch.optim.Optimizer, step: int) -> None:
-    """Optimizer tensors as safetensors, its hyper-parameters and the step as JSON metadata."""
+def save_training_state(path: Path, optimizer: torch.optim.Optimizer, step: int,
+                        generator: torch.Generator | None = None, extra: torch.nn.Module | None = None) -> None:
+    """Optimizer tensors, the sampler's ``generator`` state (with torch's global RNG state), and
+    the ``extra`` module's state (a PoseNet's, which the model checkpoint does not hold) as
+    safetensors; hyper-parameters and the step as JSON metadata."""
     state = optimizer.state_dict()
     tensors: dict[str, torch.Tensor] = {}
     scalars: dict[str, dict[str, float]] = {}
@@ -282,18 +285,33 @@ def save_training_state(path: Path, optimizer: torch.optim.Optimizer, step: int)
                 tensors[f"{idx}.{name}"] = value.contiguous()
             else:
                 scalars.setdefault(str(idx), {})[name] = float(value)
+    if generator is not None:
+        tensors["sampler.generator"] = generator.get_state()
+        tensors["sampler.torch_rng"] = torch.get_rng_state()  # auto-masking's tie-break noise draws from it
+    for name, value in (extra.state_dict() if extra is not None else {}).items():
+        tensors[f"extra.{name}"] = value.detach().cpu().contiguous()
     meta = {"step": str(step), "param_groups": json.dumps(state["param_groups"]),
             "scalars": json.dumps(scalars)}
     atomic_write_bytes(path, save(tensors, metadata=meta))
 
 
-def load_training_state(path: Path, optimizer: torch.optim.Optimizer) -> int:
-    """Restore what `save_training_state` wrote; returns the step it was saved at."""
+def load_training_state(path: Path, optimizer: torch.optim.Optimizer, generator: torch.Generator | None = None,
+                        extra: torch.nn.Module | None = None) -> int:
+    """Restore what `save_training_state` wrote (into ``generator``, torch's global RNG and
+    ``extra`` too, where it holds them); returns the step it was saved at."""
     from safetensors import safe_open
 
     with safe_open(str(path), framework="pt") as f:
         meta = f.metadata()
     tensors = load_file(str(path))
+    sampler, global_rng = tensors.pop("sampler.generator", None), tensors.pop("sampler.torch_rng", None)
+    if generator is not None and sampler is not None:
+        generator.set_state(sampler)
+        if global_rng is not None:
+            torch.set_rng_state(global_rng)
+    extras = {k[len("extra."):]: tensors.pop(k) for k in [k for k in tensors if k.startswith("extra.")]}
+    if extra is not None and extras:
+        extra.load_state_dict(extras)
     state: dict[int, dict[str, torch.Tensor]] = {}
     for key, value in tensors.items():
         idx, name = key.split(".", 1)
@@ -326,7 +344,7 @@ def train(
     step_fn: StepFn,
     out_path: Path | None = None,
     *,
-    extra_params: list[torch.nn.Parameter] | None = None,
+    extra: torch.nn.Module | None = None,
     provenance: dict[str, str] | None = None,
     resume: bool = False,
     callbacks: list[Callback] | None = None,
@@ -334,19 +352,20 @@ def train(
 ) -> TrainSummary:
     """Train ``model`` in place for ``cfg.steps`` updates of ``step_fn`` on ``dataset``.
 
-    ``extra_params`` (a PoseNet's, say) are optimised alongside the model's. Writes a
+    ``extra``'s parameters (a PoseNet's, say) are optimised alongside the model's. Writes a
     checkpoint of ``model`` (and a training state for ``resume``) to ``out_path`` every
     ``cfg.checkpoint_every`` steps and at the end (nothing when ``out_path`` is None).
     ``should_stop`` is asked before each step, ``callbacks`` after it; either stops the run.
     """
-    optimizer = make_optimizer(model, cfg, extra_params)
+    optimizer = make_optimizer(model, cfg, list(extra.parameters()) if extra is not None else None)
     start = 0
+    generator = torch.Generator().manual_seed(cfg.seed)
     if resume and out_path is not None and _state_path(out_path).exists():
         from models.checkpoint import load_checkpoint
 
         model.load_state_dict(load_checkpoint(out_path).model.state_dict())
-        start = load_training_state(_state_path(out_path), optimizer)
-    generator = torch.Generator().manual_seed(cfg.seed + start)
+        # the sampler and a PoseNet continue where they were: the run equals an uninterrupted one
+        start = load_training_state(_state_path(out_path), optimizer, generator, extra)
     summary = TrainSummary(steps_done=start, elapsed_s=0.0)
     t0 = time.perf_counter()
 
@@ -354,7 +373,7 @@ def train(
         if out_path is None:
             return
         save_checkpoint(out_path, model, {**(provenance or {}), "steps": str(step)})
-        save_training_state(_state_path(out_path), optimizer, step)
+        save_training_state(_state_path(out_path), optimizer, step, generator, extra)
 
     for step in range(start, cfg.steps):
         if should_stop is not None and should_stop():

@@ -416,7 +416,7 @@ def _run_training(
     bar = _progress(args.steps, args.command, args.quiet)
     summary = train(
         model, source, cfg, step_fn, out,
-        extra_params=list(posenet.parameters()) if posenet is not None else None,
+        extra=posenet,
         provenance={**provenance, **config_dict(cfg), "poses": poses,
                     "mode": "supervised" if supervised else "self-supervised",
                     "clips": ",".join(str(c.root) for c in clips)},

@@ -167,3 +167,30 @@ def test_should_stop_ends_the_run_before_a_step_and_counts_applied_steps(dataset
         model, LossConfig(use_homography_loss=False)), should_stop=stop)
     assert summary.steps_done == 2 and summary.stopped_early
     assert summary.applied_steps == 2 and summary.skipped_steps == 0
+
+
+def test_a_resumed_run_equals_an_uninterrupted_one_posenet_included(dataset: TripletSource, tmp_path: Path) -> None:
+    from adaptation.adapt import build_posenet
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+
+    def run(out: Path, *, stop_after: int | None = None, resume: bool = False) -> list[torch.nn.Module]:
+        torch.manual_seed(1 if resume else 0)  # a resumed process starts from other weights: all replaced
+        model, posenet = build_model(GfMConfig(height=H, width=W)), build_posenet((W, H))
+        cfg = TrainConfig(steps=4, batch_size=2, lr=1e-3, checkpoint_every=100, seed=5, freeze_batchnorm=False)
+        train(model, dataset, cfg, self_supervised_step(model, LossConfig(), posenet), out,
+              extra=posenet, resume=resume,
+              callbacks=[lambda log: stop_after is not None and log.step >= stop_after])  # interrupted
+        return [model, posenet]
+
+    try:
+        straight = run(tmp_path / "straight.safetensors")
+        run(tmp_path / "split.safetensors", stop_after=2)
+        resumed = run(tmp_path / "split.safetensors", resume=True)
+    finally:
+        torch.set_num_threads(threads)
+    for a, b in zip(straight, resumed):
+        sa, sb = a.state_dict(), b.state_dict()
+        drifted = [k for k in sa if not torch.equal(sa[k], sb[k])]
+        assert not drifted, f"the resumed run drifted from the uninterrupted one: {drifted[:5]}"
