@@ -190,7 +190,7 @@ def test_train_self_supervised_with_learned_poses(work: Path, wide_clip: Path,
     out = work / "selfsup.safetensors"
     assert _gfm("train", "--clips", str(wide_clip), "--out", str(out), "--width", str(W), "--height", str(H),
                 "--batch-size", "1", "--steps", "1", "--poses", "learned") == 0
-    prov = load_adapter(out).provenance
+    prov = load_checkpoint(out).meta.provenance
     assert (prov["mode"], prov["poses"]) == ("self-supervised", "learned")
     assert "photo" in capsys.readouterr().out  # the printed last loss terms
 
