@@ -72,6 +72,12 @@ class StoreBackend(Protocol):
     def overrides(self, data_dir: Path) -> dict[str, object]: ...
 
 
+RELAXED_GATE = dict(gate_margin=-1.0, gate_max_normal_deg=180.0, gate_height_tolerance=1000.0,
+                    gate_plane_normal_tolerance_deg=90.0, gate_max_road_gamma_gradient=1e6, gate_canary=False)
+"""Settings that let every finite candidate through the gate: for tests of the job machinery on
+clips too small or steps too few for a real gain (the gate itself is tested in tests/adaptation)."""
+
+
 def make_settings(data_dir: Path, backend: StoreBackend | None = None, **overrides: object) -> Settings:
     """Fast test settings; ``backend`` (the ``backend`` fixture) selects the database and blob store."""
     base = dict(data_dir=data_dir, model_width=W, model_height=H, api_torch_threads=1, worker_torch_threads=1,

@@ -20,7 +20,7 @@ from gfm_service.services import jobs as job_states
 from gfm_service.worker.process import run_job
 from models.images import png_bytes
 from models.onnx_adapters import shared_onnx_file_name
-from service_support import H, W, SyntheticClip, make_settings, zip_bytes
+from service_support import RELAXED_GATE, H, W, SyntheticClip, make_settings, zip_bytes
 
 pytestmark = pytest.mark.slow
 
@@ -61,9 +61,7 @@ def test_versions_switch_to_their_onnx_export_and_keep_their_maps(tmp_path: Path
 
 def test_an_adapted_version_is_exported_before_it_is_registered(tmp_path: Path,
                                                                  synthetic_clip: SyntheticClip) -> None:
-    relaxed = dict(gate_margin=-1.0, gate_max_normal_deg=180.0, gate_height_tolerance=1000.0,
-                   gate_plane_normal_tolerance_deg=90.0, gate_max_road_gamma_gradient=1e6, gate_canary=False)
-    settings = make_settings(tmp_path, runtime="auto", batch_size=1, **relaxed)  # the default runtime
+    settings = make_settings(tmp_path, runtime="auto", batch_size=1, **RELAXED_GATE)  # the default runtime
     # the job runs in this process: an app on torch for the set-up, so that no background export
     # of the base traces in another thread while the job trains (the worker is its own process)
     setup = settings.model_copy(update={"runtime": "torch"})

@@ -24,10 +24,8 @@ from gfm_service.schemas.adaptations import JobState
 from gfm_service.services import jobs as job_states
 from gfm_service.worker.process import run_job
 from models.registry import default_weights_path
-from service_support import make_settings, zip_bytes
+from service_support import RELAXED_GATE, make_settings, zip_bytes
 
-RELAXED = dict(gate_margin=-1.0, gate_max_normal_deg=180.0, gate_height_tolerance=1000.0,
-               gate_plane_normal_tolerance_deg=90.0, gate_max_road_gamma_gradient=1e6, gate_canary=False)
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +87,7 @@ def test_gfm_adapt_and_the_service_give_the_same_weights(tmp_path: Path, texture
 
 @pytest.mark.parametrize("mode", ["estimated", pytest.param("learned", marks=pytest.mark.slow)])
 def test_clip_without_poses_adapts_with_estimated_poses(tmp_path: Path, textured_clip: Path, mode: str) -> None:
-    settings, client, clip = _client(tmp_path, textured_clip, with_poses=False, batch_size=1, **RELAXED)
+    settings, client, clip = _client(tmp_path, textured_clip, with_poses=False, batch_size=1, **RELAXED_GATE)
     try:
         body = {"camera_id": "cam", "clip_ids": [clip], "steps": 1}
         if mode == "learned":
@@ -113,7 +111,7 @@ def test_pose_estimation_reports_its_pairs_and_stops_on_cancel(tmp_path: Path,
                                                                tmp_path_factory: pytest.TempPathFactory) -> None:
     long_clip = write_domain_clip(tmp_path_factory.mktemp("clips") / "long", "high-wide-potholes", 40, seed=1,
                                   width=256, height=128)
-    settings, client, clip = _client(tmp_path, long_clip, with_poses=False, progress_every_s=0.001, **RELAXED)
+    settings, client, clip = _client(tmp_path, long_clip, with_poses=False, progress_every_s=0.001, **RELAXED_GATE)
     try:
         job = client.post("/v1/adaptations", json={"camera_id": "cam", "clip_ids": [clip], "steps": 50}).json()
         job_id, token = job_states.claim_next(client.app.state.ctx.store.db)

@@ -16,19 +16,17 @@ from fastapi.testclient import TestClient
 
 from gfm_service.app import create_app
 from live_server import LiveServer
-from service_support import make_settings, zip_bytes
+from service_support import RELAXED_GATE, make_settings, zip_bytes
 
 pytestmark = pytest.mark.slow
 
-RELAXED = dict(gate_margin=-1.0, gate_max_normal_deg=180.0, gate_height_tolerance=1000.0,
-               gate_plane_normal_tolerance_deg=90.0, gate_max_road_gamma_gradient=1e6, gate_canary=False)
 
 
 @pytest.fixture()
 def ray_app(tmp_path, synthetic_clip, ray_head, backend):  # noqa: ANN001, ANN201
     settings = make_settings(tmp_path, backend, runner="ray", ray_address=ray_head.address, ray_max_jobs=2,
                              batch_size=1, progress_every_s=0.1, job_lease_s=5.0, ray_cancel_grace_s=2.0,
-                             max_queue_length=8, **RELAXED)
+                             max_queue_length=8, **RELAXED_GATE)
     with TestClient(create_app(settings)) as c:
         clips = {}
         for cam in ("a", "b"):

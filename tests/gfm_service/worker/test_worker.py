@@ -15,10 +15,8 @@ from gfm_service.schemas.adaptations import JobState
 from gfm_service.services import jobs as job_states
 from adaptation import training
 from gfm_service.worker.process import run_job
-from service_support import make_settings, zip_bytes
+from service_support import RELAXED_GATE, make_settings, zip_bytes
 
-RELAXED = dict(gate_margin=-1.0, gate_max_normal_deg=180.0, gate_height_tolerance=1000.0,
-               gate_plane_normal_tolerance_deg=90.0, gate_max_road_gamma_gradient=1e6, gate_canary=False)
 
 
 def _setup(tmp_path, synthetic_clip, backend=None, **settings_overrides):  # noqa: ANN001, ANN202
@@ -58,7 +56,7 @@ def test_rejected_candidate_is_kept_and_never_promoted(tmp_path, synthetic_clip,
 
 
 def test_nan_candidate_rejected_without_a_version(tmp_path, synthetic_clip, monkeypatch):
-    settings, client, clip = _setup(tmp_path, synthetic_clip, **RELAXED)
+    settings, client, clip = _setup(tmp_path, synthetic_clip, **RELAXED_GATE)
     real_step = training.adaptation_step
 
     def poisoned_step(model, *args, **kwargs):  # noqa: ANN001, ANN202
@@ -83,7 +81,7 @@ def test_nan_candidate_rejected_without_a_version(tmp_path, synthetic_clip, monk
 @pytest.mark.parametrize("backend", ["sqlite", pytest.param("postgres-s3", marks=pytest.mark.slow)], indirect=True)
 def test_cancel_is_honoured(tmp_path, synthetic_clip, backend):
     """(Estimated and learned poses: tests/service/test_service_one_loop.py.)"""
-    settings, client, clip = _setup(tmp_path, synthetic_clip, backend, **RELAXED)
+    settings, client, clip = _setup(tmp_path, synthetic_clip, backend, **RELAXED_GATE)
     try:
         job = client.post("/v1/adaptations", json={"camera_id": "cam", "clip_ids": [clip], "steps": 5}).json()
         job_id, token = job_states.claim_next(client.app.state.ctx.store.db)
