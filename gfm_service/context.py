@@ -47,7 +47,7 @@ def build_context(settings: Settings) -> AppContext:
                        adapter_bytes=settings.adapter_cache_bytes)
     batcher = MicroBatcher(settings.batch_window_ms, settings.max_batch) if settings.batch_window_ms > 0 else None
     engine = InferenceEngine(cameras, registry, cache, settings.model_width, settings.model_height,
-                             settings.max_image_pixels, batcher)
+                             settings.max_image_pixels, batcher, max_output_pixels=settings.max_output_pixels)
     clips = ClipService(store, cameras, settings)
     streams = StreamService(store, cameras, settings)
     jobs = JobService(store.db, cameras, clips, streams, registry, settings)

@@ -48,6 +48,9 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(64 * 1024 * 1024, gt=0)
     max_weights_bytes: int = Field(512 * 1024 * 1024, gt=0, description="largest imported checkpoint")
     max_image_pixels: int = Field(4096 * 4096, gt=0)
+    max_output_pixels: int = Field(2560 * 1440, gt=0, description="largest output_size=input map (width x height)")
+    max_json_map_pixels: int = Field(1280 * 720, gt=0,
+                                     description="largest maps a JSON answer carries (base64 .npy); larger: format=npz")
     max_json_bytes: int = Field(1024 * 1024, gt=0, description="largest JSON (or other non-upload) request body")
     max_clip_pixels: int = Field(2**28, gt=0, description="most decoded pixels (frames x width x height) per clip")
     max_clip_frames: int = Field(2000, ge=3)

@@ -9,6 +9,7 @@ from fastapi import APIRouter, Depends, File, Form, UploadFile
 from fastapi.responses import Response
 
 from gfm_service.deps import CallerIsAdminDep, EngineDep, SettingsDep, require_infer
+from gfm_service.errors import BadInput
 from gfm_service.schemas.common import ERROR_RESPONSES, MAX_DIM, MAX_ID
 from gfm_service.schemas.inference import META_HEADER, InferencePublic, OutputSize, ResponseFormat
 from gfm_service.services.inference import npz_body, public
@@ -49,4 +50,9 @@ def infer(
         meta = public(result, req.outputs, previews=False, include_maps=False)
         return Response(npz_body(result, req.outputs), media_type="application/octet-stream",
                         headers={META_HEADER: json.dumps(meta.model_dump(mode="json", exclude_none=True))})
+    height, width = result.prediction.gamma.shape
+    if (req.outputs or req.previews) and width * height > settings.max_json_map_pixels:
+        raise BadInput(f"format: {width}x{height} maps are more than a JSON answer carries on this server "
+                       f"({settings.max_json_map_pixels} pixels, GFM_MAX_JSON_MAP_PIXELS); ask format=npz, "
+                       "or output_size=model", code="json_too_large")
     return public(result, req.outputs, previews=req.previews, include_maps=True)

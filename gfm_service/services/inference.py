@@ -79,8 +79,9 @@ class InferenceResult:
 class InferenceEngine:
     def __init__(self, cameras: CameraService, registry: ModelRegistry, cache: ModelCache,
                  model_width: int | None, model_height: int | None, max_pixels: int,
-                 batcher: MicroBatcher | None = None) -> None:
+                 batcher: MicroBatcher | None = None, max_output_pixels: int | None = None) -> None:
         self.cameras = cameras
+        self.max_output_pixels = max_output_pixels
         self.registry = registry
         self.cache = cache
         self.model_width = model_width
@@ -117,10 +118,21 @@ class InferenceEngine:
                             "pin only versions of the request's camera or of no camera", code="version_camera_mismatch")
         return v.id
 
+    def check_output_size(self, req: InferenceRequest, intr: Intrinsics) -> None:
+        """422 ``output_too_large`` for ``output_size=input`` maps over ``max_output_pixels``
+        (their size is the intrinsics', which the image must match)."""
+        if req.output_size is not OutputSize.input or self.max_output_pixels is None:
+            return
+        if intr.width * intr.height > self.max_output_pixels:
+            raise BadInput(f"output_size: input-size maps of {intr.width}x{intr.height} exceed this server's "
+                           f"{self.max_output_pixels} output pixels (GFM_MAX_OUTPUT_PIXELS); ask output_size=model "
+                           "or send a smaller image", code="output_too_large")
+
     def infer(self, req: InferenceRequest) -> InferenceResult:
         """Run one request. Raises :class:`BadInput`/``NotFound`` before touching the model."""
         t0 = time.perf_counter()
         intr, h_c = self.resolve_camera(req)
+        self.check_output_size(req, intr)  # before decoding: the bound holds whatever the image claims
         rgb = decode_image(req.image, self.max_pixels)
         h, w = rgb.shape[:2]
         try:  # the one size rule, shared with `gfm predict` / `gfm adapt`
