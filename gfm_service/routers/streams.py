@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, File, Form, Path, Response, UploadFile
 
 from gfm_service.deps import EngineDep, JobsDep, SettingsDep, StreamsDep, require_admin, require_infer
-from gfm_service.schemas.common import ERROR_RESPONSES, MAX_ID, MAX_TIMESTAMP
+from gfm_service.schemas.common import ERROR_RESPONSES, MAX_ID, MAX_TIMESTAMP, FiniteFloat
 from gfm_service.schemas.streams import FrameAppendPublic, FrameListPublic
 from gfm_service.services.ingest import ingest_frame
 from gfm_service.services.uploads import read_limited
@@ -24,8 +24,7 @@ def post_frame(
     engine: EngineDep,
     settings: SettingsDep,
     image: Annotated[UploadFile, File(description="PNG or JPEG at the camera's stated size")],
-    timestamp: Annotated[float | None, Form(ge=-MAX_TIMESTAMP, le=MAX_TIMESTAMP, allow_inf_nan=False,
-                                            description="seconds")] = None,
+    timestamp: Annotated[FiniteFloat | None, Form(ge=-MAX_TIMESTAMP, le=MAX_TIMESTAMP, description="seconds")] = None,
     pose: Annotated[str | None, Form(max_length=4096, description="camera-to-world 4x4 as JSON")] = None,
     infer: Annotated[bool, Form(description="also run inference on the frame")] = False,
 ) -> FrameAppendPublic:

@@ -7,7 +7,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field, model_validator
 
-from gfm_service.schemas.common import MAX_STEPS, DbId, Strict
+from gfm_service.schemas.common import MAX_STEPS, DbId, FiniteFloat, Strict
 from gfm_service.schemas.models import GateReport
 from models.adapters import AdaptMode
 
@@ -56,10 +56,10 @@ class AdaptationCreate(Strict):
     clip_ids: list[DbId] = Field(default_factory=list, max_length=256)
     base_version: DbId | None = Field(None, description="default: the camera's production version")
     steps: int | None = Field(None, ge=1, le=MAX_STEPS)
-    time_budget_s: float | None = Field(None, gt=0, le=7 * 86400, allow_inf_nan=False, description="seconds, at most a week")
+    time_budget_s: FiniteFloat | None = Field(None, gt=0, le=7 * 86400, description="seconds, at most a week")
     poses: PoseMode = PoseMode.auto
     promote: bool = False
-    learning_rate: float | None = Field(None, gt=0, le=1.0, allow_inf_nan=False, description="AdamW learning rate, (0, 1]")
+    learning_rate: FiniteFloat | None = Field(None, gt=0, le=1.0, description="AdamW learning rate, (0, 1]")
     adapt_mode: AdaptMode | None = Field(None, description="adapter (a 0.9 MB version on the parent's base) or full; "
                                          "default: the service's GFM_ADAPT_MODE")
     retry_of: DbId | None = None

@@ -23,15 +23,16 @@ LIMITS = {
     "gamma": (-100.0, 100.0),
     "normal_component": (-1e3, 1e3),
 }
-"""Physical ranges of the numbers a camera carries (all well inside float32)."""
+"""Physical ranges of the numbers a camera carries. The ranges themselves fit float32, but a
+value inside one can still not survive it (a focal length of 1e-300 px is > 0 and becomes 0):
+every number is a :data:`~gfm_service.schemas.common.FiniteFloat`, checked in float32 too."""
 
-Focal = Annotated[float, Field(gt=LIMITS["focal_px"][0], le=LIMITS["focal_px"][1], allow_inf_nan=False,
-                               description="pixels, (0, 1e6]")]
-CameraHeight = Annotated[float, Field(ge=LIMITS["camera_height_m"][0], le=LIMITS["camera_height_m"][1],
-                                      allow_inf_nan=False, description="metres above the road plane, [0.05, 100]")]
-GammaBound = Annotated[float, Field(ge=LIMITS["gamma"][0], le=LIMITS["gamma"][1], allow_inf_nan=False)]
-NormalComponent = Annotated[float, Field(ge=LIMITS["normal_component"][0], le=LIMITS["normal_component"][1],
-                                         allow_inf_nan=False)]
+Focal = Annotated[FiniteFloat, Field(gt=LIMITS["focal_px"][0], le=LIMITS["focal_px"][1],
+                                     description="pixels, (0, 1e6]")]
+CameraHeight = Annotated[FiniteFloat, Field(ge=LIMITS["camera_height_m"][0], le=LIMITS["camera_height_m"][1],
+                                            description="metres above the road plane, [0.05, 100]")]
+GammaBound = Annotated[FiniteFloat, Field(ge=LIMITS["gamma"][0], le=LIMITS["gamma"][1])]
+NormalComponent = Annotated[FiniteFloat, Field(ge=LIMITS["normal_component"][0], le=LIMITS["normal_component"][1])]
 
 
 class Intrinsics(Strict):

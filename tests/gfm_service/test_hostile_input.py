@@ -100,12 +100,37 @@ def test_camera_numbers_outside_physical_ranges_are_422(client, synthetic_clip, 
 
 @pytest.mark.parametrize("data,code", [
     ({"fx": "1e300"}, "invalid_intrinsics"), ({"camera_height": "1e-300"}, "invalid_camera_height"),
+    ({"fx": "1e-300"}, "invalid_intrinsics"), ({"fy": "1e-45"}, "invalid_intrinsics"),
+    ({"cx": "1e-320"}, "invalid_intrinsics"),
     ({"camera_height": "1e308"}, "invalid_camera_height"), ({"width": str(BIG)}, "validation_error"),
 ])
 def test_inline_infer_numbers_out_of_range_are_422(client, synthetic_clip, data, code):
     K = synthetic_clip.K
     form = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": W, "height": H, "camera_height": 1.5}
-    assert_error(_infer(client, png(synthetic_clip.images[0]), **{**form, **data}), 422, code)
+    err = assert_error(_infer(client, png(synthetic_clip.images[0]), **{**form, **data}), 422, code)
+    assert next(iter(data)) in err["message"], err  # the field is named
+
+
+@pytest.mark.parametrize("patch,field", [
+    ({"intrinsics": {"fx": 1e-300}}, "fx"), ({"intrinsics": {"cy": 1e-320}}, "cy"),
+    ({"mounting": {"pitch_deg": 1e-310}}, "pitch_deg"), ({"mounting": {"normal": [1e-40, -1.0, 0.0]}}, "normal"),
+    ({"gamma_min": -1e-39, "gamma_max": 1.0}, "gamma_min"),
+])
+def test_camera_numbers_that_do_not_survive_float32_are_422(client, synthetic_clip, patch, field):
+    body = synthetic_clip.camera_body()
+    for k, v in patch.items():
+        body[k] = {**body[k], **v} if k == "intrinsics" else v  # a mounting is replaced whole
+    err = assert_error(client.put("/v1/cameras/f32", json=body), 422, "validation_error")
+    assert field in err["message"] and "float32" in err["message"], err
+
+
+def test_float32_check_covers_learning_rate_and_timestamps(client, cam, synthetic_clip):
+    err = assert_error(client.post("/v1/adaptations", json={"camera_id": cam, "clip_ids": [1], "learning_rate": 1e-300}),
+                       422, "validation_error")
+    assert "learning_rate" in err["message"] and "float32" in err["message"]
+    r = client.post(f"/v1/cameras/{cam}/frames", files={"image": ("f", png(synthetic_clip.images[0]))},
+                    data={"timestamp": "1e-320"})
+    assert "timestamp" in assert_error(r, 422)["message"]
 
 
 def test_learning_rate_and_time_budget_bounded(client, cam):
@@ -123,6 +148,24 @@ def test_a_camera_stored_out_of_range_is_409_not_500(client, synthetic_clip):
         conn.execute("UPDATE cameras SET spec = ? WHERE id = 'legacy'", (json.dumps(spec),))
     assert_error(_infer(client, png(synthetic_clip.images[0]), camera_id="legacy"), 409, "camera_invalid")
     assert_error(client.get("/v1/cameras/legacy"), 409, "camera_invalid")
+
+
+def test_a_camera_stored_with_a_focal_length_float32_cannot_hold_is_409_on_inference(client, synthetic_clip):
+    """``fx: 1e-320`` is > 0 and was accepted before the float32 check: written through the
+    repository as such a server wrote it, it answers 409 on every use, never 500."""
+    from gfm_service.store.repositories import CameraRepository
+
+    body = synthetic_clip.camera_body()
+    body["intrinsics"]["fx"] = 1e-320
+    db = client.app.state.ctx.store.db
+    with db.transaction() as conn:
+        CameraRepository(db).put(conn, "tiny-fx", body, time.time())
+    err = assert_error(_infer(client, png(synthetic_clip.images[0]), camera_id="tiny-fx"), 409, "camera_invalid")
+    assert "fx" in err["message"] and "float32" in err["message"], err
+    r = client.post("/v1/cameras/tiny-fx/frames", files={"image": ("f", png(synthetic_clip.images[0]))})
+    assert_error(r, 409, "camera_invalid")
+    assert client.put("/v1/cameras/tiny-fx", json=synthetic_clip.camera_body()).status_code == 200  # PUT again: usable
+    assert _infer(client, png(synthetic_clip.images[0]), camera_id="tiny-fx").status_code == 200
 
 
 def test_camera_id_with_a_trailing_newline_is_refused(client, synthetic_clip):
