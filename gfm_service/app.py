@@ -76,9 +76,11 @@ def create_app(settings: Settings, start_runner: bool = True) -> FastAPI:
                                           "interrupted_jobs": interrupted})
         if start_runner:
             ctx.runner.start()
+        ctx.sweeper.start()
         try:
             yield
         finally:
+            ctx.sweeper.stop()
             ctx.runner.stop()
             ctx.store.db.close()
 

@@ -15,6 +15,7 @@ from gfm_service.services.model_cache import ModelCache
 from gfm_service.services.registry import ModelRegistry
 from gfm_service.services.runtimes import onnx_exports
 from gfm_service.services.streams import StreamService
+from gfm_service.services.sweep import Sweeper
 from gfm_service.settings import Settings
 from gfm_service.store import DataStore
 from gfm_service.worker.runner import Runner, make_runner
@@ -35,11 +36,12 @@ class AppContext:
     streams: StreamService
     heldout: HeldoutRenderer
     runner: Runner
+    sweeper: Sweeper
     metrics: ServiceMetrics
 
 
 def build_context(settings: Settings) -> AppContext:
-    """Open the data dir and wire the services together (does not start the runner)."""
+    """Open the data dir and wire the services together (starts neither the runner nor the sweeper)."""
     store = DataStore.from_settings(settings)
     cameras = CameraService(store.db)
     registry = ModelRegistry(store)
@@ -55,4 +57,4 @@ def build_context(settings: Settings) -> AppContext:
     runner = make_runner(store.db, settings)
     return AppContext(settings=settings, store=store, cameras=cameras, registry=registry, cache=cache,
                       engine=engine, clips=clips, jobs=jobs, streams=streams, heldout=heldout, runner=runner,
-                      metrics=ServiceMetrics())
+                      sweeper=Sweeper(store, settings), metrics=ServiceMetrics())

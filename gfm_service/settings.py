@@ -57,6 +57,12 @@ class Settings(BaseSettings):
                                description="a running job's lease; renewed by heartbeats, recoverable once expired")
     stream_buffer_size: int = Field(256, ge=3)
 
+    # Blob garbage collection (docs/ARCHITECTURE.md, "Blob references and the sweep").
+    blob_grace_s: float = Field(3600.0, ge=0, description="a blob no row uses is deleted once it has been unused "
+                                "(and not re-asserted by a write) for this long")
+    blob_sweep_interval_s: float = Field(600.0, ge=0, description="how often the background sweep runs (on one "
+                                         "replica at a time, under a lease); 0: never")
+
     # Job runner (docs/SCALING.md): a local worker subprocess, or Ray tasks (the `scale` extra).
     runner: Literal["local", "ray"] = Field("local", description="local: one worker subprocess at a time; ray: Ray tasks")
     ray_address: str | None = Field(None, description="Ray cluster, e.g. 10.0.0.5:6379; None: 'auto' (a local head)")

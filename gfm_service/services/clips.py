@@ -95,7 +95,7 @@ class ClipService:
             raw_poses = load_json(poses_json, "poses")
         poses = None if raw_poses is None else parse_poses(raw_poses, len(images))
         moving = check_frames(images, poses, w, h, self.settings)
-        refs = [self.store.blobs.put(b) for b in container.frames]  # validated: now store
+        refs = self.store.put_blobs(container.frames)  # validated: now store
         with self.store.db.transaction() as conn:
             clip_id = self.repo.insert(conn, camera_id, sha256=sha256_hex(data), size=len(data), moving_triplets=moving,
                                        width=w, height=h, frames=[r.sha256 for r in refs],

@@ -258,7 +258,8 @@ def complete_job(store: DataStore, job_id: int, token: str, *, weights: bytes | 
                  gate: GateReport | None, error: str | None) -> int | None:
     """The worker's final write, all or nothing.
 
-    Stores ``weights`` as a blob first (content-addressed, harmless if unused), then in ONE
+    Stores ``weights`` as a blob first (asserted, then written: an unused one is swept after the
+    grace period), then in ONE
     database transaction, only if job ``job_id`` is still ``running`` under ``token``:
     registers ``new_version`` with ``status`` (``accepted`` / ``rejected`` / ``candidate``),
     moves the camera's production pointer to it when ``promote`` (only an accepted version
@@ -279,7 +280,7 @@ def complete_job(store: DataStore, job_id: int, token: str, *, weights: bytes | 
         raise ValueError(f"complete_job: unknown version status {status!r}")
     if promote and new_version is not None and (status != "accepted" or new_version.camera_id is None):
         raise ValueError("complete_job: only an accepted version of a camera can be promoted")
-    ref = store.blobs.put(weights) if weights is not None else None
+    ref = store.put_blobs([weights])[0] if weights is not None else None
     now = time.time()
     jobs = JobRepository(store.db)
     with store.db.transaction() as conn:

@@ -48,7 +48,7 @@ class ModelRegistry:
     # --- versions -------------------------------------------------------------------
     def register(self, weights: bytes, meta: NewVersion) -> ModelVersionPublic:
         """Store the weights blob, then allocate the next version id and insert the row."""
-        ref = self.store.blobs.put(weights)
+        ref = self.store.put_blobs([weights])[0]
         with self.db.transaction() as conn:
             version_id = self.repo.insert(conn, ref.sha256, ref.size, meta)
         return self.get(version_id)

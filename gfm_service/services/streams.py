@@ -1,9 +1,12 @@
 """Per-camera rolling frame buffers, snapshots of them as clips, and the online cadence.
 
 The buffer keeps the newest ``stream_buffer_size`` frames of each camera; older rows are
-dropped and their blobs removed unless a clip still references them. A stream
-adaptation job first *snapshots* the buffer into an immutable clip (so eviction can never
-pull frames from under a running job) and then runs like any clip job.
+dropped with their blob references in the same transaction. No request deletes a blob: the
+sweep (:mod:`gfm_service.services.sweep`) removes a frame's blob once nothing has used it for
+the grace period, so a frame that a concurrent post evicts, or that a clip shares, never loses
+its bytes under a reader. A stream adaptation job first *snapshots* the buffer into an
+immutable clip (so eviction can never pull frames from under a running job) and then runs
+like any clip job.
 """
 
 from __future__ import annotations
@@ -45,24 +48,18 @@ class StreamService:
             pose = parse_poses([load_json(pose_json, "pose")], 1)[0].tolist()
         if timestamp is not None and not np.isfinite(timestamp):
             raise BadInput("timestamp: must be finite", code="invalid_timestamp")
-        ref = self.store.blobs.put(image)
+        ref = self.store.put_blobs([image])[0]
         created = time.time()
         with self.db.transaction() as conn:
             frame_id = self.repo.append(conn, camera_id, timestamp=timestamp, pose=pose, sha256=ref.sha256,
                                         width=rgb.shape[1], height=rgb.shape[0], created=created)
-            evicted = self.repo.evict(conn, camera_id, self.settings.stream_buffer_size)
+            self.repo.evict(conn, camera_id, self.settings.stream_buffer_size, created)
             n = self.repo.length(conn, camera_id)
-        self._drop_unreferenced(evicted)
         # built from what was written, not re-read: a concurrent append may already have
         # evicted this frame from a small buffer, and the frame was stored all the same
         frame = FramePublic(id=frame_id, camera_id=camera_id, timestamp=timestamp, has_pose=pose is not None,
                             sha256=ref.sha256, created=created)
         return frame, int(n)
-
-    def _drop_unreferenced(self, digests: list[str]) -> None:
-        for sha in set(digests):
-            if not self.repo.holds_blob(sha) and not self.clip_repo.references_blob(sha):
-                self.store.blobs.delete(sha)
 
     def frame(self, frame_id: int) -> FramePublic:
         r = self.repo.frame(frame_id)

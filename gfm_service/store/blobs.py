@@ -7,7 +7,8 @@ crash leaves either no blob or the whole blob, never a torn one.
 
 Convention:
     Blobs are immutable. Writing bytes that already exist is a no-op that returns the
-    same digest. Deleting is only done for unreferenced stream frames.
+    same digest. Only the sweep deletes, a blob no row has used for the grace period
+    (:mod:`gfm_service.services.sweep`).
 """
 
 from __future__ import annotations
@@ -65,7 +66,7 @@ class Blobs(Protocol):
         """A local file holding the blob."""
 
     def delete(self, sha256: str) -> None:
-        """Remove an unreferenced blob."""
+        """Remove an unreferenced blob (the sweep, under the database's write lock)."""
 
     def writable(self) -> bool:
         """Whether writes can succeed now (readiness)."""

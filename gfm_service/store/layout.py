@@ -7,12 +7,15 @@ Scale-out: ``database_url`` selects PostgreSQL and ``blob_url`` S3-compatible st
 
 from __future__ import annotations
 
+import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from gfm_service.store.blobs import Blobs, BlobStore
+from gfm_service.store.blobs import BlobRef, Blobs, BlobStore, sha256_hex
 from gfm_service.store.db import Database
+from gfm_service.store.repositories.blobs import BlobRepository
 from gfm_service.store.sqlite_db import SQLiteDatabase
 
 if TYPE_CHECKING:
@@ -28,6 +31,18 @@ class DataStore:
     root: Path
     db: Database
     blobs: Blobs
+
+    def put_blobs(self, datas: Sequence[bytes]) -> list[BlobRef]:
+        """Store the blobs of rows that a transaction inserts next (their references go in with
+        the rows, :func:`~gfm_service.store.repositories.blobs.add_refs`).
+
+        The blobs are asserted first, in a transaction of their own, and only then written: a
+        sweep leaves an asserted blob alone for the grace period, so bytes that this write finds
+        already present (a no-op put) cannot be deleted before the rows that use them commit.
+        The one way the service stores a blob that a row will use.
+        """
+        BlobRepository(self.db).assert_blobs([sha256_hex(d) for d in datas], time.time())
+        return [self.blobs.put(d) for d in datas]
 
     @classmethod
     def open(cls, root: Path) -> "DataStore":

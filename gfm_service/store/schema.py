@@ -27,6 +27,11 @@ Tables:
 - ``stream_frames``: the bounded rolling buffer per camera; ``stream_state``: frames that
   arrived since the last stream snapshot (for the online cadence).
 - ``probe``: one row the readiness probe rewrites (so ``/readyz`` really writes).
+- ``blobs``: every blob the service stored (sha256, ``touched``: when a writer last asserted it or it
+  last lost a reference; the garbage collector's grace period runs from there); ``blob_refs``: which
+  row uses which blob (``kind`` frame / clip / version, ``owner_id`` the row's id), written in the
+  transaction of the row itself (docs/ARCHITECTURE.md, "Blob references and the sweep").
+- ``leases``: named leases with a holder and an expiry (one replica at a time runs the sweep).
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from gfm_service.store.db import Connection, Database, Dialect, iter_statements
+from gfm_service.store.db import Connection, Database, Dialect, iter_statements, loads
 
 __all__ = ["MIGRATIONS", "Migration", "SchemaTooNew", "migrate", "schema_version"]
 
@@ -172,10 +177,45 @@ def _adapter_versions(db: Database, conn: Connection) -> None:
     conn.execute("CREATE INDEX IF NOT EXISTS versions_sha256 ON model_versions(sha256)")  # an adapter's base by digest
 
 
+_BLOB_REFS = """
+CREATE TABLE blobs (
+    sha256 TEXT PRIMARY KEY,
+    touched {real} NOT NULL
+);
+CREATE TABLE blob_refs (
+    kind TEXT NOT NULL CHECK (kind IN ('frame', 'clip', 'version')),
+    owner_id BIGINT NOT NULL,
+    sha256 TEXT NOT NULL,
+    PRIMARY KEY (kind, owner_id, sha256)
+);
+CREATE INDEX blob_refs_sha256 ON blob_refs(sha256);
+CREATE TABLE leases (
+    name TEXT PRIMARY KEY,
+    holder TEXT NOT NULL,
+    expires_at {real} NOT NULL
+)
+"""
+
+
+def _blob_refs(db: Database, conn: Connection) -> None:
+    """The reference table, backfilled from the rows that use blobs today (every buffered frame,
+    every clip's frames, every live version's weights); each referenced blob is touched now."""
+    for statement in iter_statements(db.dialect.ddl(_BLOB_REFS)):
+        conn.execute(statement)
+    conn.execute("INSERT INTO blob_refs (kind, owner_id, sha256) SELECT 'frame', id, sha256 FROM stream_frames")
+    conn.execute("INSERT INTO blob_refs (kind, owner_id, sha256) SELECT 'version', id, sha256 FROM model_versions"
+                 " WHERE deleted = 0")
+    for row in conn.execute("SELECT id, frames FROM clips").fetchall():  # a JSON list: parsed here, not in SQL
+        for sha in sorted(set(loads(row["frames"]))):
+            conn.execute("INSERT INTO blob_refs (kind, owner_id, sha256) VALUES ('clip', ?, ?)", (row["id"], sha))
+    conn.execute("INSERT INTO blobs (sha256, touched) SELECT DISTINCT sha256, ? FROM blob_refs", (time.time(),))
+
+
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "baseline schema", _baseline),
     Migration(2, "job leases", _add_columns("jobs", {"lease_s": "{real}", "lease_expires_at": "{real}"})),
     Migration(3, "adapter versions", _adapter_versions),
+    Migration(4, "blob references, sweep lease", _blob_refs),
 )
 
 

@@ -10,10 +10,13 @@ reads return rows as stored (JSON columns as text, decoded by the services with
 :func:`~gfm_service.store.db.loads`) or plain values.
 """
 
+from gfm_service.store.repositories.blobs import BlobRepository, BlobSwept
 from gfm_service.store.repositories.cameras import CameraRepository
 from gfm_service.store.repositories.clips import ClipRepository
 from gfm_service.store.repositories.jobs import JobRepository
+from gfm_service.store.repositories.leases import LeaseRepository
 from gfm_service.store.repositories.streams import StreamRepository
 from gfm_service.store.repositories.versions import NewVersion, VersionRepository
 
-__all__ = ["CameraRepository", "ClipRepository", "JobRepository", "NewVersion", "StreamRepository", "VersionRepository"]
+__all__ = ["BlobRepository", "BlobSwept", "CameraRepository", "ClipRepository", "JobRepository", "LeaseRepository",
+           "NewVersion", "StreamRepository", "VersionRepository"]

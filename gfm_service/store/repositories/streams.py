@@ -1,5 +1,6 @@
 """The stream buffer: ``stream_frames`` (the rolling per-camera buffer) and ``stream_state``
-(frames that arrived since the camera's last snapshot)."""
+(frames that arrived since the camera's last snapshot). A buffered frame references its blob in
+``blob_refs`` from its insert to its eviction."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from typing import Any
 
 from gfm_service.store.db import Connection, Row, dumps
 from gfm_service.store.repositories.base import Repository
+from gfm_service.store.repositories.blobs import add_refs, drop_refs
 
 __all__ = ["StreamRepository"]
 
@@ -14,13 +16,15 @@ __all__ = ["StreamRepository"]
 class StreamRepository(Repository):
     def append(self, conn: Connection, camera_id: str, *, timestamp: float | None, pose: list[Any] | None,
                sha256: str, width: int, height: int, created: float) -> int:
-        """Buffer one frame and count it as arrived since the last snapshot; returns its id."""
+        """Buffer one frame (its blob ``sha256`` asserted by the caller before it stored the
+        bytes), reference its blob, and count it as arrived since the last snapshot; returns its id."""
         cur = conn.execute(
             "INSERT INTO stream_frames (camera_id, timestamp, pose, sha256, width, height, created)"
             " VALUES (?,?,?,?,?,?,?) RETURNING id",
             (camera_id, timestamp, None if pose is None else dumps(pose), sha256, width, height, created),
         )
         frame_id = int(cur.fetchone()[0])
+        add_refs(conn, "frame", frame_id, [sha256], created)
         conn.execute(
             "INSERT INTO stream_state (camera_id, arrived_since_snapshot) VALUES (?, 1) ON CONFLICT(camera_id)"
             " DO UPDATE SET arrived_since_snapshot = stream_state.arrived_since_snapshot + 1",
@@ -28,16 +32,18 @@ class StreamRepository(Repository):
         )
         return frame_id
 
-    def evict(self, conn: Connection, camera_id: str, keep: int) -> list[str]:
-        """Delete all but the newest ``keep`` frames of the camera; returns the deleted frames' digests."""
-        old = conn.execute(
-            "SELECT id, sha256 FROM stream_frames WHERE camera_id = ? AND id NOT IN"
+    def evict(self, conn: Connection, camera_id: str, keep: int, now: float) -> list[int]:
+        """Delete all but the newest ``keep`` frames of the camera and their blob references
+        (the blobs' grace period starts ``now``); returns the deleted frames' ids."""
+        old = [int(r["id"]) for r in conn.execute(
+            "SELECT id FROM stream_frames WHERE camera_id = ? AND id NOT IN"
             " (SELECT id FROM stream_frames WHERE camera_id = ? ORDER BY id DESC LIMIT ?)",
             (camera_id, camera_id, keep),
-        ).fetchall()
-        for r in old:
-            conn.execute("DELETE FROM stream_frames WHERE id = ?", (r["id"],))
-        return [r["sha256"] for r in old]
+        ).fetchall()]
+        for frame_id in old:
+            conn.execute("DELETE FROM stream_frames WHERE id = ?", (frame_id,))
+        drop_refs(conn, "frame", old, now)
+        return old
 
     def length(self, conn: Connection, camera_id: str) -> int:
         """How many frames the camera's buffer holds, inside the caller's transaction."""
@@ -54,10 +60,6 @@ class StreamRepository(Repository):
     def frames(self, camera_id: str) -> list[Row]:
         """The camera's buffered frames, oldest first."""
         return self.db.query("SELECT * FROM stream_frames WHERE camera_id = ? ORDER BY id", (camera_id,))
-
-    def holds_blob(self, sha256: str) -> bool:
-        """Whether any buffered frame (of any camera) is the blob ``sha256``."""
-        return self.db.query_one("SELECT 1 FROM stream_frames WHERE sha256 = ? LIMIT 1", (sha256,)) is not None
 
     def arrived_since_snapshot(self, camera_id: str) -> int:
         """Frames the camera received since its last snapshot (0 when it never streamed)."""

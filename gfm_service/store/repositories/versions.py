@@ -1,6 +1,6 @@
 """The model registry's tables: ``model_versions`` (immutable versions, soft-deleted only),
 ``production`` (one pointer per camera) and ``production_history`` (every move of a pointer,
-append-only)."""
+append-only). A version references its weights blob in ``blob_refs`` from its insert."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from typing import Any
 from gfm_service.schemas.models import GateReport, Provenance, VersionKind, VersionSource, VersionStatus
 from gfm_service.store.db import Connection, Row, dumps
 from gfm_service.store.repositories.base import Repository
+from gfm_service.store.repositories.blobs import add_refs
 
 __all__ = ["NewVersion", "VersionRepository"]
 
@@ -35,7 +36,9 @@ class NewVersion:
 class VersionRepository(Repository):
     # --- versions ------------------------------------------------------------------------
     def insert(self, conn: Connection, sha256: str, size: int, meta: NewVersion) -> int:
-        """Insert a version row for the weights blob ``sha256``; returns its new id (the next number)."""
+        """Insert a version row for the weights blob ``sha256`` (asserted by the caller before it
+        stored the bytes) and its reference to it; returns its new id (the next number)."""
+        now = time.time()
         cur = conn.execute(
             "INSERT INTO model_versions (parent_id, camera_id, clip_ids, source, config, provenance,"
             " gate, status, sha256, size, job_id, created, kind, base_id)"
@@ -44,9 +47,11 @@ class VersionRepository(Repository):
             (meta.parent_id, meta.camera_id, dumps(list(meta.clip_ids)), meta.source, dumps(meta.config),
              dumps(meta.provenance.model_dump(mode="json", exclude_none=True)),
              None if meta.gate is None else dumps(meta.gate.model_dump(mode="json")), meta.status, sha256, size,
-             meta.job_id, time.time(), meta.kind, meta.base_id),
+             meta.job_id, now, meta.kind, meta.base_id),
         )
-        return int(cur.fetchone()[0])
+        version_id = int(cur.fetchone()[0])
+        add_refs(conn, "version", version_id, [sha256], now)
+        return version_id
 
     def set_status(self, conn: Connection, version_id: int, status: VersionStatus) -> bool:
         """Set a candidate's status; False when the version is not (or no longer) a candidate."""

@@ -9,13 +9,17 @@ import pytest
 from gfm_service.schemas.models import GateReport, Provenance
 from gfm_service.store import Database, DataStore, loads
 from gfm_service.store.repositories import (
+    BlobRepository,
+    BlobSwept,
     CameraRepository,
     ClipRepository,
     JobRepository,
+    LeaseRepository,
     NewVersion,
     StreamRepository,
     VersionRepository,
 )
+from gfm_service.store.repositories.blobs import drop_refs
 from gfm_service.store.repositories.jobs import DEFAULT_LEASE_S
 from backends import BOTH
 from service_support import make_settings
@@ -25,13 +29,19 @@ pytestmark = BOTH
 SPEC = {"intrinsics": {"fx": 100.0, "width": 128}, "camera_height": 1.5}
 
 
+DIGESTS = ["d1", "d2", "d3", "dx", *(f"f{i}" for i in range(5)), *(c * 64 for c in "0bmtcxy123")]
+"""The blob digests the tests' rows name (a row may only name a blob asserted before it)."""
+
+
 @pytest.fixture
 def db(tmp_path, backend) -> Database:  # noqa: ANN001
-    """An empty, migrated database with cameras ``a`` and ``b``."""
+    """An empty, migrated database with cameras ``a`` and ``b`` and the blobs :data:`DIGESTS`
+    asserted, as a writer asserts its blobs before it inserts the rows that use them."""
     database = DataStore.from_settings(make_settings(tmp_path, backend)).db
     with database.transaction() as conn:
         for cam in ("b", "a"):
             CameraRepository(database).put(conn, cam, SPEC, 1.0)
+    BlobRepository(database).assert_blobs(DIGESTS, 1.0)
     return database
 
 
@@ -82,8 +92,9 @@ def test_clips_round_trip_and_blob_references(db: Database):
     other = clips.get(second)
     assert other["poses"] is None and loads(other["timestamps"]) == [0.5, None]
     assert clips.get(second + 1) is None
-    assert clips.references_blob("d3") and clips.references_blob("d1")
-    assert not clips.references_blob("d")  # a whole digest, not a prefix of one
+    blobs = BlobRepository(db)
+    assert blobs.referenced("d3") and blobs.referenced("d1")
+    assert not blobs.referenced("d")  # a whole digest, not a prefix of one
 
 
 def test_a_clip_inserted_in_a_failed_transaction_is_not_kept(db: Database):
@@ -92,7 +103,7 @@ def test_a_clip_inserted_in_a_failed_transaction_is_not_kept(db: Database):
         clips.insert(conn, "a", sha256="s", size=1, moving_triplets=1, width=1, height=1, frames=["dx"],
                      poses=None, timestamps=None, created=1.0)
         raise Boom
-    assert not clips.references_blob("dx")
+    assert not BlobRepository(db).referenced("dx")
 
 
 # --- streams ----------------------------------------------------------------------------
@@ -109,19 +120,67 @@ def test_stream_buffer_append_evict_and_arrivals(db: Database):
         streams.append(conn, "b", timestamp=None, pose=None, sha256="f0", width=4, height=2, created=1.0)
     assert ids == sorted(ids) and streams.arrived_since_snapshot("a") == 5 and streams.arrived_since_snapshot("b") == 1
     with db.transaction() as conn:
-        assert sorted(streams.evict(conn, "a", 3)) == ["f0", "f1"]  # the oldest two of camera a only
+        assert streams.evict(conn, "a", 3, 200.0) == ids[:2]  # the oldest two of camera a only
         assert streams.length(conn, "a") == 3 and streams.length(conn, "b") == 1
-        assert streams.evict(conn, "a", 3) == []
+        assert streams.evict(conn, "a", 3, 200.0) == []
     assert [r["id"] for r in streams.frames("a")] == ids[2:]  # oldest first
     assert streams.frame(ids[0]) is None
     kept = streams.frame(ids[3])
     assert (kept["camera_id"], kept["timestamp"], loads(kept["pose"]), kept["sha256"]) == ("a", 3.0, [[3.0]], "f3")
     assert streams.frame(ids[2])["pose"] is None
-    assert streams.holds_blob("f0") and not streams.holds_blob("f1")  # camera b still holds f0
+    blobs = BlobRepository(db)
+    assert blobs.referenced("f0") and not blobs.referenced("f1")  # camera b still holds f0
+    with db.transaction() as conn:  # f1 lost its last reference at 200: its grace period runs from there
+        assert blobs.expired(conn, 200.0, 10) == [] and blobs.expired(conn, 200.5, 10) == ["f1"]
     assert streams.arrived_since_snapshot("a") == 5  # eviction does not change arrivals
     with db.transaction() as conn:
         streams.reset_arrivals(conn, "a")
     assert streams.arrived_since_snapshot("a") == 0 and streams.arrived_since_snapshot("b") == 1
+
+
+# --- blobs, references, leases --------------------------------------------------------
+
+def test_a_row_can_only_reference_an_asserted_blob(db: Database):
+    """A blob that was never asserted, or was swept since, cannot be referenced: the row's
+    transaction rolls back instead of naming bytes that may be gone."""
+    with pytest.raises(BlobSwept), db.transaction() as conn:
+        StreamRepository(db).append(conn, "a", timestamp=None, pose=None, sha256="e" * 64, width=4, height=2,
+                                    created=5.0)
+    assert StreamRepository(db).frames("a") == [] and not BlobRepository(db).referenced("e" * 64)
+
+
+def test_expired_blobs_are_unreferenced_and_untouched_since_the_cutoff(db: Database):
+    blobs, clips = BlobRepository(db), ClipRepository(db)
+    with db.transaction() as conn:
+        clip = clips.insert(conn, "a", sha256="s", size=1, moving_triplets=1, width=1, height=1,
+                            frames=["d1", "d1", "d2"], poses=None, timestamps=None, created=10.0)
+    blobs.assert_blobs(["dx"], 20.0)  # re-asserted by a writer at 20
+    with db.transaction() as conn:
+        expired = blobs.expired(conn, 15.0, 100)
+        assert "d1" not in expired and "d2" not in expired  # referenced (and touched at 10)
+        assert "dx" not in expired and "d3" in expired  # touched at 20 / only at 1
+        assert len(blobs.expired(conn, 15.0, 2)) == 2  # at most the limit
+        assert blobs.adopt(conn, ["d3", "new1"], 30.0) == 1  # only the unknown one
+        blobs.forget(conn, ["d3"])
+        assert "d3" not in blobs.expired(conn, 1e9, 100) and "new1" in blobs.expired(conn, 31.0, 100)
+    with db.transaction() as conn:
+        drop_refs(conn, "clip", [clip], 40.0)
+        assert {"d1", "d2"} <= set(blobs.expired(conn, 40.5, 100)) and "d1" not in blobs.expired(conn, 40.0, 100)
+
+
+def test_a_lease_has_one_holder_until_it_expires(db: Database):
+    leases = LeaseRepository(db)
+    with db.transaction() as conn:
+        assert leases.acquire(conn, "sweep", "r1", 10.0, 100.0)
+        assert not leases.acquire(conn, "sweep", "r2", 10.0, 105.0)  # r1's until 110
+        assert leases.acquire(conn, "sweep", "r1", 10.0, 105.0)  # renewed: until 115
+        assert not leases.acquire(conn, "sweep", "r2", 10.0, 114.0)
+        assert leases.acquire(conn, "sweep", "r2", 10.0, 115.5)  # expired: taken over
+        assert leases.acquire(conn, "other", "r1", 10.0, 115.5)  # leases are by name
+        leases.release(conn, "sweep", "r1")  # not r1's any more: nothing happens
+        assert not leases.acquire(conn, "sweep", "r1", 10.0, 116.0)
+        leases.release(conn, "sweep", "r2")
+        assert leases.acquire(conn, "sweep", "r1", 10.0, 116.0)
 
 
 # --- jobs -------------------------------------------------------------------------------
