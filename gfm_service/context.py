@@ -51,7 +51,7 @@ def build_context(settings: Settings) -> AppContext:
     engine = InferenceEngine(cameras, registry, cache, settings.model_width, settings.model_height,
                              settings.max_image_pixels, batcher)
     clips = ClipService(store, cameras, settings)
-    streams = StreamService(store, cameras, settings)
+    streams = StreamService(store, cameras, clips, settings)
     jobs = JobService(store.db, cameras, clips, streams, registry, settings)
     heldout = HeldoutRenderer(registry, cache, clips, cameras, settings.model_width, settings.model_height)
     runner = make_runner(store.db, settings)

@@ -1,10 +1,13 @@
-"""Clips: validate an upload completely, then store its frames as blobs and one row.
+"""Clips: validate an upload completely (:meth:`ClipService.prepare`, no writes), then store its
+frames as blobs and one row.
 
 Validation order (nothing is written until all pass): camera exists, container readable
 and safe (streamed with running totals), frame count within limits, every frame's header
 names the camera's stated image size and the clip's total pixels stay within
 ``max_clip_pixels`` (all checked *before* any frame is decoded), every frame decodes, poses
 (if any) are well formed, and the motion gate finds moving triplets (``adaptation.triplets``).
+An upload that also starts a job is checked for the job too before anything is stored
+(:meth:`gfm_service.services.jobs.JobService.submit_with_clip`).
 """
 
 from __future__ import annotations
@@ -22,14 +25,31 @@ from gfm_service.services.cameras import CameraService
 from gfm_service.services.imaging import decode_image, image_header
 from gfm_service.settings import Settings
 from gfm_service.store import DataStore, loads, sha256_hex
-from gfm_service.store.db import Row
+from gfm_service.store.db import Connection, Row
 from gfm_service.store.repositories import ClipRepository
 
-__all__ = ["ClipService", "DecodedFrames", "motion_config", "check_frames", "check_headers"]
+__all__ = ["ClipService", "DecodedFrames", "PreparedClip", "motion_config", "check_frames", "check_headers"]
 
 
 def motion_config(settings: Settings) -> MotionConfig:
     return MotionConfig(min_motion=settings.min_motion, min_translation_m=settings.min_translation_m)
+
+
+@dataclass(frozen=True)
+class PreparedClip:
+    """A clip validated completely and not yet stored: an upload (``data``: its frames' bytes,
+    stored with the row) or a stream snapshot (frames already stored, ``data`` empty)."""
+
+    camera_id: str
+    sha256: str
+    size: int
+    width: int
+    height: int
+    frames: list[str]  # the frame blobs' digests, in order
+    moving_triplets: int
+    poses: np.ndarray | None
+    timestamps: list[float | None] | None
+    data: tuple[bytes, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -83,6 +103,15 @@ class ClipService:
         self.repo = ClipRepository(store.db)
 
     def create(self, camera_id: str, data: bytes, poses_json: str | None) -> ClipPublic:
+        """Validate and store an upload."""
+        clip = self.prepare(camera_id, data, poses_json)
+        self.store.put_blobs(clip.data)
+        with self.store.db.transaction() as conn:
+            clip_id = self.insert(conn, clip)
+        return self.get(clip_id)
+
+    def prepare(self, camera_id: str, data: bytes, poses_json: str | None) -> PreparedClip:
+        """An upload, validated completely (module docstring); nothing is written."""
         spec = self.cameras.spec(camera_id)
         w, h = spec.intrinsics.width, spec.intrinsics.height
         container = read_container(data, self.settings.max_clip_frames, 4 * self.settings.max_upload_bytes,
@@ -95,13 +124,17 @@ class ClipService:
             raw_poses = load_json(poses_json, "poses")
         poses = None if raw_poses is None else parse_poses(raw_poses, len(images))
         moving = check_frames(images, poses, w, h, self.settings)
-        refs = self.store.put_blobs(container.frames)  # validated: now store
-        with self.store.db.transaction() as conn:
-            clip_id = self.repo.insert(conn, camera_id, sha256=sha256_hex(data), size=len(data), moving_triplets=moving,
-                                       width=w, height=h, frames=[r.sha256 for r in refs],
-                                       poses=None if poses is None else poses.tolist(), timestamps=None,
-                                       created=time.time())
-        return self.get(clip_id)
+        return PreparedClip(camera_id=camera_id, sha256=sha256_hex(data), size=len(data), width=w, height=h,
+                            frames=[sha256_hex(b) for b in container.frames], moving_triplets=moving, poses=poses,
+                            timestamps=None, data=tuple(container.frames))
+
+    def insert(self, conn: Connection, clip: PreparedClip) -> int:
+        """The clip's row and its blob references, in the caller's transaction (its blobs
+        stored before: :meth:`~gfm_service.store.DataStore.put_blobs`); returns its id."""
+        return self.repo.insert(conn, clip.camera_id, sha256=clip.sha256, size=clip.size,
+                                moving_triplets=clip.moving_triplets, width=clip.width, height=clip.height,
+                                frames=clip.frames, poses=None if clip.poses is None else clip.poses.tolist(),
+                                timestamps=clip.timestamps, created=time.time())
 
     def _row(self, clip_id: int) -> Row:
         row = self.repo.get(clip_id)

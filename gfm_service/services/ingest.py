@@ -4,7 +4,6 @@ be inferred and may trigger online adaptation, and parsing the inference form.""
 from __future__ import annotations
 
 from gfm_service.errors import BadInput
-from gfm_service.schemas.adaptations import AdaptationCreate, JobPublic
 from gfm_service.schemas.cameras import CameraInputError, inline_camera
 from gfm_service.schemas.clips import ClipUploadPublic
 from gfm_service.schemas.inference import MapName, OutputSize
@@ -24,12 +23,13 @@ __all__ = ["ingest_clip", "ingest_frame", "parse_outputs", "inference_request"]
 
 def ingest_clip(clips: ClipService, jobs: JobService, camera_id: str, data: bytes, poses_json: str | None,
                 adapt: bool, steps: int | None, promote: bool) -> ClipUploadPublic:
-    """Store a clip; with ``adapt`` also submit a job on it (the clip stays if that fails)."""
-    clip = clips.create(camera_id, data, poses_json)
-    job: JobPublic | None = None
-    if adapt:
-        job = jobs.submit(AdaptationCreate(camera_id=camera_id, clip_ids=[clip.id], steps=steps, promote=promote))
-    return ClipUploadPublic(clip=clip, job_id=None if job is None else job.id)
+    """Store a clip; with ``adapt`` also submit a job on it, the clip stored only with the job
+    (a refused job, e.g. ``too_many_steps`` or ``queue_full``, stores nothing)."""
+    if not adapt:
+        return ClipUploadPublic(clip=clips.create(camera_id, data, poses_json), job_id=None)
+    prepared = clips.prepare(camera_id, data, poses_json)
+    job = jobs.submit_with_clip(prepared, steps, promote)
+    return ClipUploadPublic(clip=clips.get(job.spec.clip_ids[0]), job_id=job.id)
 
 
 def parse_outputs(text: str | None) -> frozenset[MapName]:

@@ -22,6 +22,7 @@ import dataclasses
 import logging
 import time
 import uuid
+from collections.abc import Callable
 from typing import Any
 
 from adaptation.triplets import PoseMode as TripletPoseMode
@@ -38,7 +39,7 @@ from gfm_service.schemas.adaptations import (
 )
 from gfm_service.schemas.models import GateReport
 from gfm_service.services.cameras import CameraService
-from gfm_service.services.clips import ClipService
+from gfm_service.services.clips import ClipService, PreparedClip
 from gfm_service.services.online import online_status
 from gfm_service.services.registry import ModelRegistry, NewVersion
 from gfm_service.services.streams import StreamService
@@ -66,21 +67,24 @@ class JobService:
         self.repo = JobRepository(db)
 
     def _resolve(self, req: AdaptationCreate) -> JobSpec:
+        """The spec of a job on the stored clips ``req.clip_ids``."""
         assert req.camera_id is not None
         self.cameras.spec(req.camera_id)  # 404 if unknown
-        clip_ids = list(req.clip_ids)
-        if req.source is DataSource.stream:
-            self._check_queue()
-            clip_ids = [self.streams.snapshot(req.camera_id).id]  # frozen: eviction cannot touch it
         poses_known = True
         moving = 0
-        for cid in clip_ids:
+        for cid in req.clip_ids:
             clip = self.clips.get(cid)
             if clip.camera_id != req.camera_id:
                 raise BadInput(f"clip {cid} belongs to camera {clip.camera_id!r}, not {req.camera_id!r}",
                                code="clip_camera_mismatch")
             moving += clip.moving_triplets
             poses_known &= clip.has_poses
+        return self._spec(req, list(req.clip_ids), moving, poses_known)
+
+    def _spec(self, req: AdaptationCreate, clip_ids: list[int], moving: int, poses_known: bool) -> JobSpec:
+        """Every check of a job on clips with ``moving`` triplets in all (the clips themselves
+        checked by the caller), and its resolved spec; raises before anything is stored."""
+        assert req.camera_id is not None
         if moving < 2:
             raise BadInput(f"clips: {moving} moving triplets in total; adaptation needs at least 2 "
                            "(training + held-out)", code="static_clip")
@@ -108,20 +112,43 @@ class JobService:
             raise QueueFull(f"job queue is full ({active} of {self.settings.max_queue_length} queued or running)")
 
     def submit(self, req: AdaptationCreate) -> JobPublic:
-        """Validate and enqueue; 429 when ``max_queue_length`` jobs are queued or running."""
-        retry_of = None
+        """Validate and enqueue; 429 when ``max_queue_length`` jobs are queued or running. A
+        stream job's snapshot of the buffer is stored with the job, so a refused one stores nothing."""
         if req.retry_of is not None:
             old = self.get(req.retry_of)
             if old.state not in RETRYABLE_STATES:
                 raise Conflict(f"job {old.id} is {old.state.value}; only interrupted, failed or cancelled jobs can be re-run",
                                code="job_not_retryable")
-            spec, retry_of = old.spec, old.id
-        else:
-            self._check_queue()
-            spec = self._resolve(req)
+            return self._enqueue(old.spec, retry_of=old.id)
+        self._check_queue()
+        if req.source is DataSource.stream:
+            assert req.camera_id is not None
+            snapshot = self.streams.prepare_snapshot(req.camera_id)  # frozen: eviction cannot touch it
+            spec = self._spec(req, [], snapshot.moving_triplets, snapshot.poses is not None)
+            return self._enqueue(spec, new_clip=lambda conn: self.streams.store_snapshot(conn, snapshot))
+        return self._enqueue(self._resolve(req))
+
+    def submit_with_clip(self, clip: PreparedClip, steps: int | None, promote: bool) -> JobPublic:
+        """Enqueue a job on a clip not stored yet (an upload with ``adapt=true``): every check of
+        the job passes before the clip's blobs are stored, and its row goes in with the job's, so
+        a refused upload stores nothing (a queue that fills in between rolls both rows back; the
+        blobs, unreferenced, are swept after the grace period)."""
+        self._check_queue()
+        # the request such an upload makes, its clip id filled in once stored (the router checked steps)
+        req = AdaptationCreate.model_construct(camera_id=clip.camera_id, steps=steps, promote=promote)
+        spec = self._spec(req, [], clip.moving_triplets, clip.poses is not None)
+        self.clips.store.put_blobs(clip.data)
+        return self._enqueue(spec, new_clip=lambda conn: self.clips.insert(conn, clip))
+
+    def _enqueue(self, spec: JobSpec, retry_of: int | None = None,
+                 new_clip: Callable[[Connection], int] | None = None) -> JobPublic:
+        """Insert the job (and first the clip ``new_clip`` stores, which the job then names)
+        in one transaction that re-checks the queue."""
         now = time.time()
         with self.db.transaction() as conn:
             self._check_queue(conn)
+            if new_clip is not None:
+                spec = spec.model_copy(update={"clip_ids": [new_clip(conn)]})
             job_id = self.repo.insert(conn, spec.camera_id, spec.model_dump(mode="json"), spec.steps, retry_of, now)
         return self.get(job_id)
 

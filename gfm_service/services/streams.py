@@ -16,27 +16,27 @@ import time
 import numpy as np
 
 from gfm_service.errors import BadInput, NotFound
-from gfm_service.schemas.clips import ClipPublic
 from gfm_service.schemas.streams import FramePublic
 from gfm_service.services.archives import load_json, parse_poses
 from gfm_service.services.cameras import CameraService
-from gfm_service.services.clips import check_frames, check_headers
+from gfm_service.services.clips import ClipService, PreparedClip, check_frames, check_headers
 from gfm_service.services.imaging import decode_image
 from gfm_service.settings import Settings
 from gfm_service.store import DataStore, loads, sha256_hex
-from gfm_service.store.repositories import ClipRepository, StreamRepository
+from gfm_service.store.db import Connection
+from gfm_service.store.repositories import StreamRepository
 
 __all__ = ["StreamService"]
 
 
 class StreamService:
-    def __init__(self, store: DataStore, cameras: CameraService, settings: Settings) -> None:
+    def __init__(self, store: DataStore, cameras: CameraService, clips: ClipService, settings: Settings) -> None:
         self.store = store
         self.db = store.db
         self.cameras = cameras
+        self.clips = clips
         self.settings = settings
         self.repo = StreamRepository(self.db)
-        self.clip_repo = ClipRepository(self.db)
 
     def append(self, camera_id: str, image: bytes, timestamp: float | None, pose_json: str | None) -> tuple[FramePublic, int]:
         """Validate and buffer one frame; returns it and the buffer length."""
@@ -86,8 +86,9 @@ class StreamService:
     def frames_since_snapshot(self, camera_id: str) -> int:
         return self.repo.arrived_since_snapshot(camera_id)
 
-    def snapshot(self, camera_id: str) -> ClipPublic:
-        """Freeze the camera's buffer as a clip (validated like an upload)."""
+    def prepare_snapshot(self, camera_id: str) -> PreparedClip:
+        """The camera's buffer as a clip, validated like an upload; nothing is written (the
+        job that uses it stores it: :meth:`store_snapshot`)."""
         spec = self.cameras.spec(camera_id)
         rows = self.repo.frames(camera_id)
         blobs = [self.store.blobs.get(r["sha256"]) for r in rows]
@@ -98,13 +99,13 @@ class StreamService:
         w, h = spec.intrinsics.width, spec.intrinsics.height
         moving = check_frames(frames, poses, w, h, self.settings)
         digests = [r["sha256"] for r in rows]
-        now = time.time()
-        with self.db.transaction() as conn:
-            clip_id = self.clip_repo.insert(conn, camera_id, sha256=sha256_hex("".join(digests).encode()), size=0,
-                                            moving_triplets=moving, width=w, height=h, frames=digests,
-                                            poses=None if poses is None else poses.tolist(),
-                                            timestamps=[r["timestamp"] for r in rows], created=now)
-            self.repo.reset_arrivals(conn, camera_id)
-        row = self.clip_repo.get(clip_id)
-        return ClipPublic(id=clip_id, camera_id=camera_id, sha256=row["sha256"], size=0, n_frames=len(rows), width=w,
-                          height=h, has_poses=poses is not None, moving_triplets=moving, created=now)
+        return PreparedClip(camera_id=camera_id, sha256=sha256_hex("".join(digests).encode()), size=0, width=w,
+                            height=h, frames=digests, moving_triplets=moving, poses=poses,
+                            timestamps=[r["timestamp"] for r in rows])
+
+    def store_snapshot(self, conn: Connection, clip: PreparedClip) -> int:
+        """Freeze a prepared snapshot as a clip (its frames' blobs stay referenced by it, however
+        the buffer evicts) and zero the camera's arrivals, in the caller's transaction; returns its id."""
+        clip_id = self.clips.insert(conn, clip)
+        self.repo.reset_arrivals(conn, clip.camera_id)
+        return clip_id

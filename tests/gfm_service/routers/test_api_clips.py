@@ -10,7 +10,10 @@ import zipfile
 import cv2
 import numpy as np
 
-from service_support import assert_error, png, tar_bytes, zip_bytes
+from fastapi.testclient import TestClient
+
+from gfm_service.app import create_app
+from service_support import assert_error, make_settings, png, tar_bytes, zip_bytes
 
 
 def _upload(client, camera_id: str, data: bytes, **fields):  # noqa: ANN001, ANN202
@@ -18,11 +21,11 @@ def _upload(client, camera_id: str, data: bytes, **fields):  # noqa: ANN001, ANN
                        data={"camera_id": camera_id, **{k: str(v) for k, v in fields.items()}})
 
 
-def _store_state(client) -> tuple[int, int]:  # noqa: ANN001
+def _store_state(client) -> tuple[int, int, int, int]:  # noqa: ANN001
+    """Rows of clips, frames and jobs, and the blobs in the store."""
     ctx = client.app.state.ctx
-    n_clips = ctx.store.db.query_one("SELECT COUNT(*) FROM clips")[0]
-    n_blobs = sum(1 for _ in ctx.store.blobs.digests())
-    return n_clips, n_blobs
+    rows = tuple(int(ctx.store.db.query_one(f"SELECT COUNT(*) FROM {t}")[0]) for t in ("clips", "stream_frames", "jobs"))
+    return (*rows, sum(1 for _ in ctx.store.blobs.digests()))
 
 
 def test_zip_with_poses_and_tar(app_client, camera, synthetic_clip):
@@ -120,3 +123,34 @@ def test_upload_with_adapt_starts_a_job(app_client, camera, synthetic_clip):
     job = app_client.get(f"/v1/adaptations/{r.json()['job_id']}").json()
     assert job["state"] == "queued" and job["spec"]["clip_ids"] == [r.json()["clip"]["id"]] and job["total"] == 2
     app_client.post(f"/v1/adaptations/{job['id']}/cancel")
+
+
+def test_an_upload_refused_for_its_job_stores_nothing(tmp_path, synthetic_clip, backend):
+    """A valid clip with ``adapt=true`` whose job is refused (422 ``too_many_steps``, 429
+    ``queue_full``) leaves no clip row, no frame blob and no job; a stream job refused for its
+    steps stores no snapshot."""
+    settings = make_settings(tmp_path, backend, max_queue_length=1, max_steps=50, stream_buffer_size=8)
+    with TestClient(create_app(settings, start_runner=False)) as c:
+        assert c.put("/v1/cameras/cam", json=synthetic_clip.camera_body()).status_code == 201
+        clip = zip_bytes(synthetic_clip.images, synthetic_clip.poses)
+        before = _store_state(c)
+        assert_error(_upload(c, "cam", clip, adapt="true", steps=5_000_000), 422, "too_many_steps")
+        assert _store_state(c) == before
+
+        for img in synthetic_clip.images:  # a buffer to snapshot
+            assert c.post("/v1/cameras/cam/frames", files={"image": ("f", png(img))}).status_code == 201
+        before = _store_state(c)
+        r = c.post("/v1/adaptations", json={"camera_id": "cam", "source": "stream", "steps": 5_000_000})
+        assert_error(r, 422, "too_many_steps")
+        assert _store_state(c) == before
+
+        r = _upload(c, "cam", clip, adapt="true", steps=2)  # fills the queue (1)
+        assert r.status_code == 201, r.text
+        before = _store_state(c)
+        other = zip_bytes([np.flipud(img) for img in synthetic_clip.images], synthetic_clip.poses)  # new bytes
+        assert_error(_upload(c, "cam", other, adapt="true", steps=2), 429, "queue_full")
+        assert_error(c.post("/v1/adaptations", json={"camera_id": "cam", "source": "stream", "steps": 2}), 429,
+                     "queue_full")
+        assert _store_state(c) == before
+        assert _upload(c, "cam", other).status_code == 201  # without a job the same bytes are a valid clip
+        assert _store_state(c)[0] == before[0] + 1 and _store_state(c)[3] > before[3]
