@@ -12,6 +12,7 @@ from gfm_service.services.heldout import HeldoutRenderer
 from gfm_service.services.inference import InferenceEngine
 from gfm_service.services.jobs import JobService
 from gfm_service.services.model_cache import ModelCache
+from gfm_service.services.readiness import WriteProbe
 from gfm_service.services.registry import ModelRegistry
 from gfm_service.services.runtimes import onnx_exports
 from gfm_service.services.streams import StreamService
@@ -37,6 +38,7 @@ class AppContext:
     heldout: HeldoutRenderer
     runner: Runner
     sweeper: Sweeper
+    write_probe: WriteProbe
     metrics: ServiceMetrics
 
 
@@ -57,4 +59,5 @@ def build_context(settings: Settings) -> AppContext:
     runner = make_runner(store.db, settings)
     return AppContext(settings=settings, store=store, cameras=cameras, registry=registry, cache=cache,
                       engine=engine, clips=clips, jobs=jobs, streams=streams, heldout=heldout, runner=runner,
-                      sweeper=Sweeper(store, settings), metrics=ServiceMetrics())
+                      sweeper=Sweeper(store, settings), write_probe=WriteProbe(store, settings.ready_probe_interval_s),
+                      metrics=ServiceMetrics())

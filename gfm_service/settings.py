@@ -62,6 +62,8 @@ class Settings(BaseSettings):
                                 "(and not re-asserted by a write) for this long")
     blob_sweep_interval_s: float = Field(600.0, ge=0, description="how often the background sweep runs (on one "
                                          "replica at a time, under a lease); 0: never")
+    ready_probe_interval_s: float = Field(5.0, ge=0, description="/readyz probes the store's writes at most once "
+                                          "per this many seconds, answering from the last probe between; 0: every call")
 
     # Job runner (docs/SCALING.md): a local worker subprocess, or Ray tasks (the `scale` extra).
     runner: Literal["local", "ray"] = Field("local", description="local: one worker subprocess at a time; ray: Ray tasks")

@@ -1,7 +1,8 @@
 """Operations: liveness, readiness, Prometheus metrics.
 
 ``/healthz`` runs on the event loop (no thread, no store): it answers in milliseconds
-however busy the inference thread pool is. ``/readyz`` and ``/metrics`` touch the store,
+however busy the inference thread pool is. ``/readyz`` and ``/metrics`` touch the store
+(``/readyz``'s write probe at most once per ``ready_probe_interval_s``: ``services/readiness.py``),
 so they run in threads of their own small pool (:data:`OPS_THREADS`), never queued behind
 inference requests in the default pool.
 """
@@ -54,7 +55,7 @@ async def readyz(ctx: ContextDep, request: Request, response: Response) -> Ready
 
 
 def _readyz(ctx, response: Response) -> Ready:  # noqa: ANN001 - AppContext
-    writable = ctx.store.db.writable() and ctx.store.blobs.writable()
+    writable = ctx.write_probe.writable()
     version, loaded, trained = None, False, None
     try:
         default = ctx.registry.default_version()

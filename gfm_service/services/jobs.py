@@ -52,7 +52,7 @@ from gfm_service.store.repositories.jobs import DEFAULT_LEASE_S
 log = logging.getLogger("gfm_service.jobs")
 
 __all__ = ["JobService", "job_from_row", "claim_next", "report_progress", "heartbeat", "finish", "complete_job",
-           "recover_expired", "cancel_requested", "job_counts", "DEFAULT_LEASE_S"]
+           "recover_expired", "cancel_requested", "finished_under", "job_counts", "DEFAULT_LEASE_S"]
 
 
 class JobService:
@@ -263,6 +263,15 @@ def recover_expired(db: Database, now: float | None = None) -> list[int]:
     if ids:
         log.warning("jobs with an expired lease marked interrupted", extra={"jobs": ids})
     return ids
+
+
+def finished_under(db: Database, job_id: int, token: str) -> bool:
+    """Whether the job ended with its final write made under ``token`` (its worker finished it
+    and may still be exiting): a heartbeat that no longer renews it is then no reason to stop
+    the worker. A job recovered since (``interrupted``: token cleared) or re-claimed (another
+    token) is not."""
+    row = JobRepository(db).run_state(job_id)
+    return row is not None and row["run_token"] == token and row["state"] != "running"
 
 
 def cancel_requested(db: Database, job_id: int, token: str) -> bool:

@@ -21,10 +21,12 @@ replica marks those jobs interrupted.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from dataclasses import dataclass
 from typing import Any
+from urllib.parse import parse_qsl, urlencode, urlsplit, urlunsplit
 
 from gfm_service.schemas.adaptations import JobState
 from gfm_service.services import jobs as job_states
@@ -32,7 +34,7 @@ from gfm_service.settings import Settings
 from gfm_service.store import Database
 from gfm_service.store.extras import require
 
-__all__ = ["RayRunner", "RayUnavailable", "run_on_ray"]
+__all__ = ["RayRunner", "RayUnavailable", "run_on_ray", "task_settings_json", "without_password"]
 
 log = logging.getLogger("gfm_service.ray_runner")
 
@@ -41,12 +43,39 @@ class RayUnavailable(RuntimeError):
     """The replica cannot join its Ray cluster (unreachable, or refused: a missing or wrong token)."""
 
 
+def without_password(url: str) -> str:
+    """``url`` without a password (``user:pw@`` or a ``password=`` query parameter)."""
+    parts = urlsplit(url)
+    netloc = parts.netloc
+    if "@" in netloc:
+        userinfo, host = netloc.rsplit("@", 1)
+        netloc = f"{userinfo.split(':', 1)[0]}@{host}"
+    query = urlencode([(k, v) for k, v in parse_qsl(parts.query, keep_blank_values=True) if k != "password"])
+    return urlunsplit((parts.scheme, netloc, parts.path, query, parts.fragment))
+
+
+def task_settings_json(settings: Settings) -> str:
+    """The settings a job's Ray task gets as its argument, which Ray shows in its dashboard,
+    state API and logs: no tokens (a worker needs none) and the database URL without its
+    password. The task takes the password from its node's environment (:func:`run_on_ray`)."""
+    public = settings.model_copy(update={"infer_tokens": [], "admin_tokens": [],
+                                         "database_url": None if settings.database_url is None
+                                         else without_password(settings.database_url)})
+    return public.model_dump_json()
+
+
 def run_on_ray(settings_json: str, job_id: int, token: str) -> str:
-    """The body of a job's Ray task: :func:`run_job` in the Ray worker; returns the final state."""
+    """The body of a job's Ray task: :func:`run_job` in the Ray worker; returns the final state.
+
+    ``settings_json`` is :func:`task_settings_json`'s (no secrets). The database password comes
+    from the Ray node's environment: ``GFM_DATABASE_URL`` there replaces the URL, or libpq's own
+    ``PGPASSWORD`` / ``PGPASSFILE`` supply it (docs/SCALING.md)."""
     from gfm_service.logs import configure_logging
     from gfm_service.worker.process import run_job
 
     settings = Settings.model_validate_json(settings_json)
+    if os.environ.get("GFM_DATABASE_URL"):
+        settings = settings.model_copy(update={"database_url": os.environ["GFM_DATABASE_URL"]})
     configure_logging(settings.log_level, settings.log_json)
     return run_job(settings, job_id, token).value
 
@@ -67,6 +96,7 @@ class RayRunner:
         self.db = db
         # the task's settings: same store, absolute data dir (a Ray worker has its own cwd)
         self.settings = settings.model_copy(update={"data_dir": settings.data_dir.resolve()})
+        self._task_settings = task_settings_json(self.settings)
         self.poll_s = poll_s
         self.lease_s = settings.job_lease_s
         self._inflight: dict[Any, _InFlight] = {}  # ObjectRef -> job
@@ -132,7 +162,7 @@ class RayRunner:
             if claimed is None:
                 return
             job_id, token = claimed
-            ref = self._task.remote(self.settings.model_dump_json(), job_id, token)
+            ref = self._task.remote(self._task_settings, job_id, token)
             self._inflight[ref] = _InFlight(job_id, token)
             log.info("job submitted to ray", extra={"job": job_id})
 
@@ -140,8 +170,9 @@ class RayRunner:
         """Renew leases; enforce cancellation on tasks that did not stop on their own."""
         for ref, job in list(self._inflight.items()):
             if not job_states.heartbeat(self.db, job.job_id, job.token):
-                log.warning("job no longer ours; cancelling its task", extra={"job": job.job_id})
-                self._ray.cancel(ref, force=True)
+                if not job_states.finished_under(self.db, job.job_id, job.token):  # else: the task is only returning
+                    log.warning("job no longer ours; cancelling its task", extra={"job": job.job_id})
+                    self._ray.cancel(ref, force=True)
                 continue
             if job_states.cancel_requested(self.db, job.job_id, job.token):
                 job.cancel_seen_at = job.cancel_seen_at or time.monotonic()

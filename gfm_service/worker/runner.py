@@ -8,7 +8,8 @@ a running worker is terminated and its job marked ``interrupted`` (re-runnable).
 
 Leases: the runner claims a job with a lease of ``Settings.job_lease_s`` and renews it
 (:func:`jobs.heartbeat`) every quarter lease while its worker lives; if a renewal finds the
-job no longer ours, the worker is stopped. Every runner also recovers, every half lease,
+job no longer ours, the worker is stopped, unless the worker itself finished the job under our
+token and is only exiting (:func:`jobs.finished_under`). Every runner also recovers, every half lease,
 the running jobs whose lease expired (their server died), so several servers can share a
 data dir: none touches a job another live server runs.
 """
@@ -125,7 +126,7 @@ class JobRunner:
                     except Exception:  # noqa: BLE001 - a failed renewal is retried; the lease has slack
                         log.exception("heartbeat failed", extra={"job": job_id})
                         ours = True
-                    if not ours and proc.poll() is None:
+                    if not ours and proc.poll() is None and not job_states.finished_under(self.db, job_id, token):
                         log.warning("job no longer ours; stopping its worker", extra={"job": job_id})
                         proc.terminate()
                     self._maybe_recover()

@@ -407,7 +407,8 @@ def _fill(directory):  # noqa: ANN001, ANN202
 
 
 def test_disk_full_is_507_and_readyz_says_so(small_fs, synthetic_clip):
-    with TestClient(create_app(make_settings(small_fs / "data"), start_runner=False)) as c:
+    settings = make_settings(small_fs / "data", ready_probe_interval_s=0)  # every /readyz probes
+    with TestClient(create_app(settings, start_runner=False)) as c:
         c.put("/v1/cameras/full", json=synthetic_clip.camera_body())
         assert c.get("/readyz").json()["store_writable"] is True
         filler = _fill(small_fs)

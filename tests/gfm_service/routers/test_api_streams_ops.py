@@ -102,3 +102,23 @@ def test_online_cadence_backs_off_after_rejected_stream_jobs(tmp_path, synthetic
         finish(JobState.succeeded)
         online = c.get("/v1/cameras/cam").json()["online"]
         assert online["effective_every"] == 4 and online["consecutive_rejections"] == 0 and not online["backed_off"]
+
+
+def test_readyz_probes_the_store_at_most_once_per_interval(tmp_path):
+    """/readyz is unauthenticated: polling it must not write per call (the probe row's time
+    moves once per interval, not per request)."""
+    def probe_time(c: TestClient) -> float:
+        return c.app.state.ctx.store.db.query_one("SELECT at FROM probe WHERE id = 1")["at"]
+
+    with TestClient(create_app(make_settings(tmp_path / "cached", ready_probe_interval_s=60), start_runner=False)) as c:
+        assert c.get("/readyz").json()["store_writable"] is True
+        first = probe_time(c)
+        for _ in range(20):
+            assert c.get("/readyz").json()["ready"] is True
+        assert probe_time(c) == first
+    with TestClient(create_app(make_settings(tmp_path / "every", ready_probe_interval_s=0), start_runner=False)) as c:
+        times = []
+        for _ in range(3):
+            c.get("/readyz")
+            times.append(probe_time(c))
+        assert times == sorted(set(times))  # a new probe per call
