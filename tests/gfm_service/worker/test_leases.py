@@ -153,3 +153,24 @@ def test_complete_job_without_a_version(ctx):
                                    promote=False, state=JobState.rejected, gate=GateReport(passed=False, metrics={"nonfinite_tensors": 1.0}),
                                    error="non-finite weights") is None
     assert ctx.get(f"/v1/adaptations/{job}").json()["state"] == "rejected"
+
+
+def test_a_job_its_worker_finished_is_no_reason_to_stop_the_worker(ctx):
+    """After the worker's final write the runner's heartbeat no longer renews the job; that is
+    the worker exiting, not a lost job (``finished_under``), unlike a job recovered or re-claimed
+    meanwhile."""
+    store = ctx.app.state.ctx.store
+    _submit(ctx)
+    job_id, token = job_states.claim_next(store.db)
+    assert not job_states.finished_under(store.db, job_id, token)  # running
+    job_states.complete_job(store, job_id, token, weights=None, new_version=None, status="rejected", promote=False,
+                            state=JobState.succeeded, gate=None, error=None)
+    assert not job_states.heartbeat(store.db, job_id, token)
+    assert job_states.finished_under(store.db, job_id, token)
+    assert not job_states.finished_under(store.db, job_id, "another-token")
+
+    recovered = _submit(ctx)
+    job_id, token = job_states.claim_next(store.db, lease_s=0.01)
+    time.sleep(0.05)
+    assert job_states.recover_expired(store.db) == [recovered]
+    assert not job_states.heartbeat(store.db, job_id, token) and not job_states.finished_under(store.db, job_id, token)
