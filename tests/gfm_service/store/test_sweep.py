@@ -5,7 +5,9 @@ re-asserts it, and one replica at a time holds the sweep's lease."""
 from __future__ import annotations
 
 import hashlib
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -124,3 +126,39 @@ def test_one_replica_at_a_time_holds_the_sweep_lease(tmp_path, backend):
     a.start()
     a.stop()  # a stopping replica gives the lease up
     assert b.run_once() is not None and a.run_once() is None
+
+
+def test_posts_and_sweeps_at_once_never_lose_a_listed_frame(tmp_path, backend, synthetic_clip):
+    """8 threads post 40 distinct frames in rotation into a buffer of 4 while sweeps with a
+    0.5 s grace period run back to back: evicted blobs are deleted and posted (so written)
+    again meanwhile, and every post and every listed frame stays whole."""
+    settings = make_settings(tmp_path, backend, stream_buffer_size=4, blob_grace_s=0.5, blob_sweep_interval_s=0)
+    variants = (lambda a: a, np.flipud, np.fliplr, lambda a: np.flipud(np.fliplr(a)), lambda a: np.roll(a, 7, axis=1))
+    images = [png(np.ascontiguousarray(v(img))) for v in variants for img in synthetic_clip.images]
+    assert len(set(images)) == 40
+    with TestClient(create_app(settings, start_runner=False)) as c:
+        store = c.app.state.ctx.store
+        assert c.put("/v1/cameras/cam", json=synthetic_clip.camera_body()).status_code == 201
+        stop, deleted = threading.Event(), []
+
+        def sweeping() -> None:
+            while not stop.is_set():
+                deleted.append(sweep(store, 0.5).deleted)
+
+        def post(i: int) -> int:
+            return c.post("/v1/cameras/cam/frames", files={"image": ("f", images[i % len(images)])}).status_code
+
+        sweeper = threading.Thread(target=sweeping)
+        sweeper.start()
+        try:
+            with ThreadPoolExecutor(8) as pool:
+                statuses = list(pool.map(post, range(400)))
+        finally:
+            stop.set()
+            sweeper.join()
+        assert statuses == [201] * 400, {s: statuses.count(s) for s in set(statuses)}
+        assert sum(deleted) > 0  # the sweeps did delete blobs while the posts ran
+        for frame in c.get("/v1/cameras/cam/frames").json()["data"]:
+            r = c.get(f"/v1/cameras/cam/frames/{frame['id']}/image")
+            assert r.status_code == 200 and hashlib.sha256(r.content).hexdigest() == frame["sha256"]
+        assert all(_exists(store, sha) for sha in _referenced(store))
