@@ -105,7 +105,7 @@ class ClipService:
     def create(self, camera_id: str, data: bytes, poses_json: str | None) -> ClipPublic:
         """Validate and store an upload."""
         clip = self.prepare(camera_id, data, poses_json)
-        self.store.put_blobs(clip.data)
+        self.put_frames(clip)
         with self.store.db.transaction() as conn:
             clip_id = self.insert(conn, clip)
         return self.get(clip_id)
@@ -128,9 +128,14 @@ class ClipService:
                             frames=[sha256_hex(b) for b in container.frames], moving_triplets=moving, poses=poses,
                             timestamps=None, data=tuple(container.frames))
 
+    def put_frames(self, clip: PreparedClip) -> None:
+        """Store an upload's frame blobs (:meth:`~gfm_service.store.DataStore.put_blobs`), before
+        the transaction that inserts the clip."""
+        self.store.put_blobs(clip.data)
+
     def insert(self, conn: Connection, clip: PreparedClip) -> int:
-        """The clip's row and its blob references, in the caller's transaction (its blobs
-        stored before: :meth:`~gfm_service.store.DataStore.put_blobs`); returns its id."""
+        """The clip's row and its blob references, in the caller's transaction (its frames
+        stored before: :meth:`put_frames`); returns its id."""
         return self.repo.insert(conn, clip.camera_id, sha256=clip.sha256, size=clip.size,
                                 moving_triplets=clip.moving_triplets, width=clip.width, height=clip.height,
                                 frames=clip.frames, poses=None if clip.poses is None else clip.poses.tolist(),

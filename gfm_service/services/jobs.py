@@ -137,7 +137,7 @@ class JobService:
         # the request such an upload makes, its clip id filled in once stored (the router checked steps)
         req = AdaptationCreate.model_construct(camera_id=clip.camera_id, steps=steps, promote=promote)
         spec = self._spec(req, [], clip.moving_triplets, clip.poses is not None)
-        self.clips.store.put_blobs(clip.data)
+        self.clips.put_frames(clip)
         return self._enqueue(spec, new_clip=lambda conn: self.clips.insert(conn, clip))
 
     def _enqueue(self, spec: JobSpec, retry_of: int | None = None,
