@@ -34,13 +34,24 @@ def server(tmp_path_factory, backend) -> Iterator[LiveServer]:  # noqa: ANN001
     srv.stop()
 
 
+def _images(synthetic_clip, run: int) -> list[bytes]:  # noqa: ANN001
+    """The run's 10 distinct PNGs, new bytes in every run (an earlier run's buffer, which keeps
+    its frames, must not be what keeps this run's blobs)."""
+    frames = [*synthetic_clip.images, *(np.flipud(img) for img in synthetic_clip.images)][:DISTINCT]
+    marked = []
+    for img in frames:
+        img = img.copy()
+        img[0, 0] = (run, run, run)
+        marked.append(png(img))
+    return marked
+
+
 def test_concurrent_posts_never_lose_a_listed_frame(server, synthetic_clip):
-    images = [png(img) for img in synthetic_clip.images]
-    images += [png(np.flipud(img)) for img in synthetic_clip.images[:DISTINCT - len(images)]]
-    assert len({hashlib.sha256(b).hexdigest() for b in images}) == DISTINCT
     with httpx.Client(base_url=server.url, timeout=60.0,
                       limits=httpx.Limits(max_connections=THREADS, max_keepalive_connections=THREADS)) as client:
         for run in range(RUNS):
+            images = _images(synthetic_clip, run)
+            assert len({hashlib.sha256(b).hexdigest() for b in images}) == DISTINCT
             cam = f"race{run}"
             assert client.put(f"/v1/cameras/{cam}", json=synthetic_clip.camera_body()).status_code == 201
 

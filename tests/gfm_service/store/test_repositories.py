@@ -131,7 +131,8 @@ def test_stream_buffer_append_evict_and_arrivals(db: Database):
     blobs = BlobRepository(db)
     assert blobs.referenced("f0") and not blobs.referenced("f1")  # camera b still holds f0
     with db.transaction() as conn:  # f1 lost its last reference at 200: its grace period runs from there
-        assert blobs.expired(conn, 200.0, 10) == [] and blobs.expired(conn, 200.5, 10) == ["f1"]
+        assert "f1" not in blobs.expired(conn, 200.0, 100) and "f1" in blobs.expired(conn, 200.5, 100)
+        assert "f0" not in blobs.expired(conn, 1e9, 100)  # still referenced
     assert streams.arrived_since_snapshot("a") == 5  # eviction does not change arrivals
     with db.transaction() as conn:
         streams.reset_arrivals(conn, "a")
