@@ -145,6 +145,17 @@ class PostgresServer:
                 conn.execute(f'CREATE DATABASE "{name}" TABLESPACE "{name}"')
         return self.url(name)
 
+    def drop_database(self, url: str) -> None:
+        """Drop a database made by :meth:`create_database` (its connections ended first) and its
+        tablespace, if it has one: a tablespace whose directory goes away (an unmounted small file
+        system) would otherwise fail the cluster's later writes of its pages."""
+        import psycopg
+
+        name = url.rsplit("/", 1)[1]
+        with psycopg.connect(self.url(), autocommit=True) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+            conn.execute(f'DROP TABLESPACE IF EXISTS "{name}"')
+
     def stop(self) -> None:
         if self.root is not None and self.port:
             subprocess.run([*self._as_user, str(self._bindir / "pg_ctl"), "-D", str(self.root / "data"),

@@ -428,24 +428,27 @@ def test_postgres_disk_full_is_507_and_nothing_is_half_stored(small_fs, pg_serve
     # the database's tables live on the small file system (a tablespace), the blobs elsewhere
     tables = small_fs / "tables"
     tables.mkdir()
-    settings = make_settings(tmp_path / "data", database_url=pg_server.create_database(tables))
-    with TestClient(create_app(settings, start_runner=False)) as c:
-        assert c.put("/v1/cameras/first", json=synthetic_clip.camera_body()).status_code == 201
-        filler = _fill(small_fs)
-        try:
-            statuses = []
-            for k in range(400):  # rows fill the pages the tables have, then a new page is refused
-                statuses.append(c.put(f"/v1/cameras/cam{k:03d}", json=synthetic_clip.camera_body()).status_code)
-                if statuses[-1] != 201:
-                    break
-            assert statuses[-1] == 507, statuses[-5:]
-            r = c.put("/v1/cameras/after", json=synthetic_clip.camera_body())
-            assert_error(r, 507, "insufficient_storage")
-            stored = c.get("/v1/cameras").json()["count"]
-            assert stored == 1 + statuses.count(201)  # every 201 is stored, no refused write is
-        finally:
-            filler.unlink()
-        assert c.put("/v1/cameras/after", json=synthetic_clip.camera_body()).status_code == 201
+    url = pg_server.create_database(tables)
+    try:
+        with TestClient(create_app(make_settings(tmp_path / "data", database_url=url), start_runner=False)) as c:
+            assert c.put("/v1/cameras/first", json=synthetic_clip.camera_body()).status_code == 201
+            filler = _fill(small_fs)
+            try:
+                statuses = []
+                for k in range(400):  # rows fill the pages the tables have, then a new page is refused
+                    statuses.append(c.put(f"/v1/cameras/cam{k:03d}", json=synthetic_clip.camera_body()).status_code)
+                    if statuses[-1] != 201:
+                        break
+                assert statuses[-1] == 507, statuses[-5:]
+                r = c.put("/v1/cameras/after", json=synthetic_clip.camera_body())
+                assert_error(r, 507, "insufficient_storage")
+                stored = c.get("/v1/cameras").json()["count"]
+                assert stored == 1 + statuses.count(201)  # every 201 is stored, no refused write is
+            finally:
+                filler.unlink()
+            assert c.put("/v1/cameras/after", json=synthetic_clip.camera_body()).status_code == 201
+    finally:  # before the small file system goes: the session's later tests share the cluster
+        pg_server.drop_database(url)
 
 
 def test_storage_full_knows_each_engines_words():
