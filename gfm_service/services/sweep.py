@@ -88,8 +88,11 @@ class Sweeper:
         if self._thread is not None:
             self._thread.join(timeout=timeout)
             self._thread = None
-            with self.store.db.transaction() as conn:
-                LeaseRepository(self.store.db).release(conn, LEASE, self.holder)
+            try:
+                with self.store.db.transaction() as conn:
+                    LeaseRepository(self.store.db).release(conn, LEASE, self.holder)
+            except self.store.db.errors:  # the database is gone: the lease expires by itself
+                log.warning("blob sweep lease not released", exc_info=True)
 
     def run_once(self) -> SweepReport | None:
         """A pass if this replica holds (or now takes) the lease; None when another replica does."""
