@@ -20,7 +20,7 @@ from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from gfm_service.store.blobs import BlobCorrupt, BlobNotFound
+from gfm_service.store.blobs import BlobCorrupt, BlobNotFound, BlobSwept
 
 __all__ = [
     "ServiceError",
@@ -137,6 +137,13 @@ def install_error_handlers(app: FastAPI) -> None:
         code = _HTTP_CODES.get(exc.status_code, f"http_{exc.status_code}")
         return JSONResponse(error_body(code, str(exc.detail)), status_code=exc.status_code,
                             headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(BlobSwept)
+    async def _blob_swept(_: Request, exc: BlobSwept) -> JSONResponse:
+        log.warning("write refused: its blob was swept before its rows committed", extra={"detail": str(exc)})
+        return JSONResponse(error_body("blob_swept", "a blob this write stored was deleted by the garbage collector "
+                                       "before the write committed (the write took longer than GFM_BLOB_GRACE_S); "
+                                       "nothing was stored: retry"), status_code=503)
 
     @app.exception_handler(BlobNotFound)
     async def _blob_missing(_: Request, exc: BlobNotFound) -> JSONResponse:

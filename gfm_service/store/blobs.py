@@ -25,13 +25,18 @@ from typing import Protocol
 
 from models.files import atomic_write_bytes
 
-__all__ = ["Blobs", "BlobStore", "BlobRef", "BlobNotFound", "BlobCorrupt", "sha256_hex", "verified"]
+__all__ = ["Blobs", "BlobStore", "BlobRef", "BlobNotFound", "BlobSwept", "BlobCorrupt", "sha256_hex", "verified"]
 
 _SHA_RE = re.compile(r"^[0-9a-f]{64}$")
 
 
 class BlobNotFound(KeyError):
     """No blob with this digest."""
+
+
+class BlobSwept(BlobNotFound):
+    """A blob a write asserted was swept before the write's rows committed (the write took
+    longer than the grace period): nothing was written; the write can be retried."""
 
 
 class BlobCorrupt(ValueError):

@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from typing import Literal
 
-from gfm_service.store.blobs import BlobNotFound
+from gfm_service.store.blobs import BlobSwept
 from gfm_service.store.db import Connection
 from gfm_service.store.repositories.base import Repository
 
@@ -24,11 +24,6 @@ __all__ = ["BlobRepository", "BlobSwept", "RefKind", "add_refs", "drop_refs"]
 RefKind = Literal["frame", "clip", "version"]
 
 _CHUNK = 500  # digests per statement: well within both engines' bound on parameters
-
-
-class BlobSwept(BlobNotFound):
-    """A blob a write asserted was swept before the write's rows committed (the write took
-    longer than the grace period): nothing was written; the write can be retried."""
 
 
 def _chunks(digests: Iterable[str]) -> Iterable[list[str]]:

@@ -129,10 +129,12 @@ def test_one_replica_at_a_time_holds_the_sweep_lease(tmp_path, backend):
 
 
 def test_posts_and_sweeps_at_once_never_lose_a_listed_frame(tmp_path, backend, synthetic_clip):
-    """8 threads post 40 distinct frames in rotation into a buffer of 4 while sweeps with a
-    0.5 s grace period run back to back: evicted blobs are deleted and posted (so written)
-    again meanwhile, and every post and every listed frame stays whole."""
-    settings = make_settings(tmp_path, backend, stream_buffer_size=4, blob_grace_s=0.5, blob_sweep_interval_s=0)
+    """8 threads post frames into a buffer of 4 while sweeps with a 3 s grace period run back to
+    back: first 40 distinct frames in rotation, then only 8 of them until the other 32, unused
+    for the grace period, have been deleted meanwhile. Every post and every listed frame stays
+    whole, and every referenced blob exists."""
+    grace = 3.0
+    settings = make_settings(tmp_path, backend, stream_buffer_size=4, blob_grace_s=grace, blob_sweep_interval_s=0)
     variants = (lambda a: a, np.flipud, np.fliplr, lambda a: np.flipud(np.fliplr(a)), lambda a: np.roll(a, 7, axis=1))
     images = [png(np.ascontiguousarray(v(img))) for v in variants for img in synthetic_clip.images]
     assert len(set(images)) == 40
@@ -143,21 +145,26 @@ def test_posts_and_sweeps_at_once_never_lose_a_listed_frame(tmp_path, backend, s
 
         def sweeping() -> None:
             while not stop.is_set():
-                deleted.append(sweep(store, 0.5).deleted)
+                deleted.append(sweep(store, grace).deleted)
 
-        def post(i: int) -> int:
-            return c.post("/v1/cameras/cam/frames", files={"image": ("f", images[i % len(images)])}).status_code
+        def post(image: bytes) -> str:
+            r = c.post("/v1/cameras/cam/frames", files={"image": ("f", image)})
+            return str(r.status_code) if r.status_code == 201 else r.text
 
         sweeper = threading.Thread(target=sweeping)
         sweeper.start()
+        statuses: list[str] = []
         try:
             with ThreadPoolExecutor(8) as pool:
-                statuses = list(pool.map(post, range(400)))
+                statuses += pool.map(post, [images[i % 40] for i in range(200)])
+                deadline = time.monotonic() + 60
+                while sum(deleted) < 32 and time.monotonic() < deadline:  # the other 32 go meanwhile
+                    statuses += pool.map(post, [images[i % 8] for i in range(32)])
         finally:
             stop.set()
             sweeper.join()
-        assert statuses == [201] * 400, {s: statuses.count(s) for s in set(statuses)}
-        assert sum(deleted) > 0  # the sweeps did delete blobs while the posts ran
+        assert statuses == ["201"] * len(statuses), {s: statuses.count(s) for s in set(statuses)}
+        assert sum(deleted) >= 32  # deleted while the posts ran
         for frame in c.get("/v1/cameras/cam/frames").json()["data"]:
             r = c.get(f"/v1/cameras/cam/frames/{frame['id']}/image")
             assert r.status_code == 200 and hashlib.sha256(r.content).hexdigest() == frame["sha256"]
