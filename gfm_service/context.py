@@ -12,9 +12,11 @@ from gfm_service.services.heldout import HeldoutRenderer
 from gfm_service.services.inference import InferenceEngine
 from gfm_service.services.jobs import JobService
 from gfm_service.services.model_cache import ModelCache
+from gfm_service.services.readiness import WriteProbe
 from gfm_service.services.registry import ModelRegistry
 from gfm_service.services.runtimes import onnx_exports
 from gfm_service.services.streams import StreamService
+from gfm_service.services.sweep import Sweeper
 from gfm_service.settings import Settings
 from gfm_service.store import DataStore
 from gfm_service.worker.runner import Runner, make_runner
@@ -35,11 +37,13 @@ class AppContext:
     streams: StreamService
     heldout: HeldoutRenderer
     runner: Runner
+    sweeper: Sweeper
+    write_probe: WriteProbe
     metrics: ServiceMetrics
 
 
 def build_context(settings: Settings) -> AppContext:
-    """Open the data dir and wire the services together (does not start the runner)."""
+    """Open the data dir and wire the services together (starts neither the runner nor the sweeper)."""
     store = DataStore.from_settings(settings)
     cameras = CameraService(store.db)
     registry = ModelRegistry(store)
@@ -49,10 +53,11 @@ def build_context(settings: Settings) -> AppContext:
     engine = InferenceEngine(cameras, registry, cache, settings.model_width, settings.model_height,
                              settings.max_image_pixels, batcher, max_output_pixels=settings.max_output_pixels)
     clips = ClipService(store, cameras, settings)
-    streams = StreamService(store, cameras, settings)
+    streams = StreamService(store, cameras, clips, settings)
     jobs = JobService(store.db, cameras, clips, streams, registry, settings)
     heldout = HeldoutRenderer(registry, cache, clips, cameras, settings.model_width, settings.model_height)
     runner = make_runner(store.db, settings)
     return AppContext(settings=settings, store=store, cameras=cameras, registry=registry, cache=cache,
                       engine=engine, clips=clips, jobs=jobs, streams=streams, heldout=heldout, runner=runner,
+                      sweeper=Sweeper(store, settings), write_probe=WriteProbe(store, settings.ready_probe_interval_s),
                       metrics=ServiceMetrics())

@@ -7,7 +7,8 @@ crash leaves either no blob or the whole blob, never a torn one.
 
 Convention:
     Blobs are immutable. Writing bytes that already exist is a no-op that returns the
-    same digest. Deleting is only done for unreferenced stream frames.
+    same digest. Only the sweep deletes, a blob no row has used for the grace period
+    (:mod:`gfm_service.services.sweep`).
 """
 
 from __future__ import annotations
@@ -24,13 +25,18 @@ from typing import Protocol
 
 from models.files import atomic_write_bytes
 
-__all__ = ["Blobs", "BlobStore", "BlobRef", "BlobNotFound", "BlobCorrupt", "sha256_hex", "verified"]
+__all__ = ["Blobs", "BlobStore", "BlobRef", "BlobNotFound", "BlobSwept", "BlobCorrupt", "sha256_hex", "verified"]
 
 _SHA_RE = re.compile(r"^[0-9a-f]{64}$")
 
 
 class BlobNotFound(KeyError):
     """No blob with this digest."""
+
+
+class BlobSwept(BlobNotFound):
+    """A blob a write asserted was swept before the write's rows committed (the write took
+    longer than the grace period): nothing was written; the write can be retried."""
 
 
 class BlobCorrupt(ValueError):
@@ -65,7 +71,7 @@ class Blobs(Protocol):
         """A local file holding the blob."""
 
     def delete(self, sha256: str) -> None:
-        """Remove an unreferenced blob."""
+        """Remove an unreferenced blob (the sweep, under the database's write lock)."""
 
     def writable(self) -> bool:
         """Whether writes can succeed now (readiness)."""
