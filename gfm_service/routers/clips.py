@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, File, Form, Path, UploadFile
+from fastapi import APIRouter, Depends, File, Form, Path, Query, Response, UploadFile
 
 from gfm_service.deps import ClipsDep, JobsDep, SettingsDep, require_admin, require_infer
 from gfm_service.schemas.clips import ClipPublic, ClipUploadPublic
-from gfm_service.schemas.common import ERROR_RESPONSES, MAX_ID, MAX_STEPS
+from gfm_service.schemas.common import ERROR_RESPONSES, MAX_ID, MAX_STEPS, ListPublic
 from gfm_service.services.ingest import ingest_clip
 from gfm_service.services.uploads import read_limited
 
@@ -34,3 +34,16 @@ def post_clip(
 @router.get("/{clip_id}", response_model=ClipPublic)
 def get_clip(clip_id: Annotated[int, Path(ge=1, le=MAX_ID)], clips: ClipsDep) -> ClipPublic:
     return clips.get(clip_id)
+
+
+@router.get("", response_model=ListPublic[ClipPublic], dependencies=[Depends(require_admin)])
+def list_clips(clips: ClipsDep, camera_id: Annotated[str | None, Query(max_length=64)] = None) -> ListPublic[ClipPublic]:
+    data = clips.list(camera_id)
+    return ListPublic[ClipPublic](data=data, count=len(data))
+
+
+@router.delete("/{clip_id}", status_code=204, dependencies=[Depends(require_admin)])
+def delete_clip(clip_id: Annotated[int, Path(ge=1, le=MAX_ID)], clips: ClipsDep) -> Response:
+    """Delete a clip (409 ``clip_in_use`` while a queued or running job or a kept version needs it)."""
+    clips.delete(clip_id)
+    return Response(status_code=204)

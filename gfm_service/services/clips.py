@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from adaptation.triplets import MotionConfig, StaticClipError, require_motion
-from gfm_service.errors import BadInput, NotFound, PayloadTooLarge
+from gfm_service.errors import BadInput, Conflict, NotFound, PayloadTooLarge
 from gfm_service.schemas.clips import ClipPublic
 from gfm_service.services.archives import load_json, parse_poses, read_container
 from gfm_service.services.cameras import CameraService
@@ -148,7 +148,25 @@ class ClipService:
         return row
 
     def get(self, clip_id: int) -> ClipPublic:
-        row = self._row(clip_id)
+        return self._public(self._row(clip_id))
+
+    def list(self, camera_id: str | None = None) -> list[ClipPublic]:
+        return [self._public(r) for r in self.repo.list(camera_id)]
+
+    def delete(self, clip_id: int) -> None:
+        """Delete a clip that no queued or running job and no kept (not rejected) version needs:
+        409 ``clip_in_use`` naming them otherwise. Its frames' blobs go with the next sweep after
+        the grace period, unless another clip or stream frame uses them."""
+        with self.store.db.transaction() as conn:
+            jobs, versions = self.repo.users(conn, clip_id)
+            if jobs or versions:
+                raise Conflict(f"clip {clip_id} is still needed: jobs {jobs}, versions {versions} (delete or reject "
+                               "those versions, or wait for the jobs, first)", code="clip_in_use")
+            if not self.repo.delete(conn, clip_id, time.time()):
+                raise NotFound(f"clip {clip_id} does not exist", code="clip_not_found")
+
+    @staticmethod
+    def _public(row: Row) -> ClipPublic:
         return ClipPublic(
             id=row["id"], camera_id=row["camera_id"], sha256=row["sha256"], size=row["size"],
             n_frames=row["n_frames"], width=row["width"], height=row["height"],

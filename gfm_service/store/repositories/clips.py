@@ -3,11 +3,12 @@ its references in ``blob_refs``, written with the row)."""
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 from gfm_service.store.db import Connection, Row, dumps
 from gfm_service.store.repositories.base import Repository
-from gfm_service.store.repositories.blobs import add_refs
+from gfm_service.store.repositories.blobs import add_refs, drop_refs
 
 __all__ = ["ClipRepository"]
 
@@ -31,3 +32,26 @@ class ClipRepository(Repository):
     def get(self, clip_id: int) -> Row | None:
         """The clip's row (``frames``, ``poses``, ``timestamps`` as JSON text), or None."""
         return self.db.query_one("SELECT * FROM clips WHERE id = ?", (clip_id,))
+
+    def list(self, camera_id: str | None = None) -> list[Row]:
+        """Clip rows by id, of one camera when given."""
+        return self._filtered("SELECT * FROM clips WHERE 1 = 1", [("camera_id = ?", camera_id)])
+
+    def users(self, conn: Connection, clip_id: int) -> tuple[list[int], list[int]]:
+        """``(jobs, versions)`` that still need the clip, read in the caller's transaction: queued or
+        running jobs that list it, and versions not rejected whose lineage names it."""
+        jobs = [int(r["id"]) for r in conn.execute(
+            "SELECT id, spec FROM jobs WHERE state IN ('queued', 'running')").fetchall()
+            if clip_id in (json.loads(r["spec"]).get("clip_ids") or [])]
+        versions = [int(r["id"]) for r in conn.execute(
+            "SELECT id, clip_ids FROM model_versions WHERE deleted = 0 AND status != 'rejected'").fetchall()
+            if clip_id in json.loads(r["clip_ids"])]
+        return jobs, versions
+
+    def delete(self, conn: Connection, clip_id: int, now: float) -> bool:
+        """Delete the clip's row and its blob references (its frames' grace period starts now);
+        False when there is no such clip."""
+        if conn.execute("DELETE FROM clips WHERE id = ?", (clip_id,)).rowcount != 1:
+            return False
+        drop_refs(conn, "clip", [clip_id], now)
+        return True
