@@ -142,7 +142,9 @@ def test_console_end_to_end(server: LiveServer, browser: BrowserContext, synthet
     job = api.get("/v1/adaptations/1")
     assert job["state"] == "succeeded" and job["step"] == 3 and job["version_id"] is not None, job["error"]
     expect(page.locator("#job-state")).to_have_attribute("data-state", "succeeded")
-    expect(page.locator(".chart polyline").first).to_be_visible()
+    # each term's last value is marked; a line needs two reported steps, and a job this short can
+    # end before the page subscribes (the job row keeps only its latest terms)
+    expect(page.locator(".chart circle").first).to_be_visible()
     _shot(page, "jobs")
 
     # the version: gate table with every check, held-out pictures, promote and roll back
