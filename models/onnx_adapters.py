@@ -34,11 +34,10 @@ from torch import nn
 
 from models.adapter_runtime import PreparedAdapter, SharedBase
 from models.checks import GeometryInputError
-from models.onnx_runtime import check_export_size, export_to, session_options
+from models.onnx_runtime import INPUT_NAME, OUTPUT_NAMES, check_export_size, export_to, session_options
 
 __all__ = ["OnnxSharedBase", "export_shared_onnx", "shared_onnx_file_name"]
 
-_INPUT, _OUTPUTS = "image", ("gamma", "normal")  # models.onnx_runtime's names
 
 
 def shared_onnx_file_name(base_sha256: str, width: int, height: int) -> str:
@@ -79,7 +78,7 @@ def export_shared_onnx(shared: SharedBase, width: int, height: int, path: Path) 
     image = torch.rand(2, 3, height, width)  # batch 2: torch.export specialises sizes 0 and 1
     values = [example.values[k].clone() for k in keys]  # the base's values alias its parameters: no aliased inputs
     dynamic = ({0: torch.export.Dim("batch", min=1, max=1024)}, [{} for _ in keys])  # (image, values)
-    return export_to(_SharedForward(shared, keys).eval(), (image, values), [_INPUT, *_value_names(keys)], dynamic, path)
+    return export_to(_SharedForward(shared, keys).eval(), (image, values), [INPUT_NAME, *_value_names(keys)], dynamic, path)
 
 
 class OnnxSharedBase:
@@ -97,18 +96,17 @@ class OnnxSharedBase:
         inputs = self.session.get_inputs()
         _, _, height, width = inputs[0].shape
         self.fixed_size: tuple[int, int] = (int(width), int(height))
-        self._names = [i.name for i in inputs[1:]]
+        # adapter value key -> graph input name, read once (not re-sorted on every request)
+        self._keys = {i.name[len("adapter."):]: i.name for i in inputs[1:]}
 
     def forward(self, x: torch.Tensor, adapter: PreparedAdapter) -> tuple[torch.Tensor, torch.Tensor]:
         """Gamma ``(B, 1, H, W)`` and normal ``(B, 3)`` of ``x`` through ``adapter``."""
         if tuple(x.shape[-2:]) != (self.fixed_size[1], self.fixed_size[0]):
             raise GeometryInputError(f"image: this ONNX graph runs at {self.fixed_size[0]}x{self.fixed_size[1]}, "
                                      f"got {x.shape[-1]}x{x.shape[-2]}")
-        feed = {_INPUT: np.ascontiguousarray(x.detach().float().cpu().numpy())}
-        names = _value_names(sorted(adapter.values))
-        if names != self._names:
+        feed = {INPUT_NAME: np.ascontiguousarray(x.detach().float().cpu().numpy())}
+        if adapter.values.keys() != self._keys.keys():
             raise ValueError("adapter: its values are not the inputs this graph was exported with")
-        for name, key in zip(names, sorted(adapter.values)):
-            feed[name] = adapter.values[key].numpy()
-        gamma, normal = self.session.run(list(_OUTPUTS), feed)
+        feed.update((name, adapter.values[key].numpy()) for key, name in self._keys.items())
+        gamma, normal = self.session.run(list(OUTPUT_NAMES), feed)
         return torch.from_numpy(gamma), torch.from_numpy(normal)

@@ -35,11 +35,11 @@ from models.checks import GeometryInputError
 from models.config import INPUT_MULTIPLE, GfMConfig
 from models.gfm import GfM
 
-__all__ = ["OPSET", "OnnxRuntime", "cached_onnx", "check_export_size", "export_onnx", "export_to", "onnx_file_name",
+__all__ = ["INPUT_NAME", "OPSET", "OUTPUT_NAMES", "OnnxRuntime", "cached_onnx", "check_export_size", "export_onnx", "export_to", "onnx_file_name",
            "session_options"]
 
 OPSET = 18
-_INPUT, _OUTPUTS = "image", ("gamma", "normal")
+INPUT_NAME, OUTPUT_NAMES = "image", ("gamma", "normal")  # every exported graph's input and outputs
 _EXPORT_LOCK = threading.Lock()  # torch.export is not safe to run from two threads at once
 
 
@@ -73,7 +73,7 @@ def export_onnx(model: GfM, width: int, height: int, path: Path) -> Path:
     copy = GfM(model.config)
     copy.load_state_dict({k: v.detach().float().cpu() for k, v in model.state_dict().items()})
     example = torch.rand(2, 3, height, width)  # batch 2: torch.export specialises sizes 0 and 1
-    return export_to(_InferenceForward(copy.eval()), (example,), [_INPUT],
+    return export_to(_InferenceForward(copy.eval()), (example,), [INPUT_NAME],
                      ({0: torch.export.Dim("batch", min=1, max=1024)},), path)
 
 
@@ -92,7 +92,7 @@ def export_to(module: nn.Module, args: tuple, input_names: list[str], dynamic_sh
     with _EXPORT_LOCK, warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()), torch.no_grad():
         warnings.simplefilter("ignore")
         program = torch.onnx.export(module, args, dynamo=True, opset_version=OPSET, input_names=input_names,
-                                    output_names=list(_OUTPUTS), verbose=False, dynamic_shapes=dynamic_shapes)
+                                    output_names=list(OUTPUT_NAMES), verbose=False, dynamic_shapes=dynamic_shapes)
     program.save(str(tmp), external_data=False)
     os.replace(tmp, path)
     return path
@@ -144,5 +144,5 @@ class OnnxRuntime:
             raise GeometryInputError(f"image: this ONNX graph runs at {self.fixed_size[0]}x{self.fixed_size[1]}, "
                                      f"got {x.shape[-1]}x{x.shape[-2]}")
         feed = np.ascontiguousarray(x.detach().float().cpu().numpy())
-        gamma, normal = self.session.run(list(_OUTPUTS), {_INPUT: feed})
+        gamma, normal = self.session.run(list(OUTPUT_NAMES), {INPUT_NAME: feed})
         return torch.from_numpy(gamma), torch.from_numpy(normal)
