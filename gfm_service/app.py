@@ -17,7 +17,7 @@ from fastapi import APIRouter, FastAPI
 from gfm_service.context import build_context
 from gfm_service.errors import install_error_handlers
 from gfm_service.middleware import FORM_OVERHEAD, RouteRule, ServiceMiddleware, route_rules
-from gfm_service.routers import adaptations, auth, cameras, clips, health, inference, models, streams, ui
+from gfm_service.routers import adaptations, auth, cameras, clips, health, inference, models, storage, streams, ui
 from gfm_service.services.bootstrap import ensure_base_version, mark_interrupted
 from gfm_service.settings import Settings
 
@@ -35,7 +35,7 @@ BODY_LIMITS = {
 """Per-route body limits (bytes, from the settings); every other route: ``max_json_bytes``."""
 
 
-_RESOURCES = (auth, cameras, streams, inference, clips, adaptations, models)
+_RESOURCES = (auth, cameras, streams, inference, clips, adaptations, models, storage)
 
 
 def _api_router() -> APIRouter:

@@ -1,58 +1,125 @@
-"""Optional bearer-token auth with two scopes: ``infer`` (inference + reads) and ``admin``.
+"""Optional bearer-token auth: scopes a token holds, and the cameras it is bound to.
 
-Admin tokens imply the infer scope. With no tokens configured every request is allowed.
-The decision is made from the ``Authorization`` header alone, by
-:class:`gfm_service.middleware.ServiceMiddleware` before any body byte is read (and again
-by the routes' dependencies, which also document the scopes in the OpenAPI).
+Four kinds of token (settings; docs/SECURITY.md has the route-by-route table):
+
+- ``infer_tokens``: scope ``infer``: inference, cameras, production pointers, and the accepted
+  versions (records and weights);
+- ``camera_tokens`` (token -> cameras): what a vehicle holds: ``infer`` and ``ingest`` (post stream
+  frames and read them back), for its cameras only;
+- ``read_tokens``: ``infer`` and ``read``: every read, raw frames, jobs, rejected and candidate
+  versions and their held-out renders included;
+- ``admin_tokens``: every scope, writes included.
+
+With no tokens configured every request is allowed, as admin. The decision is made from the
+``Authorization`` header and the path alone, by :class:`gfm_service.middleware.ServiceMiddleware`
+before any body byte is read (and again by the routes' dependencies, :class:`Requires`, which also
+document the scopes in the OpenAPI); checks that need a resource (the camera a form names, the
+camera and status of a version) are made by the route on the :class:`Caller`.
 """
 
 from __future__ import annotations
 
 import hmac
+from dataclasses import dataclass
 from enum import Enum
 
 from gfm_service.errors import Forbidden, Unauthorized
 from gfm_service.settings import Settings
 
-__all__ = ["Scope", "authorize", "caller_scope", "has_scope"]
+__all__ = ["Caller", "Scope", "authorize", "identify"]
 
 
 class Scope(str, Enum):
     infer = "infer"
+    ingest = "ingest"
+    read = "read"
     admin = "admin"
+
+
+_INFER = frozenset({Scope.infer})
+_VEHICLE = frozenset({Scope.infer, Scope.ingest})
+_READ = frozenset({Scope.infer, Scope.read})
+_ADMIN = frozenset(Scope)
+
+
+@dataclass(frozen=True)
+class Caller:
+    """Who a request comes from: its token's scopes, and the cameras it is bound to (None: all)."""
+
+    scopes: frozenset[Scope]
+    cameras: frozenset[str] | None = None
+
+    @property
+    def scope(self) -> Scope:
+        """The strongest scope held (what ``GET /v1/whoami`` reports)."""
+        for s in (Scope.admin, Scope.read, Scope.ingest):
+            if s in self.scopes:
+                return s
+        return Scope.infer
+
+    def has(self, scope: Scope) -> bool:
+        return scope in self.scopes
+
+    def may_use(self, camera_id: str | None) -> bool:
+        """Whether the token may act on ``camera_id`` (None: no camera named, e.g. inline intrinsics)."""
+        return self.cameras is None or camera_id in self.cameras
+
+    def require_camera(self, camera_id: str | None) -> None:
+        """403 ``camera_not_allowed`` unless :meth:`may_use` ``camera_id``."""
+        if not self.may_use(camera_id):
+            named = "no camera" if camera_id is None else f"camera {camera_id!r}"
+            raise Forbidden(f"this token is bound to cameras {sorted(self.cameras or ())} and may not act on {named}",
+                            code="camera_not_allowed")
+
+    def sees_version(self, status: str, camera_id: str | None) -> bool:
+        """Whether the token may read a version's record and weights: every version with ``read``;
+        otherwise accepted ones, of no camera or of a camera it may act on."""
+        return self.has(Scope.read) or (status == "accepted" and (camera_id is None or self.may_use(camera_id)))
+
+    def require_version(self, version_id: int, status: str, camera_id: str | None) -> None:
+        """403 unless :meth:`sees_version` (``insufficient_scope``, or ``camera_not_allowed``)."""
+        if status != "accepted" and not self.has(Scope.read):
+            raise Forbidden(f"model version {version_id} is {status}: its record and weights need the 'read' scope",
+                            code="insufficient_scope")
+        if camera_id is not None and not self.has(Scope.read):
+            self.require_camera(camera_id)
+
+
+ANYONE = Caller(_ADMIN)
+"""The caller of every request while auth is off."""
 
 
 def _matches(token: str, candidates: list[str]) -> bool:
     return any(hmac.compare_digest(token.encode(), c.encode()) for c in candidates)
 
 
-def authorize(settings: Settings, authorization: str | None, scope: Scope) -> None:
-    """Raise 401 for a missing/unknown token, 403 for a known token without ``scope``."""
+def identify(settings: Settings, authorization: str | None) -> Caller:
+    """The caller the ``Authorization`` header names (401 when it is missing or unknown)."""
     if not settings.auth_enabled:
-        return
+        return ANYONE
     if not authorization or not authorization.lower().startswith("bearer "):
         raise Unauthorized("missing bearer token (Authorization: Bearer <token>)", code="missing_token")
     token = authorization[7:].strip()
     if _matches(token, settings.admin_tokens):
-        return
+        return ANYONE
+    if _matches(token, settings.read_tokens):
+        return Caller(_READ)
     if _matches(token, settings.infer_tokens):
-        if scope is Scope.infer:
-            return
-        raise Forbidden(f"this token lacks the {scope.value!r} scope", code="insufficient_scope")
+        return Caller(_INFER)
+    for bound, cameras in settings.camera_tokens.items():
+        if hmac.compare_digest(token.encode(), bound.encode()):
+            return Caller(_VEHICLE, frozenset(cameras))
     raise Unauthorized("unknown bearer token", code="invalid_token")
 
 
-def has_scope(settings: Settings, authorization: str | None, scope: Scope) -> bool:
-    """Whether :func:`authorize` would let this header through for ``scope``."""
-    try:
-        authorize(settings, authorization, scope)
-    except (Unauthorized, Forbidden):
-        return False
-    return True
-
-
-def caller_scope(settings: Settings, authorization: str | None) -> Scope:
-    """The strongest scope this header holds (401 for a missing or unknown token); with
-    auth off every caller is admin, as :func:`authorize` lets every request through."""
-    authorize(settings, authorization, Scope.infer)
-    return Scope.admin if has_scope(settings, authorization, Scope.admin) else Scope.infer
+def authorize(settings: Settings, authorization: str | None, any_of: frozenset[Scope],
+              camera_id: str | None = None, names_camera: bool = False) -> Caller:
+    """The caller, if it holds one of the scopes ``any_of`` (403 ``insufficient_scope``) and, for a
+    route whose path ``names_camera``, may act on ``camera_id`` (403 ``camera_not_allowed``)."""
+    caller = identify(settings, authorization)
+    if not caller.scopes & any_of:
+        wanted = " or ".join(sorted(repr(s.value) for s in any_of))
+        raise Forbidden(f"this token lacks the {wanted} scope", code="insufficient_scope")
+    if names_camera:
+        caller.require_camera(camera_id)
+    return caller

@@ -27,6 +27,7 @@ from gfm_service.schemas.cameras import CameraPublic
 from gfm_service.schemas.clips import ClipPublic, ClipUploadPublic
 from gfm_service.schemas.inference import META_HEADER, InferencePublic
 from gfm_service.schemas.models import ModelVersionPublic, ProductionPublic
+from gfm_service.schemas.storage import StoragePublic, SweepPublic
 from gfm_service.schemas.streams import FrameAppendPublic, FramePublic
 from gfm_service.services.encoding import decode_npy_b64
 
@@ -172,6 +173,14 @@ class GfMClient:
     def get_clip(self, clip_id: int) -> ClipPublic:
         return ClipPublic.model_validate(self._request("GET", f"/v1/clips/{clip_id}").json())
 
+    def list_clips(self, camera_id: str | None = None) -> list[ClipPublic]:
+        params = {} if camera_id is None else {"camera_id": camera_id}
+        return [ClipPublic.model_validate(c) for c in self._request("GET", "/v1/clips", params=params).json()["data"]]
+
+    def delete_clip(self, clip_id: int) -> None:
+        """Delete a clip (409 ``clip_in_use`` while a job or a kept version needs it)."""
+        self._request("DELETE", f"/v1/clips/{clip_id}")
+
     # --- adaptations --------------------------------------------------------------
     def adapt(self, camera_id: str, clip_ids: list[int] | None = None, source: str = "clips",
               base_version: int | None = None, steps: int | None = None, time_budget_s: float | None = None,
@@ -226,6 +235,19 @@ class GfMClient:
 
     def get_model(self, version: int) -> ModelVersionPublic:
         return ModelVersionPublic.model_validate(self._request("GET", f"/v1/models/{version}").json())
+
+    def delete_model(self, version: int) -> None:
+        """Delete a version (409 ``version_in_use`` while a pointer, its history, an adapter or a job keeps it)."""
+        self._request("DELETE", f"/v1/models/{version}")
+
+    # --- storage ------------------------------------------------------------------
+    def storage(self) -> StoragePublic:
+        """Bytes and counts per kind and camera, and the retention policy in force."""
+        return StoragePublic.model_validate(self._request("GET", "/v1/storage").json())
+
+    def sweep(self) -> SweepPublic:
+        """Run the retention policy and the blob sweep now."""
+        return SweepPublic.model_validate(self._request("POST", "/v1/storage/sweep").json())
 
     def import_model(self, weights: bytes | Path, camera_id: str | None = None, parent_id: int | None = None,
                      note: str | None = None) -> ModelVersionPublic:

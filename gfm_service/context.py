@@ -15,6 +15,7 @@ from gfm_service.services.model_cache import ModelCache
 from gfm_service.services.readiness import WriteProbe
 from gfm_service.services.registry import ModelRegistry
 from gfm_service.services.runtimes import onnx_exports
+from gfm_service.services.storage import StorageService
 from gfm_service.services.streams import StreamService
 from gfm_service.services.sweep import Sweeper
 from gfm_service.settings import Settings
@@ -38,6 +39,7 @@ class AppContext:
     heldout: HeldoutRenderer
     runner: Runner
     sweeper: Sweeper
+    storage: StorageService
     write_probe: WriteProbe
     metrics: ServiceMetrics
 
@@ -57,7 +59,8 @@ def build_context(settings: Settings) -> AppContext:
     jobs = JobService(store.db, cameras, clips, streams, registry, settings)
     heldout = HeldoutRenderer(registry, cache, clips, cameras, settings.model_width, settings.model_height)
     runner = make_runner(store.db, settings)
+    sweeper = Sweeper(store, settings, settings.onnx_dir or settings.data_dir / "onnx")
     return AppContext(settings=settings, store=store, cameras=cameras, registry=registry, cache=cache,
                       engine=engine, clips=clips, jobs=jobs, streams=streams, heldout=heldout, runner=runner,
-                      sweeper=Sweeper(store, settings), write_probe=WriteProbe(store, settings.ready_probe_interval_s),
-                      metrics=ServiceMetrics())
+                      sweeper=sweeper, storage=StorageService(store, sweeper, settings),
+                      write_probe=WriteProbe(store, settings.ready_probe_interval_s), metrics=ServiceMetrics())

@@ -10,7 +10,7 @@ from typing import Annotated
 
 from fastapi import Depends, Header, Request
 
-from gfm_service.auth import Scope, authorize, has_scope
+from gfm_service.auth import Caller, Scope, authorize, identify
 from gfm_service.context import AppContext
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService
@@ -18,12 +18,14 @@ from gfm_service.services.heldout import HeldoutRenderer
 from gfm_service.services.inference import InferenceEngine
 from gfm_service.services.jobs import JobService
 from gfm_service.services.registry import ModelRegistry
+from gfm_service.services.storage import StorageService
 from gfm_service.services.streams import StreamService
 from gfm_service.settings import Settings
 
 __all__ = [
     "ContextDep", "SettingsDep", "CamerasDep", "RegistryDep", "EngineDep", "ClipsDep", "JobsDep",
-    "StreamsDep", "HeldoutDep", "require_infer", "require_admin", "CallerIsAdminDep",
+    "StreamsDep", "HeldoutDep", "StorageDep", "Requires", "require_infer", "require_ingest", "require_read",
+    "require_frames", "require_admin", "CallerDep",
 ]
 
 
@@ -66,6 +68,10 @@ async def _heldout(ctx: ContextDep) -> HeldoutRenderer:
     return ctx.heldout
 
 
+async def _storage(ctx: ContextDep) -> StorageService:
+    return ctx.storage
+
+
 SettingsDep = Annotated[Settings, Depends(_settings)]
 CamerasDep = Annotated[CameraService, Depends(_cameras)]
 RegistryDep = Annotated[ModelRegistry, Depends(_registry)]
@@ -74,21 +80,38 @@ ClipsDep = Annotated[ClipService, Depends(_clips)]
 JobsDep = Annotated[JobService, Depends(_jobs)]
 StreamsDep = Annotated[StreamService, Depends(_streams)]
 HeldoutDep = Annotated[HeldoutRenderer, Depends(_heldout)]
+StorageDep = Annotated[StorageService, Depends(_storage)]
 
 
-async def require_infer(settings: SettingsDep, authorization: Annotated[str | None, Header()] = None) -> None:
-    """Router dependency: the ``infer`` scope (inference and every read)."""
-    authorize(settings, authorization, Scope.infer)
+class Requires:
+    """A route (or router) dependency: the caller holds one of ``scopes`` and, on a path with a
+    ``{camera_id}``, may act on that camera. The middleware finds these in each route's
+    dependencies and applies the same check before the body is read."""
+
+    def __init__(self, *scopes: Scope) -> None:
+        self.scopes = frozenset(scopes)
+
+    async def __call__(self, request: Request, settings: SettingsDep,
+                       authorization: Annotated[str | None, Header()] = None) -> None:
+        camera_id = request.path_params.get("camera_id")
+        authorize(settings, authorization, self.scopes, camera_id, names_camera="camera_id" in request.path_params)
 
 
-async def require_admin(settings: SettingsDep, authorization: Annotated[str | None, Header()] = None) -> None:
-    """Route dependency: the ``admin`` scope (writes)."""
-    authorize(settings, authorization, Scope.admin)
+require_infer = Requires(Scope.infer)
+"""Inference, cameras, pointers, accepted versions (every token)."""
+require_ingest = Requires(Scope.ingest)
+"""Posting stream frames (camera tokens for their cameras, admin)."""
+require_frames = Requires(Scope.read, Scope.ingest)
+"""Reading raw stream frames (read tokens, camera tokens for their cameras, admin)."""
+require_read = Requires(Scope.read)
+"""Jobs, clips, every version's record, weights and held-out renders (read tokens, admin)."""
+require_admin = Requires(Scope.admin)
+"""Writes."""
 
 
-async def caller_is_admin(settings: SettingsDep, authorization: Annotated[str | None, Header()] = None) -> bool:
-    """True for an admin token, or for every caller when auth is off (then everyone may write)."""
-    return has_scope(settings, authorization, Scope.admin)
+async def caller(settings: SettingsDep, authorization: Annotated[str | None, Header()] = None) -> Caller:
+    """The caller, for the checks a route makes on a resource (its camera, a version's status)."""
+    return identify(settings, authorization)
 
 
-CallerIsAdminDep = Annotated[bool, Depends(caller_is_admin)]
+CallerDep = Annotated[Caller, Depends(caller)]

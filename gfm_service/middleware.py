@@ -5,8 +5,9 @@ and wraps ``receive`` itself. For every HTTP request it
 
 1. gives the request an id (``X-Request-ID`` on every response);
 2. finds the route the router will pick (same ``Route.matches``), and from the route's
-   dependencies the scope it needs (``require_infer`` / ``require_admin``): a missing,
-   unknown or too weak token is answered 401/403 **from the headers alone**;
+   dependencies the scopes it needs (:class:`~gfm_service.deps.Requires`): a missing, unknown
+   or too weak token, or a camera-bound token on another camera's path, is answered 401/403
+   **from the headers and the path alone**;
 3. applies the route's body limit (:class:`BodyPolicy`): a ``Content-Length`` above it is
    answered 413 at once, and a body without one (chunked) is counted while it streams and
    cut off with 413 as soon as the running total passes the limit;
@@ -37,7 +38,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from gfm_service.auth import Scope as AuthScope
 from gfm_service.auth import authorize
-from gfm_service.deps import require_admin, require_infer
+from gfm_service.deps import Requires
 from gfm_service.errors import ServiceError, error_json
 from gfm_service.settings import Settings
 
@@ -61,10 +62,11 @@ class BodyTooLarge(StarletteHTTPException):
 
 @dataclass(frozen=True)
 class BodyPolicy:
-    """What a route needs before its body is read: a token scope (None: open) and a byte limit."""
+    """What a route needs before its body is read: token scopes (each a set of which one must be
+    held; empty: open) and a byte limit."""
 
     template: str
-    scope: AuthScope | None
+    scopes: tuple[frozenset[AuthScope], ...]
     limit: int
 
 
@@ -101,7 +103,7 @@ class RouteRule:
     methods: frozenset[str]
     template: str
     regex: re.Pattern[str]
-    scope: AuthScope | None
+    scopes: tuple[frozenset[AuthScope], ...]
 
 
 def route_rules(prefix: str, routes: list[Any]) -> list[RouteRule]:
@@ -112,23 +114,21 @@ def route_rules(prefix: str, routes: list[Any]) -> list[RouteRule]:
         if isinstance(route, APIRoute):
             template = prefix + route.path
             regex, _, _ = compile_path(template)
-            rules.append(RouteRule(frozenset(route.methods or ()), template, regex, _route_scope(route)))
+            rules.append(RouteRule(frozenset(route.methods or ()), template, regex, _route_scopes(route)))
     return rules
 
 
-def _route_scope(route: APIRoute) -> AuthScope | None:
-    found: set[AuthScope] = set()
+def _route_scopes(route: APIRoute) -> tuple[frozenset[AuthScope], ...]:
+    """Every :class:`Requires` among the route's dependencies (the router's and its own: FastAPI
+    runs them all, so a caller must pass each)."""
+    found: set[frozenset[AuthScope]] = set()
     stack = [route.dependant]
     while stack:
         dep = stack.pop()
-        if dep.call is require_admin:
-            found.add(AuthScope.admin)
-        elif dep.call is require_infer:
-            found.add(AuthScope.infer)
+        if isinstance(dep.call, Requires):
+            found.add(dep.call.scopes)
         stack.extend(dep.dependencies)
-    if AuthScope.admin in found:
-        return AuthScope.admin
-    return AuthScope.infer if AuthScope.infer in found else None
+    return tuple(sorted(found, key=sorted))
 
 
 class ServiceMiddleware:
@@ -155,18 +155,19 @@ class ServiceMiddleware:
                 per_method = {}
                 for m in rule.methods:
                     limit = self.body_limits.get((m, rule.template), lambda s: s.max_json_bytes)(self.settings)
-                    per_method[m] = BodyPolicy(rule.template, rule.scope, limit)
+                    per_method[m] = BodyPolicy(rule.template, rule.scopes, limit)
                 table.append((rule, per_method))
             self._table = table
         return self._table
 
-    def policy(self, scope: Scope) -> BodyPolicy:
-        """The policy of the route ``scope`` will be routed to (unmatched: open, JSON limit)."""
+    def policy(self, scope: Scope) -> tuple[BodyPolicy, dict[str, str]]:
+        """The policy of the route ``scope`` will be routed to (unmatched: open, JSON limit) and
+        the path's parameters."""
         path, method = scope.get("path", ""), scope.get("method", "")
         for rule, per_method in self._policies():
-            if method in per_method and rule.regex.match(path):
-                return per_method[method]
-        return BodyPolicy("unmatched", None, self.settings.max_json_bytes)
+            if method in per_method and (match := rule.regex.match(path)):
+                return per_method[method], match.groupdict()
+        return BodyPolicy("unmatched", (), self.settings.max_json_bytes), {}
 
     # --- the request ------------------------------------------------------------------
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
@@ -176,7 +177,7 @@ class ServiceMiddleware:
         start = time.perf_counter()
         request_id = uuid.uuid4().hex[:16]
         scope.setdefault("state", {})["request_id"] = request_id
-        policy = self.policy(scope)
+        policy, params = self.policy(scope)
         state = {"status": 500, "started": False}
 
         async def send_with_id(message: Message) -> None:
@@ -186,16 +187,17 @@ class ServiceMiddleware:
             await send(message)
 
         try:
-            await self._handle(scope, receive, send_with_id, policy, request_id, state)
+            await self._handle(scope, receive, send_with_id, policy, params, request_id, state)
         finally:
             self._record(scope, policy, int(state["status"]), start)
 
-    async def _handle(self, scope: Scope, receive: Receive, send: Send, policy: BodyPolicy, request_id: str,
-                      state: dict[str, Any]) -> None:
+    async def _handle(self, scope: Scope, receive: Receive, send: Send, policy: BodyPolicy, params: dict[str, str],
+                      request_id: str, state: dict[str, Any]) -> None:
         headers = Headers(scope=scope)
-        if policy.scope is not None:
+        for any_of in policy.scopes:
             try:
-                authorize(self.settings, headers.get("authorization"), policy.scope)
+                authorize(self.settings, headers.get("authorization"), any_of, params.get("camera_id"),
+                          names_camera="camera_id" in params)
             except ServiceError as e:
                 extra = [(b"www-authenticate", b"Bearer")] if e.status == 401 else []
                 await _send_json(send, e.status, e.code, e.message, extra)

@@ -4,10 +4,12 @@ The CLI owner calls :func:`add_serve_arguments` on its ``serve`` sub-parser and 
 ``run_server(settings_from_args(args))``. Flags override ``GFM_*`` environment variables,
 which override the defaults of :class:`~gfm_service.settings.Settings`.
 
-Tokens: prefer ``--admin-token-file`` / ``--infer-token-file`` (or the environment:
-``GFM_ADMIN_TOKEN_FILE``, ``GFM_INFER_TOKEN_FILE``, or ``GFM_ADMIN_TOKENS='["..."]'``):
-a token given as ``--admin-token`` is visible to every local user in ``ps``. Token files
-hold one token per line; blank lines and lines starting with ``#`` are ignored.
+Tokens: prefer ``--admin-token-file`` / ``--read-token-file`` / ``--infer-token-file`` /
+``--camera-token-file`` (or the environment: ``GFM_ADMIN_TOKEN_FILE`` and the like, or
+``GFM_ADMIN_TOKENS='["..."]'``): a token given as ``--admin-token`` is visible to every local
+user in ``ps``. Token files hold one token per line (a camera token file: the token, then its
+cameras separated by commas: ``tok-a1b2c3d4 cam-a,cam-b``); blank lines and lines starting with
+``#`` are ignored.
 
 Output: with ``log_json`` (the default) every line the server writes is a JSON object on
 stderr (:func:`gfm_service.logs.configure_logging`: uvicorn's lines and Python warnings
@@ -71,6 +73,10 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                         help="bearer token with the admin scope (repeatable; visible in ps: prefer --admin-token-file)")
     parser.add_argument("--infer-token-file", dest="infer_token_file", type=Path, default=None,
                         help="file of infer-scope tokens, one per line (or GFM_INFER_TOKEN_FILE)")
+    parser.add_argument("--read-token-file", dest="read_token_file", type=Path, default=None,
+                        help="file of read-scope tokens, one per line (or GFM_READ_TOKEN_FILE)")
+    parser.add_argument("--camera-token-file", dest="camera_token_file", type=Path, default=None,
+                        help="file of camera-bound tokens, 'TOKEN cam-a,cam-b' per line (or GFM_CAMERA_TOKEN_FILE)")
     parser.add_argument("--admin-token-file", dest="admin_token_file", type=Path, default=None,
                         help="file of admin-scope tokens, one per line (or GFM_ADMIN_TOKEN_FILE)")
     parser.add_argument("--plain-logs", dest="log_json", action="store_false", default=None,
@@ -96,14 +102,27 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
     from the token files (flag or ``GFM_*_TOKEN_FILE``) are added to any given directly."""
     names = [*_FLAGS, "infer_tokens", "admin_tokens", "log_json"]
     overrides = {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
-    for scope in ("infer", "admin"):
+    for scope in ("infer", "read", "admin", "camera"):
         path = getattr(args, f"{scope}_token_file", None) or os.environ.get(f"GFM_{scope.upper()}_TOKEN_FILE")
         if path:
             base = overrides.get(f"{scope}_tokens")
             if base is None:
-                base = list(getattr(Settings(), f"{scope}_tokens"))  # from GFM_*_TOKENS, if any
-            overrides[f"{scope}_tokens"] = [*base, *read_token_file(Path(path))]
+                base = getattr(Settings(), f"{scope}_tokens")  # from GFM_*_TOKENS, if any
+            lines = read_token_file(Path(path))
+            if scope == "camera":
+                overrides["camera_tokens"] = {**base, **dict(_camera_token(line, path) for line in lines)}
+            else:
+                overrides[f"{scope}_tokens"] = [*base, *lines]
     return Settings(**overrides)
+
+
+def _camera_token(line: str, path: str | Path) -> tuple[str, list[str]]:
+    """``TOKEN cam-a,cam-b`` -> ``(TOKEN, [cam-a, cam-b])`` (a line of a camera token file)."""
+    token, _, cameras = line.partition(" ")
+    bound = [c.strip() for c in cameras.split(",") if c.strip()]
+    if not bound:
+        raise ValueError(f"camera token file {path}: a line names no camera (want 'TOKEN cam-a,cam-b')")
+    return token, bound
 
 
 def command_line_notes(args: argparse.Namespace) -> list[str]:

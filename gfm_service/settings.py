@@ -25,8 +25,10 @@ LOOPBACK_HOSTS = frozenset({"127.0.0.1", "localhost", "::1"})
 class Settings(BaseSettings):
     """Service configuration.
 
-    Tokens: ``infer_tokens`` may call inference and every read; ``admin_tokens`` may also
-    write (cameras, clips, adaptations, registry). With both lists empty, auth is off.
+    Tokens (:mod:`gfm_service.auth`, docs/SECURITY.md): ``infer_tokens`` may infer and read
+    cameras and accepted versions; ``camera_tokens`` (token -> cameras) may do that and post and
+    read stream frames, for their cameras only; ``read_tokens`` may read everything;
+    ``admin_tokens`` may also write. With none configured, auth is off.
     """
 
     model_config = SettingsConfigDict(env_prefix="GFM_", extra="forbid", frozen=True)
@@ -42,6 +44,9 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
     infer_tokens: list[str] = Field(default_factory=list)
+    camera_tokens: dict[str, list[str]] = Field(default_factory=dict, description="token -> the cameras it is bound "
+                                                "to (JSON object): infer and post/read frames on those only")
+    read_tokens: list[str] = Field(default_factory=list)
     admin_tokens: list[str] = Field(default_factory=list)
 
     # Limits on input.
@@ -65,6 +70,12 @@ class Settings(BaseSettings):
                                 "(and not re-asserted by a write) for this long")
     blob_sweep_interval_s: float = Field(600.0, ge=0, description="how often the background sweep runs (on one "
                                          "replica at a time, under a lease); 0: never")
+    # Retention (gfm_service/services/retention.py): rows the sweep deletes before their blobs. None: forever.
+    retain_candidates: int | None = Field(5, ge=0, description="newest unpromoted adapted versions (not rejected) "
+                                          "kept per camera; versions a pointer or its history names are always kept")
+    retain_rejected_days: float | None = Field(7.0, ge=0, description="rejected adapted versions are deleted after")
+    retain_clips_days: float | None = Field(30.0, ge=0, description="clips (uploads, stream snapshots) are deleted "
+                                            "after, unless a queued/running job or a kept version needs them")
     ready_probe_interval_s: float = Field(5.0, ge=0, description="/readyz probes the store's writes at most once "
                                           "per this many seconds, answering from the last probe between; 0: every call")
 
@@ -138,13 +149,23 @@ class Settings(BaseSettings):
     log_json: bool = True
     log_level: str = "INFO"
 
-    @field_validator("infer_tokens", "admin_tokens")
+    @field_validator("infer_tokens", "read_tokens", "admin_tokens", "camera_tokens")
     @classmethod
-    def _tokens_long_enough(cls, tokens: list[str]) -> list[str]:
+    def _tokens_long_enough(cls, tokens: list[str] | dict[str, list[str]]) -> list[str] | dict[str, list[str]]:
         for t in tokens:
             if len(t) < 8:
                 raise ValueError("tokens must be at least 8 characters")
+        if isinstance(tokens, dict) and not all(tokens.values()):
+            raise ValueError("camera_tokens: every token is bound to at least one camera")
         return tokens
+
+    @model_validator(mode="after")
+    def _one_kind_per_token(self) -> "Settings":
+        kinds = [self.infer_tokens, list(self.camera_tokens), self.read_tokens, self.admin_tokens]
+        every = [t for tokens in kinds for t in set(tokens)]
+        if len(every) != len(set(every)):
+            raise ValueError("a token is listed under two kinds (infer, camera, read, admin): give each one kind")
+        return self
 
     @field_validator("database_url")
     @classmethod
@@ -187,7 +208,7 @@ class Settings(BaseSettings):
 
     @property
     def auth_enabled(self) -> bool:
-        return bool(self.infer_tokens or self.admin_tokens)
+        return bool(self.infer_tokens or self.camera_tokens or self.read_tokens or self.admin_tokens)
 
     @property
     def exposed_without_auth(self) -> bool:

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from fastapi import APIRouter, Depends
 
-from fastapi import APIRouter, Depends, Header
-
-from gfm_service.auth import caller_scope
-from gfm_service.deps import SettingsDep, require_infer
+from gfm_service.auth import Scope
+from gfm_service.deps import CallerDep, SettingsDep, require_infer
 from gfm_service.schemas.auth import WhoAmIPublic
 from gfm_service.schemas.common import ERROR_RESPONSES
 
@@ -15,5 +13,7 @@ router = APIRouter(tags=["auth"], dependencies=[Depends(require_infer)], respons
 
 
 @router.get("/whoami", response_model=WhoAmIPublic)
-async def whoami(settings: SettingsDep, authorization: Annotated[str | None, Header()] = None) -> WhoAmIPublic:
-    return WhoAmIPublic(scope=caller_scope(settings, authorization), auth_enabled=settings.auth_enabled)
+async def whoami(settings: SettingsDep, caller: CallerDep) -> WhoAmIPublic:
+    return WhoAmIPublic(scope=caller.scope, scopes=sorted(caller.scopes, key=list(Scope).index),
+                        cameras=None if caller.cameras is None else sorted(caller.cameras),
+                        auth_enabled=settings.auth_enabled)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, Response
 
-from gfm_service.deps import CamerasDep, RegistryDep, require_admin, require_infer
+from gfm_service.deps import CallerDep, CamerasDep, RegistryDep, require_admin, require_infer
 from gfm_service.schemas.cameras import CameraCreate, CameraPublic
 from gfm_service.schemas.common import ERROR_RESPONSES, ListPublic
 from gfm_service.schemas.models import ProductionPublic, ProductionUpdate
@@ -20,8 +20,9 @@ def put_camera(camera_id: str, body: CameraCreate, cameras: CamerasDep, response
 
 
 @router.get("", response_model=ListPublic[CameraPublic])
-def list_cameras(cameras: CamerasDep) -> ListPublic[CameraPublic]:
-    data = cameras.list()
+def list_cameras(cameras: CamerasDep, caller: CallerDep) -> ListPublic[CameraPublic]:
+    """Every camera (a camera-bound token: its own)."""
+    data = [c for c in cameras.list() if caller.may_use(c.id)]
     return ListPublic[CameraPublic](data=data, count=len(data))
 
 

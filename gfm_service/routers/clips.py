@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, File, Form, Path, Query, Response, UploadFile
 
-from gfm_service.deps import ClipsDep, JobsDep, SettingsDep, require_admin, require_infer
+from gfm_service.deps import ClipsDep, JobsDep, SettingsDep, require_admin, require_infer, require_read
 from gfm_service.schemas.clips import ClipPublic, ClipUploadPublic
 from gfm_service.schemas.common import ERROR_RESPONSES, MAX_ID, MAX_STEPS, ListPublic
 from gfm_service.services.ingest import ingest_clip
@@ -31,7 +31,7 @@ def post_clip(
     return ingest_clip(clips, jobs, camera_id, data, poses, adapt, steps, promote)
 
 
-@router.get("/{clip_id}", response_model=ClipPublic)
+@router.get("/{clip_id}", response_model=ClipPublic, dependencies=[Depends(require_read)])
 def get_clip(clip_id: Annotated[int, Path(ge=1, le=MAX_ID)], clips: ClipsDep) -> ClipPublic:
     return clips.get(clip_id)
 

@@ -8,7 +8,8 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, File, Form, UploadFile
 from fastapi.responses import Response
 
-from gfm_service.deps import CallerIsAdminDep, EngineDep, SettingsDep, require_infer
+from gfm_service.auth import Scope
+from gfm_service.deps import CallerDep, EngineDep, SettingsDep, require_infer
 from gfm_service.errors import BadInput
 from gfm_service.schemas.common import ERROR_RESPONSES, MAX_DIM, MAX_ID
 from gfm_service.schemas.inference import META_HEADER, InferencePublic, OutputSize, ResponseFormat
@@ -25,7 +26,7 @@ router = APIRouter(tags=["inference"], dependencies=[Depends(require_infer)], re
 def infer(
     engine: EngineDep,
     settings: SettingsDep,
-    is_admin: CallerIsAdminDep,
+    caller: CallerDep,
     image: Annotated[UploadFile, File(description="PNG or JPEG")],
     camera_id: Annotated[str | None, Form(max_length=64)] = None,
     fx: Annotated[float | None, Form()] = None,
@@ -42,9 +43,10 @@ def infer(
     format: Annotated[ResponseFormat, Form()] = ResponseFormat.json,
     previews: Annotated[bool, Form()] = False,
 ) -> Response | InferencePublic:
+    caller.require_camera(camera_id)  # a camera-bound token: one of its cameras, not inline intrinsics
     data = read_limited(image, settings.max_upload_bytes, "image")
     req = inference_request(data, camera_id, fx, fy, cx, cy, width, height, camera_height, version, outputs,
-                            output_size, previews, may_pin_any=is_admin)
+                            output_size, previews, may_pin_any=caller.has(Scope.admin))
     result = engine.infer(req)
     if format is ResponseFormat.npz:
         meta = public(result, req.outputs, previews=False, include_maps=False)

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, File, Form, Path, Response, UploadFile
 
-from gfm_service.deps import EngineDep, JobsDep, SettingsDep, StreamsDep, require_admin, require_infer
+from gfm_service.deps import EngineDep, JobsDep, SettingsDep, StreamsDep, require_frames, require_infer, require_ingest
 from gfm_service.schemas.common import ERROR_RESPONSES, MAX_ID, MAX_TIMESTAMP, FiniteFloat
 from gfm_service.schemas.streams import FrameAppendPublic, FrameListPublic
 from gfm_service.services.ingest import ingest_frame
@@ -16,7 +16,7 @@ router = APIRouter(prefix="/cameras", tags=["streams"], dependencies=[Depends(re
 
 
 @router.post("/{camera_id}/frames", response_model=FrameAppendPublic, status_code=201,
-             dependencies=[Depends(require_admin)])
+             dependencies=[Depends(require_ingest)])
 def post_frame(
     camera_id: str,
     streams: StreamsDep,
@@ -32,13 +32,13 @@ def post_frame(
     return ingest_frame(streams, jobs, engine, camera_id, data, timestamp, pose, infer)
 
 
-@router.get("/{camera_id}/frames", response_model=FrameListPublic)
+@router.get("/{camera_id}/frames", response_model=FrameListPublic, dependencies=[Depends(require_frames)])
 def list_frames(camera_id: str, streams: StreamsDep, settings: SettingsDep) -> FrameListPublic:
     data = streams.list(camera_id)
     return FrameListPublic(data=data, count=len(data), capacity=settings.stream_buffer_size)
 
 
-@router.get("/{camera_id}/frames/{frame_id}/image", response_class=Response,
+@router.get("/{camera_id}/frames/{frame_id}/image", response_class=Response, dependencies=[Depends(require_frames)],
             responses={200: {"content": {"image/png": {}, "image/jpeg": {}}}})
 def get_frame_image(camera_id: str, frame_id: Annotated[int, Path(ge=1, le=MAX_ID)], streams: StreamsDep) -> Response:
     """A buffered frame as it was posted (404 once the buffer has evicted it)."""

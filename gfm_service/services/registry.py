@@ -6,14 +6,18 @@ sha256 the file names). Everything else (status, gate, lineage, pointers) is the
 both; :meth:`ModelRegistry.merged_weights` rebuilds an adapter version's whole checkpoint.
 
 Version numbers come from the database's auto-numbered key (SQLite ``AUTOINCREMENT``,
-PostgreSQL identity) inside the registering transaction, so they only go up and are never reused. Weights blobs are written (atomically) before the
-row, so a row always points at a complete blob. Deletes would be soft (``deleted`` flag).
+PostgreSQL identity) inside the registering transaction, so they only go up and are never
+reused. Weights blobs are written (atomically) before the row, so a row always points at a
+complete blob. Deletes are soft (``deleted`` flag; the row stays for lineage) and refused while
+something keeps the version (:class:`~gfm_service.store.repositories.VersionUsers`); the weights
+go with the sweep after the grace period unless another version uses the same bytes.
 """
 
 from __future__ import annotations
 
 import collections
 import logging
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -90,6 +94,20 @@ class ModelRegistry:
         if row is None:
             raise NotFound(f"model version {version_id} does not exist", code="version_not_found")
         return _public(row)
+
+    def delete(self, version_id: int) -> None:
+        """Delete a version nothing keeps: 409 ``version_in_use`` naming what does (a production
+        pointer or its history, adapters on it, jobs starting from it; the newest base is the
+        default of every camera without a pointer), 404 when there is none."""
+        with self.db.transaction() as conn:
+            if self.repo.get(version_id, conn) is None:
+                raise NotFound(f"model version {version_id} does not exist", code="version_not_found")
+            users = self.repo.kept(conn).get(version_id)
+            newest = self.repo.newest_base(conn)
+            if users or (newest is not None and int(newest["id"]) == version_id):
+                why = users.describe() if users else "the default version of every camera without a pointer"
+                raise Conflict(f"model version {version_id} is still needed: {why}", code="version_in_use")
+            self.repo.delete(conn, [version_id], time.time())
 
     def list(self, camera_id: str | None = None, status: VersionStatus | None = None) -> list[ModelVersionPublic]:
         return [_public(r) for r in self.repo.list(camera_id, status)]

@@ -1,7 +1,9 @@
 """The blob garbage collector. :func:`sweep` deletes the blobs that no row has used for the
-grace period (``Settings.blob_grace_s``), from local disk or from S3; :class:`Sweeper` runs it
-in the background every ``blob_sweep_interval_s`` on one replica at a time (the ``blob-sweep``
-lease). No request path deletes a blob.
+grace period (``Settings.blob_grace_s``), from local disk or from S3, and this replica's ONNX
+exports of deleted weights; :class:`Sweeper` runs the retention policy
+(:mod:`gfm_service.services.retention`) and then it, in the background every
+``blob_sweep_interval_s`` on one replica at a time (the ``blob-sweep`` lease). No request path
+deletes a blob.
 
 A pass first *adopts* the blobs the store holds that the ``blobs`` table does not know (stored
 before the table existed), touched now, so they too are deleted one grace period later unless
@@ -22,12 +24,14 @@ import threading
 import time
 import uuid
 from dataclasses import dataclass
+from pathlib import Path
 
+from gfm_service.services.retention import RetentionPolicy, RetentionReport, apply_retention
 from gfm_service.settings import Settings
 from gfm_service.store import DataStore
 from gfm_service.store.repositories import BlobRepository, LeaseRepository
 
-__all__ = ["LEASE", "SweepReport", "Sweeper", "sweep"]
+__all__ = ["LEASE", "SweepPass", "SweepReport", "Sweeper", "sweep"]
 
 log = logging.getLogger("gfm_service.sweep")
 
@@ -43,11 +47,28 @@ class SweepReport:
     deleted: int
 
 
-def sweep(store: DataStore, grace_s: float, now: float | None = None) -> SweepReport:
-    """One pass (see the module docstring); ``now`` is the sweep's clock (default: the time)."""
+@dataclass(frozen=True)
+class SweepPass:
+    """What one background pass did: the retention policy's deletions, then the blob sweep."""
+
+    retention: RetentionReport
+    blobs: SweepReport
+
+
+def _drop_exports(exports_dir: Path, digests: list[str]) -> None:
+    """Remove the ONNX exports of deleted weights (named ``<sha256>-...onnx``, models/onnx_runtime.py)."""
+    for sha in digests:
+        for path in exports_dir.glob(f"{sha}-*.onnx"):
+            path.unlink(missing_ok=True)
+
+
+def sweep(store: DataStore, grace_s: float, now: float | None = None,
+          exports_dir: Path | None = None) -> SweepReport:
+    """One pass (see the module docstring); ``now`` is the sweep's clock (default: the time),
+    ``exports_dir`` where this replica caches ONNX exports (None: none to clean)."""
     now = time.time() if now is None else now
     repo = BlobRepository(store.db)
-    stored = list(store.blobs.digests())
+    stored = list(store.blobs.inventory())
     with store.db.transaction() as conn:
         adopted = repo.adopt(conn, stored, now)
     deleted = 0
@@ -57,6 +78,8 @@ def sweep(store: DataStore, grace_s: float, now: float | None = None) -> SweepRe
             for sha in batch:
                 store.blobs.delete(sha)
             repo.forget(conn, batch)
+        if exports_dir is not None:
+            _drop_exports(exports_dir, batch)
         deleted += len(batch)
         if len(batch) < BATCH:
             break
@@ -70,10 +93,12 @@ class Sweeper:
     sweep lease; the lease lasts two intervals and is renewed by every pass, so when its replica
     stops another takes over within two intervals."""
 
-    def __init__(self, store: DataStore, settings: Settings) -> None:
+    def __init__(self, store: DataStore, settings: Settings, exports_dir: Path | None = None) -> None:
         self.store = store
         self.interval_s = settings.blob_sweep_interval_s
         self.grace_s = settings.blob_grace_s
+        self.policy = RetentionPolicy.from_settings(settings)
+        self.exports_dir = exports_dir
         self.holder = uuid.uuid4().hex
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -94,11 +119,16 @@ class Sweeper:
             except self.store.db.errors:  # the database is gone: the lease expires by itself
                 log.warning("blob sweep lease not released", exc_info=True)
 
-    def run_once(self) -> SweepReport | None:
-        """A pass if this replica holds (or now takes) the lease; None when another replica does."""
+    def run_once(self) -> SweepPass | None:
+        """A pass (retention, then the blob sweep) if this replica holds (or now takes) the lease;
+        None when another replica does."""
         with self.store.db.transaction() as conn:
-            ours = LeaseRepository(self.store.db).acquire(conn, LEASE, self.holder, 2 * self.interval_s, time.time())
-        return sweep(self.store, self.grace_s) if ours else None
+            ours = LeaseRepository(self.store.db).acquire(conn, LEASE, self.holder, max(2 * self.interval_s, 60.0),
+                                                          time.time())
+        if not ours:
+            return None
+        retention = apply_retention(self.store, self.policy)
+        return SweepPass(retention=retention, blobs=sweep(self.store, self.grace_s, exports_dir=self.exports_dir))
 
     def _loop(self) -> None:
         while not self._stop.wait(self.interval_s):

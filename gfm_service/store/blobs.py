@@ -86,8 +86,11 @@ class Blobs(Protocol):
     def restore(self, data: bytes) -> BlobRef:
         """Store ``data`` even over a damaged blob of the same name."""
 
+    def inventory(self) -> Iterator[tuple[str, int]]:
+        """Every stored blob as ``(digest, bytes)`` (the sweep's adoption, audits, counts)."""
+
     def digests(self) -> Iterator[str]:
-        """Every stored blob's digest (audits, counts)."""
+        """Every stored blob's digest."""
 
 
 def sha256_hex(data: bytes) -> str:
@@ -191,11 +194,17 @@ class BlobStore:
         """Remove a blob if present (callers make sure nothing references it)."""
         self.path(sha256).unlink(missing_ok=True)
 
-    def digests(self) -> Iterator[str]:
-        """Every stored blob's digest (temp and probe files are not blobs)."""
+    def inventory(self) -> Iterator[tuple[str, int]]:
+        """Every stored blob as ``(digest, bytes)`` (temp and probe files are not blobs)."""
         for p in self.root.glob("??/??/*"):
             if _SHA_RE.match(p.name):
-                yield p.name
+                try:
+                    yield p.name, p.stat().st_size
+                except FileNotFoundError:  # deleted since the listing
+                    continue
+
+    def digests(self) -> Iterator[str]:
+        return (sha for sha, _ in self.inventory())
 
     def writable(self) -> bool:
         """Whether a write really lands: 4 KiB written and fsynced to a temp file in the

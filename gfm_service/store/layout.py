@@ -41,7 +41,7 @@ class DataStore:
         already present (a no-op put) cannot be deleted before the rows that use them commit.
         The one way the service stores a blob that a row will use.
         """
-        BlobRepository(self.db).assert_blobs([sha256_hex(d) for d in datas], time.time())
+        BlobRepository(self.db).assert_blobs({sha256_hex(d): len(d) for d in datas}, time.time())
         return [self.blobs.put(d) for d in datas]
 
     @classmethod

@@ -171,14 +171,17 @@ class S3BlobStore:
         with self._lru_lock:
             self._lru_bytes -= self._lru.pop(sha256, 0)
 
-    def digests(self) -> Iterator[str]:
-        """Every blob's digest under the prefix (paginated listing; probes are not blobs)."""
+    def inventory(self) -> Iterator[tuple[str, int]]:
+        """Every blob under the prefix as ``(digest, bytes)`` (paginated listing; probes are not blobs)."""
         root = f"{self.prefix}/" if self.prefix else ""
         for page in self._s3.get_paginator("list_objects_v2").paginate(Bucket=self.bucket, Prefix=root):
             for obj in page.get("Contents", ()):
                 parts = obj["Key"][len(root):].split("/")
                 if len(parts) == 3 and _SHA_RE.match(parts[2]) and parts[:2] == [parts[2][:2], parts[2][2:4]]:
-                    yield parts[2]
+                    yield parts[2], int(obj["Size"])
+
+    def digests(self) -> Iterator[str]:
+        return (sha for sha, _ in self.inventory())
 
     def writable(self) -> bool:
         """Whether a write lands now: a 4 KiB probe object is put and deleted."""

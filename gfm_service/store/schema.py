@@ -28,7 +28,8 @@ Tables:
   arrived since the last stream snapshot (for the online cadence).
 - ``probe``: one row the readiness probe rewrites (so ``/readyz`` really writes).
 - ``blobs``: every blob the service stored (sha256, ``touched``: when a writer last asserted it or it
-  last lost a reference; the garbage collector's grace period runs from there); ``blob_refs``: which
+  last lost a reference; the garbage collector's grace period runs from there; ``size`` in bytes,
+  for ``GET /v1/storage``); ``blob_refs``: which
   row uses which blob (``kind`` frame / clip / version, ``owner_id`` the row's id), written in the
   transaction of the row itself (docs/ARCHITECTURE.md, "Blob references and the sweep").
 - ``leases``: named leases with a holder and an expiry (one replica at a time runs the sweep).
@@ -216,6 +217,8 @@ MIGRATIONS: tuple[Migration, ...] = (
     Migration(2, "job leases", _add_columns("jobs", {"lease_s": "{real}", "lease_expires_at": "{real}"})),
     Migration(3, "adapter versions", _adapter_versions),
     Migration(4, "blob references, sweep lease", _blob_refs),
+    # NULL for blobs stored before: the next sweep's adoption fills them in from the store's listing
+    Migration(5, "blob sizes", _add_columns("blobs", {"size": "BIGINT"})),
 )
 
 

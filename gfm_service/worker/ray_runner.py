@@ -58,7 +58,7 @@ def task_settings_json(settings: Settings) -> str:
     """The settings a job's Ray task gets as its argument, which Ray shows in its dashboard,
     state API and logs: no tokens (a worker needs none) and the database URL without its
     password. The task takes the password from its node's environment (:func:`run_on_ray`)."""
-    public = settings.model_copy(update={"infer_tokens": [], "admin_tokens": [],
+    public = settings.model_copy(update={"infer_tokens": [], "camera_tokens": {}, "read_tokens": [], "admin_tokens": [],
                                          "database_url": None if settings.database_url is None
                                          else without_password(settings.database_url)})
     return public.model_dump_json()

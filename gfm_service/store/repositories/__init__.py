@@ -15,8 +15,9 @@ from gfm_service.store.repositories.cameras import CameraRepository
 from gfm_service.store.repositories.clips import ClipRepository
 from gfm_service.store.repositories.jobs import JobRepository
 from gfm_service.store.repositories.leases import LeaseRepository
+from gfm_service.store.repositories.storage import StorageRepository
 from gfm_service.store.repositories.streams import StreamRepository
-from gfm_service.store.repositories.versions import NewVersion, VersionRepository
+from gfm_service.store.repositories.versions import NewVersion, VersionRepository, VersionUsers
 
 __all__ = ["BlobRepository", "BlobSwept", "CameraRepository", "ClipRepository", "JobRepository", "LeaseRepository",
-           "NewVersion", "StreamRepository", "VersionRepository"]
+           "NewVersion", "StorageRepository", "StreamRepository", "VersionRepository", "VersionUsers"]

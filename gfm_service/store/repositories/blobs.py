@@ -12,7 +12,7 @@ long whatever a concurrent sweep does.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Literal
 
 from gfm_service.store.blobs import BlobSwept
@@ -68,23 +68,30 @@ def drop_refs(conn: Connection, kind: RefKind, owner_ids: Sequence[int], now: fl
 
 
 class BlobRepository(Repository):
-    def assert_blobs(self, digests: Iterable[str], now: float) -> None:
-        """Record (or touch) the blobs ``digests`` in a transaction of their own, committed
-        before their bytes are stored: from here a sweep leaves them alone for the grace period."""
+    def assert_blobs(self, sizes: Mapping[str, int], now: float) -> None:
+        """Record (or touch) the blobs ``sizes`` (digest -> bytes) in a transaction of their own,
+        committed before their bytes are stored: from here a sweep leaves them alone for the
+        grace period."""
         with self.db.transaction() as conn:
-            for chunk in _chunks(digests):
-                rows = ", ".join("(?, ?)" for _ in chunk)
-                conn.execute(f"INSERT INTO blobs (sha256, touched) VALUES {rows} ON CONFLICT(sha256) DO UPDATE"
-                             " SET touched = excluded.touched", tuple(v for sha in chunk for v in (sha, now)))
+            for chunk in _chunks(sizes):
+                rows = ", ".join("(?, ?, ?)" for _ in chunk)
+                conn.execute(f"INSERT INTO blobs (sha256, touched, size) VALUES {rows} ON CONFLICT(sha256) DO UPDATE"
+                             " SET touched = excluded.touched, size = excluded.size",
+                             tuple(v for sha in chunk for v in (sha, now, sizes[sha])))
 
-    def adopt(self, conn: Connection, digests: Iterable[str], now: float) -> int:
-        """Record blobs found in the store that the table does not know (stored before it
-        existed), touched ``now``; returns how many were new."""
+    def adopt(self, conn: Connection, inventory: Iterable[tuple[str, int]], now: float) -> int:
+        """Record blobs found in the store (``(digest, bytes)``) that the table does not know
+        (stored before it existed), touched ``now``, and the size of known ones recorded without
+        (before migration 5); returns how many were new."""
+        sizes = dict(inventory)
+        unsized = {str(r[0]) for r in conn.execute("SELECT sha256 FROM blobs WHERE size IS NULL").fetchall()}
+        for sha in unsized & sizes.keys():
+            conn.execute("UPDATE blobs SET size = ? WHERE sha256 = ?", (sizes[sha], sha))
         added = 0
-        for chunk in _chunks(digests):
-            rows = ", ".join("(?, ?)" for _ in chunk)
-            added += conn.execute(f"INSERT INTO blobs (sha256, touched) VALUES {rows} ON CONFLICT(sha256) DO NOTHING",
-                                  tuple(v for sha in chunk for v in (sha, now))).rowcount
+        for chunk in _chunks(sizes):
+            rows = ", ".join("(?, ?, ?)" for _ in chunk)
+            added += conn.execute(f"INSERT INTO blobs (sha256, touched, size) VALUES {rows} ON CONFLICT(sha256)"
+                                  " DO NOTHING", tuple(v for sha in chunk for v in (sha, now, sizes[sha]))).rowcount
         return added
 
     def expired(self, conn: Connection, cutoff: float, limit: int) -> list[str]:

@@ -37,6 +37,11 @@ class ClipRepository(Repository):
         """Clip rows by id, of one camera when given."""
         return self._filtered("SELECT * FROM clips WHERE 1 = 1", [("camera_id = ?", camera_id)])
 
+    def older_than(self, conn: Connection, cutoff: float) -> list[int]:
+        """Ids of the clips created before ``cutoff``, in the caller's transaction."""
+        return [int(r[0]) for r in conn.execute("SELECT id FROM clips WHERE created < ? ORDER BY id",
+                                                (cutoff,)).fetchall()]
+
     def users(self, conn: Connection, clip_id: int) -> tuple[list[int], list[int]]:
         """``(jobs, versions)`` that still need the clip, read in the caller's transaction: queued or
         running jobs that list it, and versions not rejected whose lineage names it."""

@@ -13,7 +13,7 @@ from gfm_service.app import create_app
 from gfm_service.routers.ui import STATIC_DIR
 from service_support import assert_error, make_settings, png
 
-INFER, ADMIN = "infer-console-token", "admin-console-token"
+INFER, READ, ADMIN = "infer-console-token", "read-console-token", "admin-console-token"
 
 
 def _h(token: str) -> dict[str, str]:
@@ -22,7 +22,8 @@ def _h(token: str) -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def client(tmp_path_factory, synthetic_clip):
-    settings = make_settings(tmp_path_factory.mktemp("console"), infer_tokens=[INFER], admin_tokens=[ADMIN],
+    settings = make_settings(tmp_path_factory.mktemp("console"), infer_tokens=[INFER], read_tokens=[READ],
+                             admin_tokens=[ADMIN],
                              stream_buffer_size=4)
     with TestClient(create_app(settings, start_runner=False)) as c:
         assert c.put("/v1/cameras/cam", json=synthetic_clip.camera_body(), headers=_h(ADMIN)).status_code == 201
@@ -30,15 +31,19 @@ def client(tmp_path_factory, synthetic_clip):
 
 
 def test_whoami_names_the_strongest_scope(client):
-    assert client.get("/v1/whoami", headers=_h(ADMIN)).json() == {"scope": "admin", "auth_enabled": True}
-    assert client.get("/v1/whoami", headers=_h(INFER)).json() == {"scope": "infer", "auth_enabled": True}
+    every = ["infer", "ingest", "read", "admin"]
+    assert client.get("/v1/whoami", headers=_h(ADMIN)).json() == {"scope": "admin", "scopes": every, "cameras": None,
+                                                                  "auth_enabled": True}
+    assert client.get("/v1/whoami", headers=_h(INFER)).json() == {"scope": "infer", "scopes": ["infer"],
+                                                                  "cameras": None, "auth_enabled": True}
     assert_error(client.get("/v1/whoami"), 401, "missing_token")
     assert_error(client.get("/v1/whoami", headers=_h("not-a-token")), 401, "invalid_token")
 
 
 def test_whoami_without_auth_is_admin(tmp_path):
     with TestClient(create_app(make_settings(tmp_path), start_runner=False)) as c:
-        assert c.get("/v1/whoami").json() == {"scope": "admin", "auth_enabled": False}
+        assert c.get("/v1/whoami").json() == {"scope": "admin", "scopes": ["infer", "ingest", "read", "admin"],
+                                              "cameras": None, "auth_enabled": False}
 
 
 def test_frame_image_and_buffer_capacity(client, synthetic_clip):
@@ -47,15 +52,16 @@ def test_frame_image_and_buffer_capacity(client, synthetic_clip):
         r = client.post("/v1/cameras/cam/frames", files={"image": ("f.png", png(img))}, headers=_h(ADMIN))
         assert r.status_code == 201, r.text
         posted.append((r.json()["frame"]["id"], png(img)))
-    listing = client.get("/v1/cameras/cam/frames", headers=_h(INFER)).json()
+    assert_error(client.get("/v1/cameras/cam/frames", headers=_h(INFER)), 403, "insufficient_scope")  # raw frames
+    listing = client.get("/v1/cameras/cam/frames", headers=_h(READ)).json()
     assert (listing["count"], listing["capacity"]) == (4, 4)
     last_id, last_png = posted[-1]
-    r = client.get(f"/v1/cameras/cam/frames/{last_id}/image", headers=_h(INFER))  # a read: infer scope
+    r = client.get(f"/v1/cameras/cam/frames/{last_id}/image", headers=_h(READ))
     assert r.status_code == 200 and r.headers["content-type"] == "image/png" and r.content == last_png
-    assert_error(client.get(f"/v1/cameras/cam/frames/{posted[0][0]}/image", headers=_h(INFER)), 404, "frame_not_found")
-    assert_error(client.get(f"/v1/cameras/ghost/frames/{last_id}/image", headers=_h(INFER)), 404, "camera_not_found")
+    assert_error(client.get(f"/v1/cameras/cam/frames/{posted[0][0]}/image", headers=_h(READ)), 404, "frame_not_found")
+    assert_error(client.get(f"/v1/cameras/ghost/frames/{last_id}/image", headers=_h(READ)), 404, "camera_not_found")
     assert client.put("/v1/cameras/other", json=synthetic_clip.camera_body(), headers=_h(ADMIN)).status_code == 201
-    assert_error(client.get(f"/v1/cameras/other/frames/{last_id}/image", headers=_h(INFER)), 404, "frame_not_found")
+    assert_error(client.get(f"/v1/cameras/other/frames/{last_id}/image", headers=_h(READ)), 404, "frame_not_found")
     assert_error(client.get(f"/v1/cameras/cam/frames/{last_id}/image"), 401, "missing_token")
 
 

@@ -104,15 +104,15 @@ def test_migrations_are_numbered_recorded_and_applied_once(tmp_path, backend):
 
 
 def test_the_blob_reference_step_backfills_the_rows_that_use_blobs(tmp_path, backend):
-    """Step 4 on a database of step 3 (made here by undoing step 4 on a fresh one): every buffered
-    frame, every clip's frames (once each) and every live version's weights are referenced, and
-    those blobs recorded."""
+    """Steps 4 and 5 on a database of step 3 (made here by undoing them on a fresh one): every
+    buffered frame, every clip's frames (once each) and every live version's weights are referenced,
+    and those blobs recorded, their sizes unknown until the sweep lists the store."""
     store = _open(tmp_path, backend)
     CameraService(store.db).put("c", CameraCreate.model_validate(CAMERA))
     with store.db.transaction() as conn:
         for table in ("blob_refs", "blobs", "leases"):
             conn.execute(f"DROP TABLE {table}")
-        conn.execute("DELETE FROM schema_version WHERE version = 4")
+        conn.execute("DELETE FROM schema_version WHERE version >= 4")
         conn.execute("INSERT INTO stream_frames (camera_id, sha256, width, height, created) VALUES ('c', 'f1', 4, 2, 1)")
         conn.execute("INSERT INTO clips (camera_id, sha256, size, n_frames, moving_triplets, width, height, frames,"
                      " created) VALUES ('c', 's', 1, 3, 1, 4, 2, '[\"f1\", \"c2\", \"c2\"]', 1)")
@@ -123,7 +123,8 @@ def test_the_blob_reference_step_backfills_the_rows_that_use_blobs(tmp_path, bac
     assert schema_version(again.db) == MIGRATIONS[-1].version
     refs = sorted((r["kind"], r["sha256"]) for r in again.db.query("SELECT kind, sha256 FROM blob_refs"))
     assert refs == [("clip", "c2"), ("clip", "f1"), ("frame", "f1"), ("version", "w1")]
-    assert {r["sha256"] for r in again.db.query("SELECT sha256 FROM blobs")} == {"c2", "f1", "w1"}
+    assert {r["sha256"]: r["size"] for r in again.db.query("SELECT sha256, size FROM blobs")} == dict.fromkeys(
+        ("c2", "f1", "w1"))
 
 
 def test_sqlite_data_dir_from_before_schema_version_is_upgraded(tmp_path):

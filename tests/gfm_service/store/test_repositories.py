@@ -41,7 +41,7 @@ def db(tmp_path, backend) -> Database:  # noqa: ANN001
     with database.transaction() as conn:
         for cam in ("b", "a"):
             CameraRepository(database).put(conn, cam, SPEC, 1.0)
-    BlobRepository(database).assert_blobs(DIGESTS, 1.0)
+    BlobRepository(database).assert_blobs(dict.fromkeys(DIGESTS, 10), 1.0)
     return database
 
 
@@ -155,13 +155,13 @@ def test_expired_blobs_are_unreferenced_and_untouched_since_the_cutoff(db: Datab
     with db.transaction() as conn:
         clip = clips.insert(conn, "a", sha256="s", size=1, moving_triplets=1, width=1, height=1,
                             frames=["d1", "d1", "d2"], poses=None, timestamps=None, created=10.0)
-    blobs.assert_blobs(["dx"], 20.0)  # re-asserted by a writer at 20
+    blobs.assert_blobs({"dx": 10}, 20.0)  # re-asserted by a writer at 20
     with db.transaction() as conn:
         expired = blobs.expired(conn, 15.0, 100)
         assert "d1" not in expired and "d2" not in expired  # referenced (and touched at 10)
         assert "dx" not in expired and "d3" in expired  # touched at 20 / only at 1
         assert len(blobs.expired(conn, 15.0, 2)) == 2  # at most the limit
-        assert blobs.adopt(conn, ["d3", "new1"], 30.0) == 1  # only the unknown one
+        assert blobs.adopt(conn, [("d3", 10), ("new1", 7)], 30.0) == 1  # only the unknown one
         blobs.forget(conn, ["d3"])
         assert "d3" not in blobs.expired(conn, 1e9, 100) and "new1" in blobs.expired(conn, 31.0, 100)
     with db.transaction() as conn:

@@ -3,8 +3,8 @@
 One story, each step checked through the API as well as on the page: sign in (a wrong
 token shows the API's words), register a camera, stream frames, upload a clip with adapt
 on, watch the job end on the page, open its version (gate table, held-out pictures),
-promote and roll back, try an image; then an infer token sees read-only pages and the
-server refuses its writes. Screenshots of each page go to docs/img/console-*.png.
+promote and roll back, try an image, read the storage page and sweep; then a read token sees
+read-only pages and the server refuses its writes. Screenshots of each page go to docs/img/console-*.png.
 
 Chromium is Debian's (``/usr/bin/chromium``, or ``GFM_CHROMIUM``), driven by Playwright
 for Python; the test skips only when that browser cannot start.
@@ -28,7 +28,7 @@ from service_support import H, W, SyntheticClip, png, zip_bytes
 
 pytestmark = pytest.mark.slow
 
-INFER, ADMIN = "infer-console-browser", "admin-console-browser"
+READ, ADMIN = "read-console-browser", "admin-console-browser"
 SHOTS = REPO / "docs" / "img"
 CHROMIUM = os.environ.get("GFM_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
@@ -41,8 +41,8 @@ TERMINAL = re.compile("^(succeeded|rejected|failed|cancelled|interrupted)$")
 def server(tmp_path_factory) -> Iterator[LiveServer]:
     root = tmp_path_factory.mktemp("console")
     (root / "admin.tokens").write_text(f"{ADMIN}\n")
-    (root / "infer.tokens").write_text(f"{INFER}\n")
-    srv = LiveServer(root / "data", env={"GFM_INFER_TOKEN_FILE": str(root / "infer.tokens"),
+    (root / "read.tokens").write_text(f"{READ}\n")
+    srv = LiveServer(root / "data", env={"GFM_READ_TOKEN_FILE": str(root / "read.tokens"),
                                          "GFM_ADMIN_TOKEN_FILE": str(root / "admin.tokens")})
     srv.start()
     yield srv
@@ -86,7 +86,7 @@ def _sign_in(page: Page, url: str, token: str) -> None:
     page.goto(url + "/ui/")
     page.get_by_label("API token").fill(token)
     page.keyboard.press("Enter")  # the form submits from the keyboard
-    expect(page.locator(".b-scope")).to_have_attribute("data-scope", "admin" if token == ADMIN else "infer")
+    expect(page.locator(".b-scope")).to_have_attribute("data-scope", "admin" if token == ADMIN else "read")
 
 
 def _mounting(normal: list[float]) -> tuple[float, float]:
@@ -192,6 +192,16 @@ def test_console_end_to_end(server: LiveServer, browser: BrowserContext, synthet
     assert dl.value.suggested_filename == "gamma.npy"
     _shot(page, "try-it")
 
+    # storage: per kind and camera as the API reports it; a sweep after a confirmation
+    use = api.get("/v1/storage")
+    page.get_by_role("link", name="Storage").click()
+    expect(page.locator("tr[data-kind='clips'] td").first).to_have_text(str(use["clips"]["rows"]))
+    expect(page.locator("#storage-cameras tbody tr")).to_have_count(len(use["cameras"]))
+    _shot(page, "storage")
+    page.get_by_role("button", name="Sweep now").click()
+    page.locator("#confirm").get_by_role("button", name="Sweep").click()
+    expect(page.get_by_role("button", name="Sweep now")).to_be_enabled()
+
     page.get_by_role("link", name="Cameras").click()
     page.get_by_role("link", name="cam", exact=True).click()
     expect(page.locator("canvas[aria-label$='with its gamma']")).to_be_visible()
@@ -203,9 +213,9 @@ def test_console_end_to_end(server: LiveServer, browser: BrowserContext, synthet
     _shot(page, "phone")
     page.set_viewport_size({"width": 1280, "height": 900})
 
-    # an infer token: read-only pages, and the server (not the page) refuses its writes
+    # a read token: read-only pages, and the server (not the page) refuses its writes
     page.get_by_role("button", name="Sign out").click()
-    _sign_in(page, server.url, INFER)
+    _sign_in(page, server.url, READ)
     page.goto(f"{server.url}/ui/#/versions/{version['id']}")
     expect(page.locator("table.gate")).to_be_visible()
     expect(page.get_by_role("button", name="Download weights")).to_be_visible()

@@ -88,3 +88,9 @@ export async function events(path, onEvent, signal) {
     }
   }
 }
+
+/** `promise`'s value, or null when the token lacks the scope (403): parts of a page a weaker token may not see. */
+export const unlessForbidden = (promise) => promise.catch((err) => {
+  if (err instanceof ApiError && err.status === 403) return null;
+  throw err;
+});

@@ -4,6 +4,7 @@ import { ApiError, get, token } from "./api.js";
 import { fill, h } from "./dom.js";
 import * as cameras from "./pages/cameras.js";
 import * as jobs from "./pages/jobs.js";
+import * as storage from "./pages/storage.js";
 import * as versions from "./pages/versions.js";
 import * as tryit from "./pages/tryit.js";
 
@@ -15,6 +16,7 @@ const ROUTES = [
   [/^#\/versions\/(\d+)$/, versions.detail, "versions"],
   [/^#\/versions$/, versions.list, "versions"],
   [/^#\/try$/, tryit.page, "try"],
+  [/^#\/storage$/, storage.page, "storage"],
 ];
 
 const main = document.getElementById("main");
@@ -81,7 +83,7 @@ function loginView() {
   },
   h("h1", null, "Sign in"),
   h("p", null, "The token is kept for this browser tab only (sessionStorage) and sent as a bearer token. " +
-    "Infer tokens see the pages read-only; admin tokens may also write."),
+    "Read tokens see every page read-only, infer and camera tokens the cameras and accepted versions; admin tokens may also write."),
   h("label", { for: "token" }, "API token"), input,
   h("button.primary", { type: "submit" }, "Sign in"));
   fill(main, form);

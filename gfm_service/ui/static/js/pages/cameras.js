@@ -1,7 +1,7 @@
 // Cameras: the fleet at a glance, and one camera in full (intrinsics, mounting, production
 // version, stream buffer, last frame under its gamma, recent jobs). Admins register
 // cameras and upload clips here.
-import { get, blob, postForm, put } from "../api.js";
+import { get, blob, postForm, put, unlessForbidden } from "../api.js";
 import { decodeMap } from "../npy.js";
 import { SCALES, colourBar, paint } from "../colour.js";
 import { checkbox, facts, field, fill, fmt, h, numbers } from "../dom.js";
@@ -57,13 +57,17 @@ function registerForm(ctx) {
 
 export async function detail(ctx, id) {
   const path = `/v1/cameras/${encodeURIComponent(id)}`;
+  // raw frames and jobs need the read scope (or, for frames, this camera's own token)
   const [cam, frames, jobs] = await Promise.all([get(path, { signal: ctx.signal }),
-    get(`${path}/frames`, { signal: ctx.signal }), get(`/v1/adaptations?camera_id=${encodeURIComponent(id)}`, { signal: ctx.signal })]);
+    unlessForbidden(get(`${path}/frames`, { signal: ctx.signal })),
+    unlessForbidden(get(`/v1/adaptations?camera_id=${encodeURIComponent(id)}`, { signal: ctx.signal }))]);
+  const hidden = h("p.empty", null, "This token may not read them (the read scope).");
   const k = cam.intrinsics;
   const m = cam.mounting;
   const mounting = m.normal ? `normal [${m.normal.map((v) => fmt(v, 3)).join(", ")}]`
     : `pitch ${(m.pitch_deg ?? 0).toFixed(2)}°, roll ${(m.roll_deg ?? 0).toFixed(2)}°`;
-  const picture = h("div.frame", null, frames.count ? h("p.loading", null, "Loading the last frame…") : h("p.empty", null, "No stream frames buffered."));
+  const picture = h("div.frame", null, !frames ? hidden.cloneNode(true)
+    : frames.count ? h("p.loading", null, "Loading the last frame…") : h("p.empty", null, "No stream frames buffered."));
   show(ctx, heading(`Camera ${cam.id}`),
     h("div.cols", null,
       h("section.card", { "aria-labelledby": "cam-facts" }, h("h2#cam-facts", null, "Camera"), facts([
@@ -75,13 +79,13 @@ export async function detail(ctx, id) {
         ["Production version", versionLink(cam.production_version) ],
         ["Online adaptation", cam.online.every ? `every ${cam.online.effective_every} frames` +
           (cam.online.backed_off ? ` (backed off after ${cam.online.consecutive_rejections} rejections)` : "") : "off"],
-        ["Stream buffer", h("span", null, h("meter", { min: 0, max: frames.capacity, value: frames.count, "aria-label": "stream buffer fill" }),
-          ` ${frames.count} / ${frames.capacity} frames`)],
+        ["Stream buffer", frames ? h("span", null, h("meter", { min: 0, max: frames.capacity, value: frames.count,
+          "aria-label": "stream buffer fill" }), ` ${frames.count} / ${frames.capacity} frames`) : "–"],
       ])),
       h("section.card", { "aria-labelledby": "cam-frame" }, h("h2#cam-frame", null, "Last frame, gamma overlay"), picture)),
-    h("section", { "aria-labelledby": "cam-jobs" }, h("h2#cam-jobs", null, "Recent jobs"), jobsTable(jobs.data.slice(-10))),
+    h("section", { "aria-labelledby": "cam-jobs" }, h("h2#cam-jobs", null, "Recent jobs"), jobs ? jobsTable(jobs.data.slice(-10)) : hidden),
     ctx.isAdmin ? uploadForm(ctx, cam.id) : null);
-  if (frames.count) await lastFrame(ctx, cam.id, frames.data[frames.count - 1], picture);
+  if (frames && frames.count) await lastFrame(ctx, cam.id, frames.data[frames.count - 1], picture);
 }
 
 async function lastFrame(ctx, cameraId, frame, into) {
