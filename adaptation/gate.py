@@ -16,21 +16,27 @@ check                  passes when
                        bitwise identical to its parent had no applied step and is no new version
 ``finite_outputs``     every held-out gamma / normal and the photometric error are finite
 ``photometric``        relative gain ``(e_parent - e_cand) / e_parent > margin`` (strict: ties
-                       fail); ``e`` is the sum of the photometric terms (``photo_*``) of
-                       :func:`adaptation.step.losses_of` of one forward, no_grad, fixed seed
-``normal``             worst held-out frame's predicted normal within ``max_normal_deg`` of
-                       ``heldout.normal_ref``
+                       fail); ``e`` is the depth-path min-reprojection error of ``L_photo``
+                       (:func:`adaptation.step.photometric_maps`, one forward, no_grad, fixed
+                       seed) averaged over the pixels that *both* networks' masks keep (in-image,
+                       auto-masked: :func:`common_mask_errors`; its share is reported)
+``normal``             predicted normal within ``max_normal_deg`` of ``heldout.normal_ref``
 ``plane_height``       road plane: depth from the predicted gamma and normal, road ROI pixels
                        back-projected, RANSAC plane; its camera height over
-                       ``heldout.camera_height`` within ``1 +- height_tolerance`` (worst frame)
+                       ``heldout.camera_height`` within ``1 +- height_tolerance`` and no more
+                       than ``height_worsening`` further from 1 than the parent's
 ``plane_normal``       that RANSAC plane's normal within ``plane_normal_tolerance_deg`` of the
-                       normal head's prediction (worst frame)
+                       normal head's prediction
 ``road_gamma_flat``    median over ROI pixels of ``max(|dg/du| f_x, |dg/dv| f_y)`` (the local
                        tilt of the road surface implied by gamma, about radians; central
-                       differences over +-W/32 px) below ``max_road_gamma_gradient`` (worst frame)
+                       differences over +-W/32 px) below ``max_road_gamma_gradient``
 ``canary_gamma``       canary gamma Abs Diff <= parent's ``* (1 + canary_margin) + floor``
 ``canary_depth``       canary depth Abs Rel <= parent's ``* (1 + canary_depth_margin) + floor``
 =====================  ==========================================================================
+
+Each geometric number is the median over the held-out frames where it was measured, and a
+check fails when fewer than half were (:func:`_robust`): one frame with a truck, the bonnet or a
+hill crest in the road region neither rejects a good candidate nor, alone, passes a bad one.
 
 What each geometric check sees (all at the held-out input size):
 
@@ -81,7 +87,8 @@ from models.images import resize_rgb
 from adaptation.losses import LossConfig
 from adaptation.evaluation.metrics import DEPTH_CAP, depth_metrics, evaluation_mask, gamma_metrics, mean_metrics
 from models.ransac import fit_road_plane, lower_trapezoid_roi, pixel_points
-from adaptation.step import losses_of
+from adaptation.losses import PathError, masked_mean
+from adaptation.step import photometric_maps
 from models.checks import GeometryInputError
 from models.geometry import depth_from_gamma
 
@@ -134,6 +141,9 @@ class GateConfig:
         height_tolerance: largest ``|h_fit / h_c - 1|`` of the RANSAC road plane fit to the
             predicted road points. 0.1: the base model's worst frame is within a few percent
             (speed bumps and camber in the ROI), while a wrong metric scale (depth 1.3x) is 0.3.
+        height_worsening: largest rise of ``|h_fit / h_c - 1|`` over the parent's (0.05): a
+            candidate that moves its road from 1.01 to 1.09 x the camera height is within the
+            tolerance but has lost most of the parent's metric scale.
         plane_normal_tolerance_deg: largest angle (degrees) between that RANSAC plane and the
             normal head. 2.5 degrees: the base is within about 1 degree; a gamma constant 0.05
             across the road already tilts the plane by 2.9 degrees.
@@ -177,6 +187,7 @@ class GateConfig:
     margin: float = 0.005
     max_normal_deg: float = 5.0
     height_tolerance: float = 0.10
+    height_worsening: float = 0.05
     plane_normal_tolerance_deg: float = 2.5
     max_road_gamma_gradient: float = 0.18
     canary_margin: float = 5.0
@@ -302,11 +313,14 @@ class Canary:
 
 @dataclass(frozen=True)
 class _RoadGeometry:
-    normal_deg: float  # worst frame, vs normal_ref
-    height_ratio: float  # frame farthest from 1
-    plane_normal_deg: float  # worst frame, RANSAC plane vs normal head
-    gamma_gradient: float  # worst frame's median
-    road_points: int  # fewest usable ROI points on a frame
+    """Each number the median over the held-out frames where it was measured (:func:`_robust`)."""
+
+    normal_deg: float  # vs normal_ref
+    height_ratio: float  # RANSAC plane's camera height / h_c
+    plane_normal_deg: float  # RANSAC plane vs normal head
+    gamma_gradient: float  # per frame: the median over ROI pixels
+    road_points: int  # usable ROI points on a frame (median)
+    measured_frames: int  # frames with a plane fit
 
 
 def _json_float(v: object) -> object:
@@ -469,21 +483,28 @@ def road_geometry(gamma: torch.Tensor, normal: torch.Tensor, batch: TripletBatch
         gv[D:-D, :] = np.abs(g[2 * D:, :] - g[:-2 * D, :]) / (2 * D) * K_b[1, 1]
         sel = roi & interior
         grads.append(float(np.median(np.maximum(gu, gv)[sel])) if sel.any() else math.nan)
-    ratio_arr = np.asarray(ratios)
-    worst_ratio = math.nan if np.isnan(ratio_arr).any() else float(ratio_arr[np.argmax(np.abs(ratio_arr - 1.0))])
-    plane_arr = np.asarray(plane_degs)
     return _RoadGeometry(
-        normal_deg=float(normal_deg.max()),
-        height_ratio=worst_ratio,
-        plane_normal_deg=math.nan if np.isnan(plane_arr).any() else float(plane_arr.max()),
-        gamma_gradient=float(np.max(grads)),
-        road_points=int(min(counts)),
+        normal_deg=_robust(normal_deg.numpy().tolist()),
+        height_ratio=_robust(ratios),
+        plane_normal_deg=_robust(plane_degs),
+        gamma_gradient=_robust(grads),
+        road_points=int(np.median(counts)),
+        measured_frames=int(np.isfinite(np.asarray(ratios)).sum()),
     )
+
+
+def _robust(values: list[float]) -> float:
+    """The median over the frames where a number was measured, NaN when fewer than half were:
+    one frame with a truck, the bonnet or a hill crest in the ROI neither rejects a good candidate
+    nor, alone, passes a bad one."""
+    arr = np.asarray(values, dtype=np.float64)
+    finite = arr[np.isfinite(arr)]
+    return float(np.median(finite)) if finite.size and 2 * finite.size >= arr.size else math.nan
 
 
 @dataclass(frozen=True)
 class _Score:
-    photometric: float
+    maps: list[PathError] | None  # the photometric error maps per scale; None: not computable
     finite_outputs: bool
     nonfinite_outputs: int
     geometry: _RoadGeometry | None
@@ -491,23 +512,41 @@ class _Score:
 
 def _score(model: torch.nn.Module, batch: TripletBatch, loss_cfg: LossConfig, cfg: GateConfig) -> _Score:
     def forward():
-        output = model(batch.target)  # one forward: the photometric score and the road geometry read it
+        output = model(batch.target)  # one forward: the photometric maps and the road geometry read it
         # Auto-masking breaks ties with random noise: both networks get the same draw.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
             try:
-                terms = losses_of(output, batch, loss_cfg).as_dict()
-            except GeometryInputError:  # the loss refuses non-finite outputs (e.g. a NaN normal)
-                terms = {"photo": math.nan}
-        return output, terms
+                maps = photometric_maps(output, batch, loss_cfg)
+            except GeometryInputError:  # non-finite outputs (e.g. a NaN normal) are refused
+                maps = None
+        return output, maps
 
-    out, terms = _run(model, forward)
-    photometric = float(sum(v for k, v in terms.items() if k.startswith("photo")))
+    out, maps = _run(model, forward)
     gamma, normal = out.gamma[0], out.normal
     bad = int((~torch.isfinite(gamma)).sum()) + int((~torch.isfinite(normal)).sum())
-    finite = bad == 0 and math.isfinite(photometric)
+    finite = bad == 0 and maps is not None and all(bool(torch.isfinite(m.error[m.valid]).all()) for m in maps)
     geometry = road_geometry(gamma, normal, batch, cfg) if bad == 0 else None
-    return _Score(photometric=photometric, finite_outputs=finite, nonfinite_outputs=bad, geometry=geometry)
+    return _Score(maps=maps, finite_outputs=finite, nonfinite_outputs=bad, geometry=geometry)
+
+
+def _mask_fraction(maps: list[PathError] | None) -> float | None:
+    """Share of the pixels one network's own mask keeps (mean over scales)."""
+    return None if maps is None else float(torch.stack([m.valid.float().mean() for m in maps]).mean())
+
+
+def common_mask_errors(parent: list[PathError] | None, candidate: list[PathError] | None) -> tuple[float, float, float]:
+    """``(e_parent, e_candidate, fraction)``: both networks' photometric error, mean over scales of
+    the mean over the pixels *both* masks keep (in-image and auto-masked for each), and that
+    common mask's share of the pixels. On its own mask a candidate whose warps got worse would
+    keep only the pixels where it still beats the unwarped frames, and could lower its mean."""
+    if parent is None or candidate is None:
+        return math.nan, math.nan, 0.0
+    masks = [p.valid & c.valid for p, c in zip(parent, candidate, strict=True)]
+    e_par = float(torch.stack([masked_mean(p.error, m) for p, m in zip(parent, masks, strict=True)]).mean())
+    e_cand = float(torch.stack([masked_mean(c.error, m) for c, m in zip(candidate, masks, strict=True)]).mean())
+    fraction = float(torch.stack([m.float().mean() for m in masks]).mean())
+    return (e_par, e_cand, fraction) if fraction > 0 else (math.nan, math.nan, 0.0)
 
 
 def _fmt(x: float | None, spec: str = ".4f") -> str:
@@ -553,20 +592,22 @@ def evaluate_gate(candidate: torch.nn.Module, parent: torch.nn.Module, heldout: 
 
     par = _score(parent, heldout, loss_cfg, cfg)
     cand = _score(candidate, heldout, loss_cfg, cfg)
-    metrics.update(parent_photometric=par.photometric, candidate_photometric=cand.photometric,
+    e_par, e_cand, fraction = common_mask_errors(par.maps, cand.maps)
+    metrics.update(parent_photometric=e_par, candidate_photometric=e_cand, photometric_mask_fraction=fraction,
+                   parent_mask_fraction=_mask_fraction(par.maps), candidate_mask_fraction=_mask_fraction(cand.maps),
                    candidate_nonfinite_outputs=cand.nonfinite_outputs)
     checks.append(GateCheck("finite_outputs", float(cand.nonfinite_outputs), 0.0, cand.finite_outputs,
                             "held-out outputs and photometric error finite" if cand.finite_outputs else
                             f"non-finite outputs on held-out frames ({cand.nonfinite_outputs} values; "
-                            f"photometric {_fmt(cand.photometric)})"))
+                            f"photometric {_fmt(e_cand)})"))
 
-    gain = (par.photometric - cand.photometric) / max(par.photometric, 1e-12)
+    gain = (e_par - e_cand) / max(e_par, 1e-12) if math.isfinite(e_par) else math.nan
     metrics["relative_improvement"] = gain
     ok = math.isfinite(gain) and gain > cfg.margin
     checks.append(GateCheck(
         "photometric", gain, cfg.margin, ok,
-        f"held-out photometric error {_fmt(cand.photometric, '.5f')} vs parent {_fmt(par.photometric, '.5f')}: "
-        f"gain {gain:+.2%} {'>' if ok else 'is not above'} the required {cfg.margin:+.2%}"))
+        f"held-out photometric error {_fmt(e_cand, '.5f')} vs parent {_fmt(e_par, '.5f')} on the {fraction:.1%} of "
+        f"pixels both keep: gain {gain:+.2%} {'>' if ok else 'is not above'} the required {cfg.margin:+.2%}"))
 
     pg, cg = par.geometry, cand.geometry
     for prefix, geo in (("parent", pg), ("candidate", cg)):
@@ -585,27 +626,31 @@ def evaluate_gate(candidate: torch.nn.Module, parent: torch.nn.Module, heldout: 
     else:
         checks.append(GateCheck(
             "normal", cg.normal_deg, cfg.max_normal_deg, cg.normal_deg <= cfg.max_normal_deg,
-            f"road normal {cg.normal_deg:.2f} deg from the mounting normal on the worst frame "
+            f"road normal {cg.normal_deg:.2f} deg from the mounting normal, median over frames "
             f"(max {cfg.max_normal_deg} deg; parent {p('normal_deg')})"))
         hr = cg.height_ratio
-        ok = math.isfinite(hr) and abs(hr - 1.0) <= cfg.height_tolerance
+        parent_off = abs(pg.height_ratio - 1.0) if pg is not None and math.isfinite(pg.height_ratio) else 0.0
+        allowed = min(cfg.height_tolerance, parent_off + cfg.height_worsening)
+        ok = math.isfinite(hr) and abs(hr - 1.0) <= allowed
         checks.append(GateCheck(
-            "plane_height", hr, cfg.height_tolerance, ok,
+            "plane_height", hr, allowed, ok,
             f"RANSAC road plane of the predicted road points implies a camera height {_fmt(hr, '.3f')} x the "
-            f"configured one on the worst frame (tolerance +-{cfg.height_tolerance}; parent {p('height_ratio')}"
-            f"{'' if math.isfinite(hr) else f'; fewest road points {cg.road_points}'})"))
+            f"configured one, median over {cg.measured_frames} measured frames (allowed +-{allowed:.3f}: at most "
+            f"{cfg.height_tolerance} and no more than {cfg.height_worsening} worse than the parent's "
+            f"{p('height_ratio')}"
+            f"{'' if math.isfinite(hr) else f'; fewer than half the frames measured, median road points {cg.road_points}'})"))
         pn = cg.plane_normal_deg
         ok = math.isfinite(pn) and pn <= cfg.plane_normal_tolerance_deg
         checks.append(GateCheck(
             "plane_normal", pn, cfg.plane_normal_tolerance_deg, ok,
-            f"RANSAC road plane {_fmt(pn, '.2f')} deg from the normal head on the worst frame "
+            f"RANSAC road plane {_fmt(pn, '.2f')} deg from the normal head, median over frames "
             f"(max {cfg.plane_normal_tolerance_deg} deg; parent {p('plane_normal_deg')})"))
         gg = cg.gamma_gradient
         ok = math.isfinite(gg) and gg <= cfg.max_road_gamma_gradient
         checks.append(GateCheck(
             "road_gamma_flat", gg, cfg.max_road_gamma_gradient, ok,
-            f"road gamma gradient (median of max(|dg/du| fx, |dg/dv| fy) in the road ROI) {_fmt(gg)} on the "
-            f"worst frame (max {cfg.max_road_gamma_gradient}; parent {p('gamma_gradient')})"))
+            f"road gamma gradient (median of max(|dg/du| fx, |dg/dv| fy) in the road ROI) {_fmt(gg)}, median "
+            f"over frames (max {cfg.max_road_gamma_gradient}; parent {p('gamma_gradient')})"))
 
     if canary is None:
         for name in ("canary_gamma", "canary_depth"):

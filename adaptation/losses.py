@@ -233,8 +233,9 @@ def smoothness_loss(prediction: torch.Tensor, image: torch.Tensor) -> torch.Tens
 
 
 @dataclass(frozen=True)
-class _PathError:
-    """Per-pixel minimum error over the sources of one synthesis path, and where it counts."""
+class PathError:
+    """Per-pixel minimum error over the sources of one synthesis path, and where it counts
+    (in-image for some source and, with auto-masking, better than every unwarped source)."""
 
     error: torch.Tensor  # (B, 1, H, W)
     valid: torch.Tensor  # (B, 1, H, W) bool
@@ -242,7 +243,7 @@ class _PathError:
 
 def _path_error(
     warps: Sequence[Warped], target: torch.Tensor, alpha: float, identity: Sequence[torch.Tensor] | None
-) -> _PathError:
+) -> PathError:
     """``min_s pe(warp_s, I_t)`` over in-image samples, auto-masked when ``identity`` is given."""
     errors = [photometric_error(w.image, target, alpha) for w in warps]
     valids = [w.valid for w in warps]
@@ -250,7 +251,7 @@ def _path_error(
     valid = torch.stack(valids).any(dim=0)
     if identity is not None:
         valid = valid & automask(error, identity)
-    return _PathError(error=error, valid=valid)
+    return PathError(error=error, valid=valid)
 
 
 def _upsample(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -266,7 +267,7 @@ def _photometric_at_scale(
     camera_height: torch.Tensor,
     identity: Sequence[torch.Tensor] | None,
     cfg: LossConfig,
-) -> tuple[_PathError, _PathError | None]:
+) -> tuple[PathError, PathError | None]:
     """Depth-path and (when ``cfg.w_flow > 0``) flow-path errors for one decoder scale,
     gamma upsampled to full size.
 
@@ -283,6 +284,23 @@ def _photometric_at_scale(
         warp_homography_path(src.image, gamma, K, K, src.R, src.t, normal, camera_height) for src in sources
     ]
     return depth_path, _path_error(flow_warps, target, cfg.ssim_alpha, identity)
+
+
+def depth_path_errors(
+    target: torch.Tensor,
+    sources: Sequence[SourceView],
+    gamma: Sequence[torch.Tensor],
+    normal: torch.Tensor,
+    K: torch.Tensor,
+    camera_height: torch.Tensor,
+    cfg: LossConfig,
+) -> list[PathError]:
+    """The depth-path photometric error maps of ``L_photo``, one per scale of ``cfg.scales``
+    (full resolution, ``(B, 1, H, W)``), without reducing them: the gate scores two networks on
+    the pixels both of their masks keep (arguments as :func:`compute_losses`)."""
+    identity = _identity_errors(target, sources, cfg)
+    return [_photometric_at_scale(gamma[s], target, sources, K, normal, camera_height, identity, cfg)[0]
+            for s in cfg.scales]
 
 
 def road_normal_loss(n_pred: torch.Tensor, n_road: torch.Tensor | None) -> torch.Tensor:

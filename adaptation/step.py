@@ -16,13 +16,22 @@ from typing import Protocol
 import torch
 
 from adaptation.batch import TripletBatch
-from adaptation.losses import LossConfig, LossTerms, SourceView, compute_depth_losses, compute_losses
+from adaptation.losses import (
+    LossConfig,
+    LossTerms,
+    PathError,
+    SourceView,
+    compute_depth_losses,
+    compute_losses,
+    depth_path_errors,
+)
 from models.depth_net import DepthNetOutput
 from models.gfm import GfMOutput
 from models.checks import GeometryInputError
 from models.geometry import pose_vec_to_matrix
 
-__all__ = ["StepResult", "adaptation_step", "compute_step_losses", "losses_of", "pose_anchor_loss", "source_views", "train_mode"]
+__all__ = ["StepResult", "adaptation_step", "compute_step_losses", "losses_of", "photometric_maps", "pose_anchor_loss",
+           "source_views", "train_mode"]
 
 
 class _PoseOutput(Protocol):
@@ -97,6 +106,13 @@ def compute_step_losses(
     With a PoseNet, ``cfg.w_pose_anchor`` times :func:`pose_anchor_loss` is added.
     """
     return losses_of(model(batch.target), batch, cfg, posenet)
+
+
+def photometric_maps(output: GfMOutput, batch: TripletBatch, cfg: LossConfig) -> list[PathError]:
+    """The depth-path photometric error maps of a network's ``output`` on ``batch`` with the
+    batch's fixed poses, per scale (:func:`adaptation.losses.depth_path_errors`)."""
+    return depth_path_errors(batch.target, source_views(batch), output.gamma, output.normal, batch.K,
+                             batch.camera_height, cfg)
 
 
 def losses_of(

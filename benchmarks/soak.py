@@ -165,7 +165,7 @@ def main() -> None:
     ap.add_argument("--every-s", type=float, default=10.0, help="sampling interval")
     args = ap.parse_args()
 
-    clip = render_clip("suburban", 24, seed=args.seed, width=W, height=H)
+    clip = render_clip("kitti-like", 24, seed=args.seed, width=W, height=H)
     frames = [f.image[:, :, ::-1].copy() for f in clip]  # RGB
     poses = [f.pose.tolist() for f in clip]
     K = clip[0].K

@@ -58,6 +58,8 @@ class Settings(BaseSettings):
                                      description="largest maps a JSON answer carries (base64 .npy); larger: format=npz")
     max_json_bytes: int = Field(1024 * 1024, gt=0, description="largest JSON (or other non-upload) request body")
     max_clip_pixels: int = Field(2**28, gt=0, description="most decoded pixels (frames x width x height) per clip")
+    max_job_pixels: int = Field(2**29, gt=0, description="most decoded pixels (frames x width x height) of the clips "
+                                "one job lists: the worker holds them in memory, 3 bytes a pixel (1.6 GB)")
     max_clip_frames: int = Field(2000, ge=3)
     min_clip_frames: int = Field(3, ge=3)
     max_queue_length: int = Field(8, ge=1, description="queued + running jobs before 429")
@@ -140,6 +142,8 @@ class Settings(BaseSettings):
     gate_margin: float = Field(0.005, ge=-1.0, lt=1.0, description="required relative photometric gain, strict")
     gate_max_normal_deg: float = Field(5.0, gt=0, le=180, description="predicted vs mounting normal")
     gate_height_tolerance: float = Field(0.10, gt=0, description="RANSAC road plane: relative |h_fit/h_c - 1|")
+    gate_height_worsening: float = Field(GateConfig.height_worsening, ge=0,
+                                         description="largest rise of |h_fit/h_c - 1| over the parent's")
     gate_plane_normal_tolerance_deg: float = Field(2.5, gt=0, le=90, description="RANSAC plane vs normal head")
     gate_max_road_gamma_gradient: float = Field(0.18, gt=0, description="road gamma flatness (per ray slope)")
     gate_canary_margin: float = Field(5.0, ge=0, description="allowed relative rise of the canary gamma error")
@@ -200,6 +204,7 @@ class Settings(BaseSettings):
             margin=self.gate_margin,
             max_normal_deg=self.gate_max_normal_deg,
             height_tolerance=self.gate_height_tolerance,
+            height_worsening=self.gate_height_worsening,
             plane_normal_tolerance_deg=self.gate_plane_normal_tolerance_deg,
             max_road_gamma_gradient=self.gate_max_road_gamma_gradient,
             canary_margin=self.gate_canary_margin,

@@ -71,7 +71,7 @@ class JobService:
         assert req.camera_id is not None
         self.cameras.spec(req.camera_id)  # 404 if unknown
         poses_known = True
-        moving = 0
+        moving = pixels = 0
         for cid in req.clip_ids:
             clip = self.clips.get(cid)
             if clip.camera_id != req.camera_id:
@@ -79,12 +79,19 @@ class JobService:
                                code="clip_camera_mismatch")
             moving += clip.moving_triplets
             poses_known &= clip.has_poses
-        return self._spec(req, list(req.clip_ids), moving, poses_known)
+            pixels += clip.n_frames * clip.width * clip.height
+        return self._spec(req, list(req.clip_ids), moving, poses_known, pixels)
 
-    def _spec(self, req: AdaptationCreate, clip_ids: list[int], moving: int, poses_known: bool) -> JobSpec:
-        """Every check of a job on clips with ``moving`` triplets in all (the clips themselves
-        checked by the caller), and its resolved spec; raises before anything is stored."""
+    def _spec(self, req: AdaptationCreate, clip_ids: list[int], moving: int, poses_known: bool,
+              pixels: int) -> JobSpec:
+        """Every check of a job on clips with ``moving`` triplets and ``pixels`` decoded pixels in
+        all (the clips themselves checked by the caller), and its resolved spec; raises before
+        anything is stored."""
         assert req.camera_id is not None
+        if pixels > self.settings.max_job_pixels:  # the worker holds every frame decoded, 3 bytes a pixel
+            raise BadInput(f"clips: {pixels} decoded pixels (frames x width x height) exceed the limit of "
+                           f"{self.settings.max_job_pixels} per job (GFM_MAX_JOB_PIXELS; a job holds its frames in "
+                           "memory, 3 bytes a pixel): list fewer or shorter clips", code="job_too_large")
         if moving < 2:
             raise BadInput(f"clips: {moving} moving triplets in total; adaptation needs at least 2 "
                            "(training + held-out)", code="static_clip")
@@ -124,7 +131,8 @@ class JobService:
         if req.source is DataSource.stream:
             assert req.camera_id is not None
             snapshot = self.streams.prepare_snapshot(req.camera_id)  # frozen: eviction cannot touch it
-            spec = self._spec(req, [], snapshot.moving_triplets, snapshot.poses is not None)
+            spec = self._spec(req, [], snapshot.moving_triplets, snapshot.poses is not None,
+                              len(snapshot.frames) * snapshot.width * snapshot.height)
             return self._enqueue(spec, new_clip=lambda conn: self.streams.store_snapshot(conn, snapshot))
         return self._enqueue(self._resolve(req))
 
@@ -136,7 +144,8 @@ class JobService:
         self._check_queue()
         # the request such an upload makes, its clip id filled in once stored (the router checked steps)
         req = AdaptationCreate.model_construct(camera_id=clip.camera_id, steps=steps, promote=promote)
-        spec = self._spec(req, [], clip.moving_triplets, clip.poses is not None)
+        spec = self._spec(req, [], clip.moving_triplets, clip.poses is not None,
+                          len(clip.frames) * clip.width * clip.height)
         self.clips.put_frames(clip)
         return self._enqueue(spec, new_clip=lambda conn: self.clips.insert(conn, clip))
 

@@ -53,7 +53,7 @@ class Perturbed(nn.Module):
     for the perturbations that need rays (roll with compensating gamma, scaled height).
     """
 
-    KINDS = ("roll14", "zero", "half", "blur", "constant", "nan", "height1.3")
+    KINDS = ("roll14", "zero", "half", "blur", "constant", "nan", "height1.3", "height1.06")
 
     def __init__(self, base: nn.Module, kind: str, cameras: dict[tuple[int, int, int], torch.Tensor]) -> None:
         super().__init__()
@@ -76,9 +76,9 @@ class Perturbed(nn.Module):
             if self.kind == "roll14":
                 n2 = _roll(n, 14.0)
                 g = g + torch.einsum("bc,bchw->bhw", n2 - n, self._rays(B, H, W, (H0, W0))).unsqueeze(1)
-            elif self.kind == "height1.3":
+            elif self.kind.startswith("height"):  # the road floats at this factor x the height
                 nr = torch.einsum("bc,bchw->bhw", n, self._rays(B, H, W, (H0, W0))).unsqueeze(1)
-                g = (g - nr) / 1.3 + nr
+                g = (g - nr) / float(self.kind[len("height"):]) + nr
             elif self.kind == "zero":
                 g = torch.zeros_like(g)
             elif self.kind == "half":
@@ -243,7 +243,7 @@ def test_noop_copy_rejected(base, heldout):
 
 # (kind, the check that must fail, predicate on its value)
 BAD = [
-    ("roll14", "normal", lambda v: v > 13.0),
+    ("roll14", "normal", lambda v: v > 12.0),  # the median frame: the roll shows on every frame
     ("roll14", "plane_normal", lambda v: v > 10.0),
     ("roll14", "road_gamma_flat", lambda v: v > 0.2),
     ("zero", "canary_gamma", None),
@@ -256,6 +256,8 @@ BAD = [
     ("nan", "finite_outputs", lambda v: v > 0),
     ("height1.3", "plane_height", lambda v: v > 1.25),  # 1.3 x the parent's own ratio
     ("height1.3", "road_gamma_flat", lambda v: v > 0.2),
+    # within the absolute tolerance (0.1), but 6 % of the parent's metric scale lost
+    ("height1.06", "plane_height", lambda v: 0.05 < abs(v - 1.0) < 0.1),
 ]
 
 
@@ -329,3 +331,31 @@ def test_genuinely_adapted_candidate_accepted(base, canary):
     assert r.passed, r.reasons
     assert r.check("photometric").value > 0.2  # a new camera: a large gain
     assert r.metrics["candidate_normal_deg"] < r.metrics["parent_normal_deg"]
+
+
+def test_both_networks_are_scored_on_one_common_mask():
+    """A candidate worse than its parent on every pixel it keeps, which masks out the rest (where
+    the parent is worse): on their own masks it would look 71 % better, on the common mask it is
+    3x worse, and the mask's share is reported."""
+    from adaptation.gate import common_mask_errors
+    from adaptation.losses import PathError
+
+    left = torch.zeros(1, 1, 4, 8, dtype=torch.bool)
+    left[..., :4] = True
+    parent = PathError(error=torch.where(left, 0.01, 0.2), valid=torch.ones_like(left))
+    candidate = PathError(error=torch.where(left, 0.03, 0.5), valid=left)
+    own = lambda p: float(p.error[p.valid].mean())  # noqa: E731 - what each network's own mask gave
+    assert own(candidate) < own(parent) * 0.3
+    e_par, e_cand, fraction = common_mask_errors([parent], [candidate])
+    assert e_par == pytest.approx(0.01) and e_cand == pytest.approx(0.03) and fraction == pytest.approx(0.5)
+    assert math.isnan(common_mask_errors([parent], None)[0])
+
+
+def test_one_odd_frame_neither_rejects_nor_passes_alone():
+    """The geometric numbers are medians over the frames measured: one outlier frame (a truck in
+    the road region) moves them little, and fewer than half measured is no measurement."""
+    from adaptation.gate import _robust
+
+    assert _robust([1.01, 1.02, 0.99, 1.6, 1.0]) == pytest.approx(1.01)
+    assert _robust([1.01, math.nan, 1.03, 1.0]) == pytest.approx(1.01)
+    assert math.isnan(_robust([1.0, math.nan, math.nan, math.nan]))

@@ -154,3 +154,31 @@ def test_an_upload_refused_for_its_job_stores_nothing(tmp_path, synthetic_clip, 
         assert _store_state(c) == before
         assert _upload(c, "cam", other).status_code == 201  # without a job the same bytes are a valid clip
         assert _store_state(c)[0] == before[0] + 1 and _store_state(c)[3] > before[3]
+
+
+def test_a_job_over_the_pixel_limit_is_refused_naming_it(tmp_path, synthetic_clip):
+    """A job's clips are decoded whole in the worker: more than ``max_job_pixels`` in all is 422
+    ``job_too_large`` naming the setting, for stored clips, an upload with ``adapt=true`` (which then
+    stores nothing) and a stream snapshot; one clip under the limit is accepted."""
+    n, (h, w) = len(synthetic_clip.images), synthetic_clip.images[0].shape[:2]
+    settings = make_settings(tmp_path, max_job_pixels=int(1.5 * n * w * h), stream_buffer_size=n)
+    with TestClient(create_app(settings, start_runner=False)) as c:
+        assert c.put("/v1/cameras/cam", json=synthetic_clip.camera_body()).status_code == 201
+        clip = zip_bytes(synthetic_clip.images, synthetic_clip.poses)
+        one = _upload(c, "cam", clip).json()["clip"]["id"]
+        two = _upload(c, "cam", zip_bytes([np.flipud(i) for i in synthetic_clip.images], synthetic_clip.poses))
+        body = assert_error(c.post("/v1/adaptations", json={"camera_id": "cam", "clip_ids": [one, two.json()["clip"]["id"]],
+                                                            "steps": 2}), 422, "job_too_large")
+        assert "GFM_MAX_JOB_PIXELS" in body["message"] and str(2 * n * w * h) in body["message"]
+        assert c.post("/v1/adaptations", json={"camera_id": "cam", "clip_ids": [one], "steps": 2}).status_code == 202
+
+    small = make_settings(tmp_path / "small", max_job_pixels=n * w * h - 1, stream_buffer_size=n)
+    with TestClient(create_app(small, start_runner=False)) as c:
+        assert c.put("/v1/cameras/cam", json=synthetic_clip.camera_body()).status_code == 201
+        before = _store_state(c)
+        assert_error(_upload(c, "cam", clip, adapt="true", steps=2), 422, "job_too_large")
+        assert _store_state(c) == before
+        for img in synthetic_clip.images:
+            assert c.post("/v1/cameras/cam/frames", files={"image": ("f", png(img))}).status_code == 201
+        assert_error(c.post("/v1/adaptations", json={"camera_id": "cam", "source": "stream", "steps": 2}), 422,
+                     "job_too_large")
