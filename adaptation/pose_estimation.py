@@ -96,11 +96,10 @@ class PoseEstimationConfig:
             (0.03 is 5 cm at 1.65 m; unit free, since the triangulation has ``|t| = 1``).
         plane_iterations: plane RANSAC hypotheses.
         max_normal_angle_deg: road normal vs mounting normal; hypotheses beyond it are
-            discarded and a final normal beyond it -> ``"road_normal"``.
-        refine_homography: refine the sparse plane by the road homography's transfer error
-            of the tracked road points (px); off by default (the dense refinement supersedes it).
-        homography_inlier_px: transfer error (px) a road point may have to count as a road
-            inlier in that refinement.
+            discarded and a final normal beyond it -> ``"road_normal"``. 5 degrees, the gate's
+            normal limit (``GateConfig.max_normal_deg``): on KITTI 04 it keeps 50 of 50 pairs
+            against 46 at 3 degrees with the same errors, and with the mounting pitch stated 4
+            degrees wrong 49 of 50 against 11 (``benchmarks/pose_normal_limit.py``).
         dense_refine: refine the plane ``m = n / h`` by dense photometric alignment of the
             road trapezoid through the plane homography (coarse to fine, Gauss-Newton, Huber,
             with a gain/bias brightness model). Uses every textured road pixel instead of the
@@ -114,7 +113,6 @@ class PoseEstimationConfig:
         dense_min_gradient: road pixels whose gradient magnitude (8-bit levels per px) is
             below this carry no information and are skipped.
         max_speed: plausible translation per frame (m); above -> ``"implausible_speed"``.
-        min_speed: below this (m per frame) -> ``"static"`` too.
         max_rotation_deg: plausible rotation per frame (deg); above -> ``"implausible_rotation"``.
         min_image_side: frames with a smaller side (px) -> ``"image_too_small"``.
         seed: seed of the plane RANSAC (OpenCV's RANSAC is seeded through ``cv2.setRNGSeed``).
@@ -142,9 +140,7 @@ class PoseEstimationConfig:
     min_road_points: int = 15
     plane_threshold: float = 0.03
     plane_iterations: int = 2000
-    max_normal_angle_deg: float = 3.0
-    refine_homography: bool = False
-    homography_inlier_px: float = 1.5
+    max_normal_angle_deg: float = 5.0
     dense_refine: bool = True
     dense_levels: int = 3
     dense_iterations: int = 8
@@ -152,7 +148,6 @@ class PoseEstimationConfig:
     dense_min_gradient: float = 0.5
     dense_tukey: bool = True
     max_speed: float = 6.0
-    min_speed: float = 0.0
     max_rotation_deg: float = 10.0
     min_image_side: int = 32
     seed: int = 0
@@ -343,11 +338,6 @@ def _track(ga: np.ndarray, gb: np.ndarray, roi: np.ndarray, cfg: PoseEstimationC
     return p0.reshape(-1, 2)[good].astype(np.float64), q[good].astype(np.float64)
 
 
-def _normalized(K: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """``(M, 2)`` px -> ``(M, 3)`` rays ``K^-1 [u, v, 1]`` (r_z = 1)."""
-    return np.concatenate([p, np.ones((p.shape[0], 1))], axis=1) @ np.linalg.inv(K).T
-
-
 def _triangulate(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Points ``(M, 3)`` in frame a (in the unit of t) and a bool mask of those in front of both cameras."""
     P0 = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
@@ -410,57 +400,6 @@ def _constrained_plane_ransac(points: np.ndarray, normal_ref: np.ndarray, max_an
         n, c, inl = cn, cc, cinl
     return n, c, inl
 
-
-def _homography_transfer(K: np.ndarray, R: np.ndarray, t: np.ndarray, m: np.ndarray, ra: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Project rays of frame a through ``R - t m^T``: px ``(M, 2)`` and ``y = (R - t m^T) r`` ``(M, 3)``."""
-    y = ra @ R.T - np.outer(ra @ m, t)  # M x 3
-    z = y[:, 2:3]
-    q = y[:, :2] / np.where(np.abs(z) < 1e-12, 1e-12, z)
-    return q * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]]) + np.outer(q[:, 1], [K[0, 1], 0.0]), y
-
-
-def _refine_plane_homography(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb: np.ndarray,
-                             normal: np.ndarray, h: float, inlier_px: float, iters: int = 10) -> tuple[np.ndarray, float, np.ndarray]:
-    """Refine ``m = n / h`` by Gauss-Newton on the road homography's transfer error (px, Huber).
-
-    Args:
-        K, R, t: intrinsics and relative pose (``|t|`` any unit).
-        pa, pb: ``(M, 2)`` matched road pixels of frames a and b.
-        normal, h: initial up normal and height (units of t).
-        inlier_px: Huber scale and the final inlier threshold (px).
-
-    Return:
-        ``(normal, h, inliers (M,) bool)``.
-    """
-    ra = _normalized(K, pa)
-    m = normal / h
-    fx, fy = K[0, 0], K[1, 1]
-    for _ in range(iters):
-        q, y = _homography_transfer(K, R, t, m, ra)
-        res = (q - pb).reshape(-1)  # 2M
-        z = y[:, 2]
-        # d q / d y (pixel units), then d y / d m = -t r^T
-        J_u = np.stack([fx / z, np.zeros_like(z), -fx * y[:, 0] / z**2], axis=1)  # M x 3 (wrt y)
-        J_v = np.stack([np.zeros_like(z), fy / z, -fy * y[:, 1] / z**2], axis=1)
-        du = -(J_u @ t)[:, None] * ra  # M x 3 (wrt m)
-        dv = -(J_v @ t)[:, None] * ra
-        J = np.stack([du, dv], axis=1).reshape(-1, 3)
-        r_pt = np.linalg.norm((q - pb), axis=1)
-        wpt = np.where(r_pt <= inlier_px, 1.0, inlier_px / np.maximum(r_pt, 1e-12))
-        wgt = np.repeat(wpt, 2)
-        A = J.T @ (J * wgt[:, None])
-        g = J.T @ (res * wgt)
-        try:
-            step = -np.linalg.solve(A + 1e-9 * np.trace(A) * np.eye(3), g)
-        except np.linalg.LinAlgError:
-            break
-        m = m + step
-        if np.linalg.norm(step) < 1e-9 * max(np.linalg.norm(m), 1e-12):
-            break
-    q, _ = _homography_transfer(K, R, t, m, ra)
-    inl = np.linalg.norm(q - pb, axis=1) < inlier_px
-    hm = 1.0 / max(np.linalg.norm(m), 1e-12)
-    return m * hm, float(hm), inl
 
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Sample ``(H, W, C)`` at float px ``x, y`` ``(M,)`` (caller keeps them inside) -> ``(M, C)``."""
@@ -630,16 +569,16 @@ def _road_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb:
 
 def _sparse_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa_r: np.ndarray, pb_r: np.ndarray, normal_ref: np.ndarray,
                   cfg: PoseEstimationConfig) -> tuple[np.ndarray, float, int] | None:
-    """Plane of triangulated road tracks (constrained RANSAC, optional homography refinement) or None."""
+    """Plane of triangulated road tracks (constrained RANSAC) or None."""
     X, front = _triangulate(K, R, t, pa_r, pb_r)
-    X, pa_r, pb_r = X[front], pa_r[front], pb_r[front]
+    X = X[front]
     if X.shape[0] < 3:
         return None
     h0 = float(np.median(-(X @ normal_ref)))  # rough camera height (unit of t)
     if not h0 > 0:
         return None
     near = (X[:, 2] < cfg.max_road_depth * h0) & (-(X @ normal_ref) > 0)
-    X, pa_r, pb_r = X[near], pa_r[near], pb_r[near]
+    X = X[near]
     if X.shape[0] < 3:
         return None
     fit = _constrained_plane_ransac(X, normal_ref, cfg.max_normal_angle_deg, cfg.plane_threshold * h0,
@@ -648,10 +587,6 @@ def _sparse_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa_r: np.ndarray,
         return None
     n, hc, inl = fit
     count = int(inl.sum())
-    if cfg.refine_homography and count >= 3 and hc > 0:
-        n2, h2, inl2 = _refine_plane_homography(K, R, t, pa_r[inl], pb_r[inl], n, hc, cfg.homography_inlier_px)
-        if np.isfinite(n2).all() and h2 > 0 and inl2.sum() >= 3:
-            n, hc, count = n2 * (1.0 if n2 @ normal_ref >= 0 else -1.0), h2, int(inl2.sum())
     if not hc > 0 or count < 3:
         return None
     return n, float(hc), count
@@ -744,8 +679,6 @@ def estimate_pair(
         return _fail("road_normal", **full)
     if scale > cfg.max_speed:
         return _fail("implausible_speed", **full)
-    if scale < cfg.min_speed:
-        return _fail("static", **full)
     return PairEstimate(T=T, ok=True, reason=None, inliers=n_inl, inlier_ratio=float(ratio), parallax_px=parallax,
                         road_points=road_pts, road_normal=n, normal_angle_deg=angle, scale=float(scale))
 

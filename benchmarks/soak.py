@@ -15,8 +15,9 @@ kept 90 s, blobs 30 s after their last use, a sweep every 15 s. Then, at once an
   cameras: each job leaves a version, accepted or rejected;
 - one client runs ``POST /v1/infer`` back to back.
 
-Every 10 s it samples the data dir's bytes on disk (SQLite with its WAL, blobs, ONNX exports,
-logs) and ``GET /v1/storage``. Writes ``benchmarks/results/soak.json`` and a plot
+Every 10 s it samples the data dir's bytes on disk (SQLite with its WAL, blobs, ONNX exports;
+not the server's log, which this script writes there and a deployment sends to stderr), each
+part apart, and ``GET /v1/storage``. Writes ``benchmarks/results/soak.json`` and a plot
 ``docs/img/soak.png``; "flat" is judged on the second half: the slope of a least-squares line
 through its samples, against the bytes the load wrote per minute.
 """
@@ -53,16 +54,22 @@ SETTINGS = {
 PLOT = Path(__file__).resolve().parents[1] / "docs" / "img" / "soak.png"
 
 
-def dir_bytes(root: Path) -> int:
-    """Bytes of every file under ``root`` (what ``du --apparent-size`` counts)."""
-    total = 0
+def dir_bytes(root: Path) -> dict[str, int]:
+    """Bytes of the files under ``root`` (what ``du --apparent-size`` counts) by part: ``sqlite``
+    (database, WAL, shared memory), ``blobs``, ``onnx``, ``log`` (this script's server log) and
+    ``total`` (all but the log)."""
+    parts = {"sqlite": 0, "blobs": 0, "onnx": 0, "log": 0, "other": 0}
     for dirpath, _, files in os.walk(root):
+        top = Path(dirpath).relative_to(root).parts[:1]
         for name in files:
+            part = ("log" if name.startswith("server-") else "sqlite" if name.startswith("gfm.sqlite3")
+                    else top[0] if top and top[0] in parts else "other")
             try:
-                total += os.stat(os.path.join(dirpath, name)).st_size
+                parts[part] += os.stat(os.path.join(dirpath, name)).st_size
             except FileNotFoundError:  # deleted while walking
                 pass
-    return total
+    parts["total"] = sum(v for k, v in parts.items() if k != "log")
+    return parts
 
 
 class Load:
@@ -189,7 +196,8 @@ def main() -> None:
                 samples = []
                 while (elapsed := time.monotonic() - start) < args.minutes * 60:
                     use = c.storage().model_dump(mode="json")
-                    samples.append({"t_s": elapsed, "data_dir_bytes": dir_bytes(data_dir), "storage": {
+                    on_disk = dir_bytes(data_dir)
+                    samples.append({"t_s": elapsed, "data_dir_bytes": on_disk["total"], "parts": on_disk, "storage": {
                         k: use[k] for k in ("total", "unreferenced", "frames", "clips", "versions")},
                         "posted_bytes": load.bytes_posted, "counts": dict(load.counts)})
                     print(f"{elapsed / 60:5.1f} min  data dir {samples[-1]['data_dir_bytes'] / 1e6:7.1f} MB  "
@@ -213,6 +221,8 @@ def main() -> None:
         "samples": samples,
         "counts": load.counts, "errors": load.errors,
         "jobs": {state: sum(1 for j in jobs if j["state"] == state) for state in {j["state"] for j in jobs}},
+        "job_errors": {e: sum(1 for j in jobs if (j["error"] or "")[:90] == e)
+                       for e in {(j["error"] or "")[:90] for j in jobs if j["state"] == "failed"}},
         "versions_left": len(versions),
         "second_half": {"data_dir_slope_bytes_per_min": slope_per_min(t, size), "min_bytes": min(size),
                         "max_bytes": max(size), "posted_bytes_per_min": posted_per_min},

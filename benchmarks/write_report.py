@@ -25,6 +25,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from benchmarks_common import RESULTS  # noqa: E402
 from report_fleet import adapter_section, clip_section, fleet_section  # noqa: E402
+from report_storage import soak_section  # noqa: E402
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 IMG = DOCS / "img"
@@ -916,6 +917,7 @@ def main() -> None:
         lines += speed_section(speed, service)
     if load_faults:
         lines += load_faults_section(load_faults)
+    lines += soak_section(load("soak"))
     scale = load("scale")
     if scale:
         lines += scale_section(scale)

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from adaptation.triplets import SourceConfig
 from models.registry import DEFAULT_VARIANT
 
 __all__ = ["build_parser", "main"]
@@ -345,7 +346,7 @@ def _step_callback(bar: Any) -> Callable[[Any], bool]:
 def _triplet_source(clips: list[Any], size: tuple[int, int], poses: str, *, heldout_fraction: float,
                     quiet: bool) -> Any:
     """The library's one triplet source over the clips, with a progress bar for pose estimation."""
-    from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, TripletSource
+    from adaptation.triplets import ClipFrames, PoseMode, TripletSource
 
     if poses == "given" and not all(c.poses is not None for c in clips):
         bad = next(str(c.root) for c in clips if c.poses is None)
@@ -730,8 +731,9 @@ def build_parser() -> argparse.ArgumentParser:
                         f"(default: {AdaptConfig.mode.value}); full: every weight, a whole checkpoint")
     p.add_argument("--device", type=_device, default="auto",
                    help="where the training steps run: auto (a GPU when torch sees one, else the CPU), cpu, cuda, cuda:N")
-    p.add_argument("--heldout-fraction", type=float, default=0.25, metavar="F",
-                   help="share of the clip's usable triplets held out for the gate (default 0.25, as the service)")
+    p.add_argument("--heldout-fraction", type=float, default=SourceConfig.heldout_fraction, metavar="F",
+                   help=f"share of the clip's usable triplets held out for the gate (default "
+                        f"{SourceConfig.heldout_fraction}, as the service)")
     _training_options(p, default_lr=1e-4)
     p.set_defaults(func=cmd_adapt, resume=False)
 

@@ -15,6 +15,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from adaptation.adapt import DEVICE_PATTERN, AdaptConfig, AdaptMode
 from adaptation.gate import GateConfig
+from adaptation.triplets import MotionConfig, SourceConfig
 from models.registry import DEFAULT_VARIANT
 
 __all__ = ["Settings", "LOOPBACK_HOSTS"]
@@ -132,22 +133,22 @@ class Settings(BaseSettings):
                                     description="learning-rate multiplier of adapter mode")
     batch_size: int = Field(2, ge=1)
     progress_every_s: float = Field(0.5, gt=0)
-    min_motion: float = Field(0.01, ge=0, description="mean |dI| in [0,1] below: static")
-    min_translation_m: float = Field(0.02, ge=0)
-    heldout_fraction: float = Field(0.25, gt=0, lt=1)
-    gate_max_triplets: int = Field(8, ge=1, description="held-out triplets the gate scores")
+    min_motion: float = Field(MotionConfig.min_motion, ge=0, description="mean |dI| in [0,1] below: static")
+    min_translation_m: float = Field(MotionConfig.min_translation_m, ge=0)
+    heldout_fraction: float = Field(SourceConfig.heldout_fraction, gt=0, lt=1)
+    gate_max_triplets: int = Field(SourceConfig.max_heldout, ge=1, description="held-out triplets the gate scores")
     seed_adaptation: int = 0
 
     # Gate (adaptation/gate.py GateConfig documents each default and why).
-    gate_margin: float = Field(0.005, ge=-1.0, lt=1.0, description="required relative photometric gain, strict")
-    gate_max_normal_deg: float = Field(5.0, gt=0, le=180, description="predicted vs mounting normal")
-    gate_height_tolerance: float = Field(0.10, gt=0, description="RANSAC road plane: relative |h_fit/h_c - 1|")
+    gate_margin: float = Field(GateConfig.margin, ge=-1.0, lt=1.0, description="required relative photometric gain, strict")
+    gate_max_normal_deg: float = Field(GateConfig.max_normal_deg, gt=0, le=180, description="predicted vs mounting normal")
+    gate_height_tolerance: float = Field(GateConfig.height_tolerance, gt=0, description="RANSAC road plane: relative |h_fit/h_c - 1|")
     gate_height_worsening: float = Field(GateConfig.height_worsening, ge=0,
                                          description="largest rise of |h_fit/h_c - 1| over the parent's")
-    gate_plane_normal_tolerance_deg: float = Field(2.5, gt=0, le=90, description="RANSAC plane vs normal head")
-    gate_max_road_gamma_gradient: float = Field(0.18, gt=0, description="road gamma flatness (per ray slope)")
-    gate_canary_margin: float = Field(5.0, ge=0, description="allowed relative rise of the canary gamma error")
-    gate_canary_depth_margin: float = Field(5.0, ge=0, description="allowed relative rise of the canary depth error")
+    gate_plane_normal_tolerance_deg: float = Field(GateConfig.plane_normal_tolerance_deg, gt=0, le=90, description="RANSAC plane vs normal head")
+    gate_max_road_gamma_gradient: float = Field(GateConfig.max_road_gamma_gradient, gt=0, description="road gamma flatness (per ray slope)")
+    gate_canary_margin: float = Field(GateConfig.canary_margin, ge=0, description="allowed relative rise of the canary gamma error")
+    gate_canary_depth_margin: float = Field(GateConfig.canary_depth_margin, ge=0, description="allowed relative rise of the canary depth error")
     gate_canary: bool = Field(True, description="score the shipped synthetic canary")
 
     log_json: bool = True
