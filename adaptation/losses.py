@@ -9,9 +9,9 @@ Two departures from the paper, both from METHOD.md's checked identities:
 
 - The homography + residual-flow view ``Ihat_f`` is the depth-path view ``Ihat_d``
   resampled at the same point (identity 3), so its photometric term equals the depth
-  term to float precision (measured: photo_flow == photo_depth to 4 digits on real video)
-  and doubles the cost. Its weight ``w_flow`` is 0 by default; the term is still there for
-  experiments.
+  term to float precision (measured: to 4 digits on real video) and doubled the cost: the
+  loss uses the depth path only. ``adaptation.view_synthesis.warp_homography_path`` keeps the
+  flow-path view, tested equal to the depth path.
 - ``L_plane``: depth cannot see a tilt of the plane with re-expressed gamma (identity 5).
   Once metric poses have made the depth right, road gamma is exactly the normal head's
   error, linear in the ray (``(n - s n*) . r``), so that trend is penalised
@@ -32,7 +32,7 @@ import torch.nn.functional as F
 
 from adaptation.photometric import automask, min_over_sources, photometric_error
 from adaptation.road_mask import road_mask
-from adaptation.view_synthesis import Warped, warp_depth_path, warp_homography_path, warp_with_homography
+from adaptation.view_synthesis import Warped, warp_depth_path, warp_with_homography
 from models import geometry
 from models.checks import GeometryInputError, check_shape
 
@@ -59,8 +59,6 @@ class LossConfig:
         w_homo: weight of the road-homography loss ``L_homo``.
         w_norm: weight of the normal-consistency loss ``L_norm``.
         w_smooth: weight of the edge-aware smoothness ``L_smooth``.
-        w_flow: weight of the homography + residual-flow photometric term (0: not computed;
-            see the module docstring).
         w_road_normal: weight of ``L_road = |n_pred - n_road|``, the distance to the two-view
             road normal of the frame (where the batch measured one). 0 by default: on KITTI 04
             the two-view normals are 0.84 deg (median) from the LiDAR plane, the network's
@@ -85,7 +83,6 @@ class LossConfig:
     w_homo: float = 1.0
     w_norm: float = 0.1
     w_smooth: float = 0.01
-    w_flow: float = 0.0
     w_road_normal: float = 0.0
     w_pose_anchor: float = 0.1
     w_plane: float = 0.3
@@ -98,7 +95,7 @@ class LossConfig:
     max_depth: float = geometry.DEFAULT_MAX_DEPTH
 
     def __post_init__(self) -> None:
-        for name in ("w_homo", "w_norm", "w_smooth", "w_flow", "w_road_normal", "w_pose_anchor"):
+        for name in ("w_homo", "w_norm", "w_smooth", "w_road_normal", "w_pose_anchor"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"LossConfig.{name}: must be a finite number >= 0, got {value}")
@@ -134,7 +131,6 @@ class LossTerms:
     Attributes:
         total: scalar tensor to back-propagate.
         photo_depth: depth-path photometric term (mean over scales).
-        photo_flow: homography + residual-flow photometric term (mean over scales).
         homography: ``L_homo`` (0 when disabled).
         normal: ``L_norm`` (batch mean).
         road_normal: ``L_road`` (mean over frames with a measured road normal; 0 if none).
@@ -147,7 +143,6 @@ class LossTerms:
 
     total: torch.Tensor
     photo_depth: float
-    photo_flow: float
     homography: float
     normal: float
     smooth: float
@@ -161,7 +156,6 @@ class LossTerms:
         return {
             "total": float(self.total.detach()),
             "photo_depth": self.photo_depth,
-            "photo_flow": self.photo_flow,
             "homography": self.homography,
             "normal": self.normal,
             "road_normal": self.road_normal,
@@ -267,9 +261,8 @@ def _photometric_at_scale(
     camera_height: torch.Tensor,
     identity: Sequence[torch.Tensor] | None,
     cfg: LossConfig,
-) -> tuple[PathError, PathError | None]:
-    """Depth-path and (when ``cfg.w_flow > 0``) flow-path errors for one decoder scale,
-    gamma upsampled to full size.
+) -> PathError:
+    """Depth-path errors for one decoder scale, gamma upsampled to full size.
 
     Pixels whose depth is clamped (sky, horizon) stay in the loss with the clamped, far
     depth, so a network cannot escape the loss by predicting invalid depths.
@@ -277,13 +270,7 @@ def _photometric_at_scale(
     gamma = _upsample(gamma, target)
     depth = geometry.depth_from_gamma(gamma, K, normal, camera_height, max_depth=cfg.max_depth).depth
     depth_warps = [warp_depth_path(src.image, depth, K, K, src.R, src.t) for src in sources]
-    depth_path = _path_error(depth_warps, target, cfg.ssim_alpha, identity)
-    if cfg.w_flow == 0:
-        return depth_path, None
-    flow_warps = [
-        warp_homography_path(src.image, gamma, K, K, src.R, src.t, normal, camera_height) for src in sources
-    ]
-    return depth_path, _path_error(flow_warps, target, cfg.ssim_alpha, identity)
+    return _path_error(depth_warps, target, cfg.ssim_alpha, identity)
 
 
 def depth_path_errors(
@@ -299,7 +286,7 @@ def depth_path_errors(
     (full resolution, ``(B, 1, H, W)``), without reducing them: the gate scores two networks on
     the pixels both of their masks keep (arguments as :func:`compute_losses`)."""
     identity = _identity_errors(target, sources, cfg)
-    return [_photometric_at_scale(gamma[s], target, sources, K, normal, camera_height, identity, cfg)[0]
+    return [_photometric_at_scale(gamma[s], target, sources, K, normal, camera_height, identity, cfg)
             for s in cfg.scales]
 
 
@@ -461,17 +448,9 @@ def compute_losses(
         raise GeometryInputError("sources: need at least one source view")
     if max(cfg.scales) >= min(len(gamma), len(sigmoid)):
         raise GeometryInputError(f"gamma: {len(gamma)} scales given, LossConfig.scales needs {cfg.scales}")
-    identity = _identity_errors(target, sources, cfg)
-    photo = [
-        _photometric_at_scale(gamma[s], target, sources, K, normal_pred, camera_height, identity, cfg)
-        for s in cfg.scales
-    ]
-    photo_depth = torch.stack([masked_mean(d.error, d.valid) for d, _ in photo]).mean()
+    photo = depth_path_errors(target, sources, gamma, normal_pred, K, camera_height, cfg)
+    photo_depth = torch.stack([masked_mean(d.error, d.valid) for d in photo]).mean()
     total = photo_depth
-    photo_flow = torch.zeros_like(photo_depth)
-    if cfg.w_flow > 0:
-        photo_flow = torch.stack([masked_mean(f.error, f.valid) for _, f in photo if f is not None]).mean()
-        total = total + cfg.w_flow * photo_flow
     smooth = _multiscale_smoothness(sigmoid, target, cfg.scales)
     norm = normal_loss(normal_pred, normal_ref, cfg.theta_thres_deg).mean()
     road = road_normal_loss(normal_pred, road_normal)
@@ -489,11 +468,10 @@ def compute_losses(
     return LossTerms(
         total=total,
         photo_depth=float(photo_depth.detach()),
-        photo_flow=float(photo_flow.detach()),
         homography=float(homo.detach()),
         normal=float(norm.detach()),
         smooth=float(smooth.detach()),
-        valid_fraction=float(photo[0][0].valid.float().mean()),
+        valid_fraction=float(photo[0].valid.float().mean()),
         road_normal=float(road.detach()),
         plane=float(plane.detach()),
     )
@@ -534,7 +512,6 @@ def compute_depth_losses(
     return LossTerms(
         total=total,
         photo_depth=float(photo.detach()),
-        photo_flow=0.0,
         homography=0.0,
         normal=0.0,
         smooth=float(smooth.detach()),

@@ -91,10 +91,10 @@ def test_compute_losses_finite_and_reduced(plane_triplet, use_homo: bool) -> Non
     cfg = L.LossConfig(use_homography_loss=use_homo)
     terms = L.compute_losses(target, sources, gamma, sigmoid, normal, K, height, normal, cfg)
     values = terms.as_dict()
-    assert set(values) == {"total", "photo_depth", "photo_flow", "homography", "normal", "road_normal", "plane",
+    assert set(values) == {"total", "photo_depth", "homography", "normal", "road_normal", "plane",
                            "pose_anchor", "smooth", "valid_fraction"}
     assert all(math.isfinite(v) for v in values.values())
-    assert terms.total.ndim == 0 and values["normal"] == 0 and values["photo_flow"] == 0  # w_flow 0: not computed
+    assert terms.total.ndim == 0 and values["normal"] == 0
     assert (values["homography"] > 0) == use_homo and values["plane"] >= 0
     expected = (values["photo_depth"] + cfg.w_homo * values["homography"] + cfg.w_plane * values["plane"]
                 + cfg.w_smooth * values["smooth"])
@@ -106,12 +106,10 @@ def test_true_geometry_scores_better_than_wrong_geometry(plane_triplet) -> None:
     target, sources, K, normal, height = plane_triplet
     zero = [torch.zeros(2, 1, H, W)]
     sig = [torch.full((2, 1, H, W), 0.5)]
-    cfg = L.LossConfig(automask=False, scales=(0,), w_flow=1.0)  # the flow path too (METHOD.md identity 3)
+    cfg = L.LossConfig(automask=False, scales=(0,))
     right = L.compute_losses(target, sources, zero, sig, normal, K, height, normal, cfg).as_dict()
     wrong = L.compute_losses(target, sources, [z + 0.08 for z in zero], sig, normal, K, height, normal, cfg).as_dict()
     assert right["photo_depth"] < 0.5 * wrong["photo_depth"]
-    assert right["photo_flow"] < 0.5 * wrong["photo_flow"]
-    assert right["photo_flow"] == pytest.approx(right["photo_depth"], abs=1e-3)
 
 
 def test_compute_losses_gradients_reach_gamma_and_normal(plane_triplet) -> None:

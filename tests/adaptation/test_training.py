@@ -73,7 +73,7 @@ def test_callback_can_stop_a_run(dataset: TripletSource) -> None:
     step = self_supervised_step(model, LossConfig(use_homography_loss=False))
     summary = train(model, dataset, TrainConfig(steps=10, batch_size=1), step, callbacks=[lambda log: log.step >= 2])
     assert summary.steps_done == 2 and summary.stopped_early
-    assert all(set(h) >= {"photo_depth", "photo_flow", "normal"} for h in summary.history)
+    assert all(set(h) >= {"photo_depth", "normal"} for h in summary.history)
 
 
 def test_depth_baseline_trains_supervised_and_self_supervised(dataset: TripletSource) -> None:
@@ -84,7 +84,7 @@ def test_depth_baseline_trains_supervised_and_self_supervised(dataset: TripletSo
     batch: TripletBatch = dataset.batch([0])
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
     result = adaptation_step(model, batch, opt, LossConfig(use_homography_loss=False))
-    assert result.updated and result.terms["photo_depth"] > 0 and result.terms["photo_flow"] == 0.0
+    assert result.updated and result.terms["photo_depth"] > 0
 
 
 def test_depth_objective_is_lower_for_true_depth_than_for_wrong_depth(dataset: TripletSource) -> None:
