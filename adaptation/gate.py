@@ -53,10 +53,10 @@ What each geometric check sees (all at the held-out input size):
 The canary (:func:`load_canary`) is a fixed set of synthetic frames with exact ground truth
 shipped in the package (``adaptation/canary/canary.npz``, made by
 ``scripts/make_canary.py``) from the base model's training domains. Both networks run on it
-at the parent's nominal input size (``model.config.width x height``; image resized with
-:func:`models.images.resize_rgb`, intrinsics with :func:`models.camera.scale_intrinsics`),
-gamma is resized bilinearly to the ground-truth resolution and depth follows in closed form
-(the evaluation protocol of :mod:`adaptation.evaluation.evaluate`, direct path, 80 m cap).
+at the parent's nominal input size (``model.config.width x height``) through the one
+prediction pipeline (:func:`models.predict.predict_batch`, once per network: gamma at the
+ground truth's resolution, depth in closed form) and are scored as the evaluation protocol of
+:mod:`adaptation.evaluation.evaluate` scores (direct path, 80 m cap).
 
 Convention:
     METHOD.md: ``n`` up, ``gamma = h / d``, road gamma 0, z-depth, OpenCV camera frame.
@@ -82,15 +82,16 @@ import torch
 import torch.nn.functional as F
 
 from adaptation.batch import TripletBatch
-from models.camera import scale_intrinsics
-from models.images import resize_rgb
+from models.camera import PinholeCamera
 from adaptation.losses import LossConfig
 from adaptation.evaluation.metrics import DEPTH_CAP, depth_metrics, evaluation_mask, gamma_metrics, mean_metrics
 from models.ransac import fit_road_plane, lower_trapezoid_roi, pixel_points
 from adaptation.losses import PathError, masked_mean
 from adaptation.step import photometric_maps
 from models.checks import GeometryInputError
-from models.geometry import depth_from_gamma
+from models.geometry import DEFAULT_MAX_DEPTH, depth_from_gamma
+from models.predict import predict_batch
+from models.runtime import TorchRuntime
 
 __all__ = [
     "CANARY_PATH",
@@ -388,42 +389,31 @@ def _run(model: torch.nn.Module, fn):
         model.train(was_training)
 
 
-def _device(model: torch.nn.Module) -> torch.device:
-    for p in model.parameters():
-        return p.device
-    return torch.device("cpu")
-
-
 def canary_scores(model: torch.nn.Module, canary: Canary, size: tuple[int, int]) -> tuple[float, float]:
-    """Mean over canary frames of gamma Abs Diff and metric depth Abs Rel (80 m cap).
+    """Mean over canary frames of gamma Abs Diff and metric depth Abs Rel (80 m cap), through the
+    one prediction pipeline (:func:`models.predict.predict_batch`: one forward of every frame at
+    ``size``, maps at the frames' size, depth in closed form) and scored as
+    :mod:`adaptation.evaluation.evaluate` scores (a pixel left without depth counts as far).
 
     Args:
-        model: GfM-like (``model(image) -> GfMOutput``).
+        model: GfM-like (``model(image) -> GfMOutput``, with a ``config``).
         canary: frames with ground truth.
         size: model input ``(width, height)``.
 
     Returns:
         ``(gamma_abs_diff, depth_abs_rel)``; NaN when the outputs are not finite.
     """
-    w, h = size
     H, W = canary.images.shape[1:3]
-    images = np.stack([resize_rgb(img, w, h) for img in canary.images])
-    device = _device(model)
-    x = torch.from_numpy(np.ascontiguousarray(images.transpose(0, 3, 1, 2))).float().div(255.0).to(device)
-    out = _run(model, lambda: model(x))
-    gamma = F.interpolate(out.gamma[0].float(), size=(H, W), mode="bilinear", align_corners=False)
-    normal = out.normal.float()
-    if not (bool(torch.isfinite(gamma).all()) and bool(torch.isfinite(normal).all())):
+    cameras = [PinholeCamera(canary.K[i], W, H, float(canary.camera_height[i])) for i in range(len(canary))]
+    predictions = predict_batch(TorchRuntime(model), list(canary.images), cameras, input_size=size,
+                                output_sizes=[(W, H)] * len(canary))
+    if not all(np.isfinite(p.gamma).all() and np.isfinite(p.normal).all() for p in predictions):
         return math.nan, math.nan
-    normal = F.normalize(normal, dim=-1)
-    K = torch.from_numpy(canary.K).float().to(device)
-    depth = depth_from_gamma(gamma, K, normal, torch.from_numpy(canary.camera_height).float().to(device)).depth
-    g_np, d_np = gamma[:, 0].cpu().numpy(), depth[:, 0].cpu().numpy()
     gm, dm = [], []
-    for i in range(len(canary)):
+    for i, p in enumerate(predictions):
         mask = evaluation_mask(canary.depth[i], canary.valid[i], max_depth=DEPTH_CAP)
-        gm.append(gamma_metrics(g_np[i], canary.gamma[i], mask))
-        dm.append(depth_metrics(d_np[i], canary.depth[i], mask))
+        gm.append(gamma_metrics(p.gamma, canary.gamma[i], mask))
+        dm.append(depth_metrics(np.where(p.valid, p.depth, DEFAULT_MAX_DEPTH), canary.depth[i], mask))
     return float(mean_metrics(gm).abs_diff), float(mean_metrics(dm).abs_rel)
 
 

@@ -24,7 +24,7 @@ from adaptation.losses import LossConfig
 from adaptation.synthetic.domains import DOMAINS, render_clip
 from models.checkpoint import load_checkpoint
 from models.geometry import depth_from_gamma, normal_from_pitch_roll, pixel_rays
-from models.gfm import GfMOutput
+from models.gfm import NUM_SCALES, GfMOutput
 from models.registry import default_weights_path
 
 SIZE = (128, 64)  # test input (w, h); the base runs at 320x96 but accepts multiples of 32
@@ -66,8 +66,8 @@ class Perturbed(nn.Module):
         Ks = torch.from_numpy(scale_intrinsics(K, (full[1], full[0]), (W, H))).float()
         return pixel_rays(Ks, H, W)  # (B, 3, H, W)
 
-    def forward(self, image: torch.Tensor) -> GfMOutput:
-        out = self.base(image)
+    def forward(self, image: torch.Tensor, num_scales: int = NUM_SCALES) -> GfMOutput:
+        out = self.base(image, num_scales=num_scales)
         B, _, H0, W0 = image.shape
         n = out.normal
         gammas = []

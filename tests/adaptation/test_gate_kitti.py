@@ -20,7 +20,7 @@ from adaptation.losses import LossConfig
 from adaptation.training import TrainConfig
 from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, TripletSource
 from models.checkpoint import load_checkpoint
-from models.gfm import GfMOutput
+from models.gfm import NUM_SCALES, GfMOutput
 from models.registry import default_weights_path
 
 KITTI = Path(os.environ.get("GFM_KITTI_DIR") or Path(__file__).resolve().parents[3] / "shared" / "data"
@@ -35,8 +35,8 @@ class Halved(torch.nn.Module):
         super().__init__()
         self.model, self.config = model, model.config
 
-    def forward(self, image: torch.Tensor) -> GfMOutput:
-        out = self.model(image)
+    def forward(self, image: torch.Tensor, num_scales: int = NUM_SCALES) -> GfMOutput:
+        out = self.model(image, num_scales=num_scales)
         return GfMOutput(gamma=[0.5 * g for g in out.gamma], sigmoid=out.sigmoid, normal=out.normal, logits=out.logits)
 
 
