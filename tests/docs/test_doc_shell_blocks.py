@@ -139,7 +139,8 @@ def test_http_api_walk_through(server: LiveServer, tmp_path: Path) -> None:
     blocks = [on_port(b, server.port) for b in page_blocks("docs/HTTP_API.md")]
     assert len(blocks) >= 6
     outputs = run_blocks(blocks, tmp_path, _service_env(tmp_path / "home"), "docs/HTTP_API.md")
-    assert '"scope":"admin","auth_enabled":true' in outputs[0] and '"scope":"infer"' in outputs[0]
+    assert '"scope":"admin","scopes":["infer","ingest","read","admin"],"cameras":null,"auth_enabled":true' in outputs[0]
+    assert '"scope":"infer","scopes":["infer"]' in outputs[0]
     # what the walk-through did, seen through the API
     camera = _get(server, "/v1/cameras/cam1")
     assert camera["intrinsics"]["width"] == 128
