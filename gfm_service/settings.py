@@ -139,7 +139,7 @@ class Settings(BaseSettings):
     gate_max_triplets: int = Field(SourceConfig.max_heldout, ge=1, description="held-out triplets the gate scores")
     seed_adaptation: int = 0
 
-    # Gate (adaptation/gate.py GateConfig documents each default and why).
+    # Gate (adaptation/gate/config.py GateConfig documents each default and why).
     gate_margin: float = Field(GateConfig.margin, ge=-1.0, lt=1.0, description="required relative photometric gain, strict")
     gate_max_normal_deg: float = Field(GateConfig.max_normal_deg, gt=0, le=180, description="predicted vs mounting normal")
     gate_height_tolerance: float = Field(GateConfig.height_tolerance, gt=0, description="RANSAC road plane: relative |h_fit/h_c - 1|")

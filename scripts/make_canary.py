@@ -1,7 +1,7 @@
 """Render the gate's canary: a few synthetic frames with exact ground truth, shipped in the package.
 
 The canary (``adaptation/canary/canary.npz``) guards the acceptance gate
-(``adaptation/gate.py``) against forgetting and collapse: a candidate whose gamma or depth
+(``adaptation/gate/``) against forgetting and collapse: a candidate whose gamma or depth
 error on these frames rises past a margin over its parent's is rejected. The frames come
 from the four domains the shipped base weights were trained on (``docs/MODEL_CARD.md``:
 ``kitti-like``, ``urban-curbs``, ``suburban-slopes``, ``rural-rough-pitched``), from world

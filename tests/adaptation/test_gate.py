@@ -1,4 +1,4 @@
-"""The acceptance gate (adaptation/gate.py) on the real shipped base model.
+"""The acceptance gate (adaptation/gate/) on the real shipped base model.
 
 Bad candidates are the base wrapped in small modules that perturb its outputs
 (models/gfm.py GfMOutput); each must be rejected by a named check, with its number. A
@@ -354,7 +354,7 @@ def test_both_networks_are_scored_on_one_common_mask():
 def test_one_odd_frame_neither_rejects_nor_passes_alone():
     """The geometric numbers are medians over the frames measured: one outlier frame (a truck in
     the road region) moves them little, and fewer than half measured is no measurement."""
-    from adaptation.gate import _robust
+    from adaptation.gate.road_geometry import _robust
 
     assert _robust([1.01, 1.02, 0.99, 1.6, 1.0]) == pytest.approx(1.01)
     assert _robust([1.01, math.nan, 1.03, 1.0]) == pytest.approx(1.01)
