@@ -1,0 +1,212 @@
+"""What pose estimation is told (:class:`PoseEstimationConfig`) and what it answers
+(:class:`PairEstimate` per frame pair, :class:`EstimatedPoses` per clip)."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["EstimatedPoses", "PairEstimate", "PoseEstimationConfig", "failed_pair"]
+
+
+@dataclass(frozen=True)
+class PoseEstimationConfig:
+    """Thresholds and knobs of the two-view pose estimator (px are at native resolution).
+
+    Attributes:
+        max_corners: Shi-Tomasi corners on the whole frame.
+        corner_quality: their quality level (fraction of the best corner response).
+        road_max_corners: extra corners inside the road trapezoid.
+        road_corner_quality: their (lower) quality level.
+        min_corner_distance_px: minimum distance between corners (px).
+        lk_window_px: Lucas-Kanade window side (px, odd).
+        lk_levels: pyramid levels above the base image.
+        fb_max_error_px: forward-backward tracking error a track may have (px).
+        ransac_threshold_px: essential-matrix RANSAC threshold (px, Sampson distance).
+        ransac_confidence: RANSAC confidence.
+        min_tracks: fewer surviving tracks -> ``"textureless"`` / ``"few_tracks"``.
+        min_parallax_px: median track length below this -> ``"static"`` (checked before the
+            essential matrix, which is undefined without translation).
+        min_translation_parallax_px: median rotation-compensated flow of the inliers
+            (``|p_{k+1} - K R K^-1 p_k|``) below this -> ``"low_parallax"`` (pure rotation).
+        min_inliers: essential-matrix inliers (after cheirality) below this -> ``"few_inliers"``.
+        min_inlier_ratio: inliers / tracks below this -> ``"low_inlier_ratio"``.
+        roi_top, roi_top_width, roi_bottom_width: lower road trapezoid
+            (:func:`models.ransac.lower_trapezoid_roi` fractions).
+        max_road_depth: road points farther than this many camera heights are not used
+            (their triangulated depth is too noisy).
+        min_road_points: plane inliers below this -> ``"few_road_points"``.
+        plane_threshold: plane RANSAC inlier distance as a fraction of the camera height
+            (0.03 is 5 cm at 1.65 m; unit free, since the triangulation has ``|t| = 1``).
+        plane_iterations: plane RANSAC hypotheses.
+        max_normal_angle_deg: road normal vs mounting normal; hypotheses beyond it are
+            discarded and a final normal beyond it -> ``"road_normal"``. 5 degrees, the gate's
+            normal limit (``GateConfig.max_normal_deg``): on KITTI 04 it keeps 50 of 50 pairs
+            against 46 at 3 degrees with the same errors, and with the mounting pitch stated 4
+            degrees wrong 49 of 50 against 11 (``benchmarks/pose_normal_limit.py``).
+        dense_refine: refine the plane ``m = n / h`` by dense photometric alignment of the
+            road trapezoid through the plane homography (coarse to fine, Gauss-Newton, Huber,
+            with a gain/bias brightness model). Uses every textured road pixel instead of the
+            ~100 tracked corners; on KITTI 04 with its GT poses it cuts the spread of the
+            fitted camera height from ~8 % to ~2 %.
+        dense_levels: pyramid levels of the dense alignment.
+        dense_iterations: Gauss-Newton iterations per level.
+        dense_max_width: the finest level used is the first whose width is <= this (px);
+            finer levels cost time and, measured on KITTI, add no accuracy.
+        dense_tukey: Tukey (redescending) instead of Huber weights in the dense alignment.
+        dense_min_gradient: road pixels whose gradient magnitude (8-bit levels per px) is
+            below this carry no information and are skipped.
+        max_speed: plausible translation per frame (m); above -> ``"implausible_speed"``.
+        max_rotation_deg: plausible rotation per frame (deg); above -> ``"implausible_rotation"``.
+        min_image_side: frames with a smaller side (px) -> ``"image_too_small"``.
+        seed: seed of the plane RANSAC (OpenCV's RANSAC is seeded through ``cv2.setRNGSeed``).
+    """
+
+    max_corners: int = 2000
+    corner_quality: float = 0.01
+    road_max_corners: int = 1500
+    road_corner_quality: float = 0.001
+    min_corner_distance_px: float = 7.0
+    lk_window_px: int = 21
+    lk_levels: int = 3
+    fb_max_error_px: float = 0.5
+    ransac_threshold_px: float = 1.0
+    ransac_confidence: float = 0.999
+    min_tracks: int = 40
+    min_parallax_px: float = 1.0
+    min_translation_parallax_px: float = 0.5
+    min_inliers: int = 30
+    min_inlier_ratio: float = 0.3
+    roi_top: float = 0.55
+    roi_top_width: float = 0.4
+    roi_bottom_width: float = 1.0
+    max_road_depth: float = 25.0
+    min_road_points: int = 15
+    plane_threshold: float = 0.03
+    plane_iterations: int = 2000
+    max_normal_angle_deg: float = 5.0
+    dense_refine: bool = True
+    dense_levels: int = 3
+    dense_iterations: int = 8
+    dense_max_width: int = 640
+    dense_min_gradient: float = 0.5
+    dense_tukey: bool = True
+    max_speed: float = 6.0
+    max_rotation_deg: float = 10.0
+    min_image_side: int = 32
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class PairEstimate:
+    """Relative pose of frames ``(k, k+1)`` with its quality numbers.
+
+    Attributes:
+        T: ``(4, 4)`` float64, frame k -> frame k+1 rigid transform, ``P_{k+1} = R P_k + t``,
+            t in metres. When ``ok`` is False it is the best partial estimate (identity where
+            nothing could be estimated, zero translation where the scale is unknown) and is
+            not a metric pose.
+        ok: passed the quality test.
+        reason: why not, when not ok (``"static"``, ``"textureless"``, ``"few_road_points"``, ...).
+        inliers: essential-matrix inliers (after the cheirality check).
+        inlier_ratio: inliers / forward-backward consistent tracks.
+        parallax_px: median flow magnitude of the inliers (px, native resolution); before the
+            essential matrix (static pairs) the median over all tracks.
+        road_points: road points the plane was fitted to (plane inliers).
+        road_normal: ``(3,)`` unit up normal of the road plane in frame k's camera (NaN if none).
+        normal_angle_deg: angle between road_normal and the mounting normal (deg; NaN if none).
+        scale: metres per unit of the essential-matrix translation (= |t| in m; NaN if none).
+    """
+
+    T: np.ndarray
+    ok: bool
+    reason: str | None
+    inliers: int
+    inlier_ratio: float
+    parallax_px: float
+    road_points: int
+    road_normal: np.ndarray
+    normal_angle_deg: float
+    scale: float
+
+    def as_dict(self) -> dict:
+        """JSON-friendly dict (NaN becomes None)."""
+
+        def f(x: float) -> float | None:
+            return None if not math.isfinite(x) else float(x)
+
+        return {
+            "T": self.T.tolist(),
+            "ok": bool(self.ok),
+            "reason": self.reason,
+            "inliers": int(self.inliers),
+            "inlier_ratio": f(self.inlier_ratio),
+            "parallax_px": f(self.parallax_px),
+            "road_points": int(self.road_points),
+            "road_normal": None if not np.isfinite(self.road_normal).all() else [float(x) for x in self.road_normal],
+            "normal_angle_deg": f(self.normal_angle_deg),
+            "scale": f(self.scale),
+        }
+
+
+@dataclass(frozen=True)
+class EstimatedPoses:
+    """Poses of a clip estimated pair by pair.
+
+    Attributes:
+        poses: ``(N, 4, 4)`` camera-to-world, frame 0 = world, chained from the pairs; a failed
+            pair is bridged with the motion of the nearest ok pair (previous, else next;
+            identity if none) and flagged in ``pair_ok``.
+        pairs: ``N - 1`` :class:`PairEstimate`, pair k is frames ``(k, k+1)``.
+        pair_ok: ``(N - 1,)`` bool.
+        road_normals: ``(N, 3)`` per-frame unit road normal in that frame's camera, averaged
+            from the adjacent ok pairs (pair k's normal for frame k, pair k-1's normal
+            rotated into frame k); NaN rows where neither is ok.
+    """
+
+    poses: np.ndarray
+    pairs: list[PairEstimate]
+    pair_ok: np.ndarray
+    road_normals: np.ndarray
+
+    def usable_targets(self) -> list[int]:
+        """Target frames ``t`` in ``1 .. N-2`` whose pairs ``(t-1, t)`` and ``(t, t+1)`` are both ok."""
+        return [t for t in range(1, len(self.poses) - 1) if self.pair_ok[t - 1] and self.pair_ok[t]]
+
+    def summary(self) -> dict:
+        """Counts and medians: pairs ok / dropped (by reason), parallax, inliers, speed, normal angle."""
+        ok = [p for p in self.pairs if p.ok]
+
+        def med(vals: list[float]) -> float | None:
+            vals = [v for v in vals if math.isfinite(v)]
+            return float(np.median(vals)) if vals else None
+
+        return {
+            "frames": int(len(self.poses)),
+            "pairs": len(self.pairs),
+            "pairs_ok": len(ok),
+            "pairs_dropped": len(self.pairs) - len(ok),
+            "dropped_reasons": dict(Counter(p.reason for p in self.pairs if not p.ok)),
+            "usable_targets": len(self.usable_targets()),
+            "median_parallax_px": med([p.parallax_px for p in self.pairs]),
+            "median_inliers": med([float(p.inliers) for p in self.pairs]),
+            "median_inlier_ratio": med([p.inlier_ratio for p in self.pairs]),
+            "median_road_points": med([float(p.road_points) for p in ok]),
+            "median_speed_m": med([p.scale for p in ok]),
+            "median_normal_angle_deg": med([p.normal_angle_deg for p in ok]),
+        }
+
+
+_NAN3 = np.full(3, np.nan)
+
+
+def failed_pair(reason: str, *, T: np.ndarray | None = None, inliers: int = 0, inlier_ratio: float = float("nan"),
+          parallax: float = float("nan"), road_points: int = 0, normal: np.ndarray = _NAN3,
+          angle: float = float("nan"), scale: float = float("nan")) -> PairEstimate:
+    return PairEstimate(T=np.eye(4) if T is None else T, ok=False, reason=reason, inliers=int(inliers),
+                        inlier_ratio=float(inlier_ratio), parallax_px=float(parallax), road_points=int(road_points),
+                        road_normal=np.asarray(normal, dtype=np.float64).copy(), normal_angle_deg=float(angle),
+                        scale=float(scale))

@@ -1,0 +1,222 @@
+"""Metric relative poses of frame pairs and of whole clips (the public API)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import cv2
+import numpy as np
+
+from adaptation.pose_estimation.config import EstimatedPoses, PairEstimate, PoseEstimationConfig, failed_pair
+from adaptation.pose_estimation.road_plane import road_plane
+from adaptation.pose_estimation.tracking import gray, road_roi, track
+from adaptation.pose_estimation.two_view import angle_deg, check_inputs, rigid, rotation_angle_deg
+
+__all__ = ["estimate_pair", "estimate_poses", "road_plane_from_pose"]
+
+
+def estimate_pair(
+    frame_a: np.ndarray,
+    frame_b: np.ndarray,
+    K: np.ndarray,
+    camera_height: float,
+    normal_ref: np.ndarray,
+    cfg: PoseEstimationConfig = PoseEstimationConfig(),
+) -> PairEstimate:
+    """Metric relative pose of frame a -> frame b from tracks, the essential matrix and the road.
+
+    Args:
+        frame_a: ``(H, W, 3)`` uint8 RGB, frame k (native resolution).
+        frame_b: ``(H, W, 3)`` uint8 RGB, frame k+1.
+        K: ``(3, 3)`` intrinsics (px of these frames).
+        camera_height: camera height above the road (m), > 0.
+        normal_ref: ``(3,)`` mounting normal (up) in the camera frame.
+        cfg: thresholds.
+
+    Return:
+        :class:`PairEstimate`; ``T`` maps frame-a points to frame b, ``P_b = R P_a + t`` (m).
+        Degenerate input (static, textureless, tiny, no road) gives ``ok=False`` with a reason,
+        never an exception.
+
+    Raises:
+        ValueError: malformed arguments (shapes, K, normal, non-positive camera height).
+    """
+    K, n_ref = check_inputs(frame_a, frame_b, K, normal_ref)
+    if not camera_height > 0:
+        raise ValueError(f"camera_height: must be > 0, got {camera_height}")
+    ga, gb = gray(frame_a), gray(frame_b)
+    h, w = ga.shape
+    if min(h, w) < cfg.min_image_side:
+        return failed_pair("image_too_small")
+    roi = road_roi(h, w, cfg)
+    try:
+        tracks = track(ga, gb, roi, cfg)
+    except cv2.error:
+        return failed_pair("tracking_failed")
+    if tracks is None:
+        return failed_pair("textureless")
+    pa, pb = tracks
+    if pa.shape[0] < cfg.min_tracks:
+        return failed_pair("few_tracks", parallax=float(np.median(np.linalg.norm(pb - pa, axis=1))) if len(pa) else float("nan"))
+    flow = np.linalg.norm(pb - pa, axis=1)
+    if float(np.median(flow)) < cfg.min_parallax_px:
+        return failed_pair("static", parallax=float(np.median(flow)))
+
+    try:
+        cv2.setRNGSeed(cfg.seed)
+        E, mask = cv2.findEssentialMat(pa, pb, K, method=cv2.RANSAC, prob=cfg.ransac_confidence,
+                                       threshold=cfg.ransac_threshold_px)
+        if E is None or E.shape != (3, 3):
+            return failed_pair("essential_matrix", parallax=float(np.median(flow)))
+        n_good, R, t, mask2 = cv2.recoverPose(E, pa, pb, K, mask=mask.copy())
+    except cv2.error:
+        return failed_pair("essential_matrix", parallax=float(np.median(flow)))
+    inl = mask2.ravel() > 0
+    n_inl = int(inl.sum())
+    ratio = n_inl / pa.shape[0]
+    t = t.ravel() / max(np.linalg.norm(t), 1e-12)
+    parallax = float(np.median(flow[inl])) if n_inl else float(np.median(flow))
+    T_dir = rigid(R, np.zeros(3))
+    common = dict(T=T_dir, inliers=n_inl, inlier_ratio=ratio, parallax=parallax)
+    if n_inl < cfg.min_inliers:
+        return failed_pair("few_inliers", **common)
+    if ratio < cfg.min_inlier_ratio:
+        return failed_pair("low_inlier_ratio", **common)
+    rot_flow = np.linalg.norm(pb[inl] - cv2.perspectiveTransform(pa[inl].reshape(-1, 1, 2), K @ R @ np.linalg.inv(K)).reshape(-1, 2), axis=1)
+    if float(np.median(rot_flow)) < cfg.min_translation_parallax_px:
+        return failed_pair("low_parallax", **common)
+    if rotation_angle_deg(R) > cfg.max_rotation_deg:
+        return failed_pair("implausible_rotation", **common)
+
+    plane = road_plane(K, R, t, pa[inl], pb[inl], roi, n_ref, cfg, ga, gb)
+    if isinstance(plane, str):
+        return failed_pair(plane, **common)
+    n, h_unit, road_pts = plane
+    angle = angle_deg(n, n_ref)
+    scale = camera_height / h_unit
+    T = rigid(R, t * scale)
+    full = dict(T=T, inliers=n_inl, inlier_ratio=ratio, parallax=parallax, road_points=road_pts, normal=n,
+                angle=angle, scale=scale)
+    if angle > cfg.max_normal_angle_deg:
+        return failed_pair("road_normal", **full)
+    if scale > cfg.max_speed:
+        return failed_pair("implausible_speed", **full)
+    return PairEstimate(T=T, ok=True, reason=None, inliers=n_inl, inlier_ratio=float(ratio), parallax_px=parallax,
+                        road_points=road_pts, road_normal=n, normal_angle_deg=angle, scale=float(scale))
+
+
+def road_plane_from_pose(
+    frame_a: np.ndarray,
+    frame_b: np.ndarray,
+    K: np.ndarray,
+    T_ab: np.ndarray,
+    normal_ref: np.ndarray,
+    cfg: PoseEstimationConfig = PoseEstimationConfig(),
+) -> tuple[np.ndarray, float] | None:
+    """Road plane of frame a from road points triangulated with a GIVEN relative pose.
+
+    Tracks are filtered by their epipolar (Sampson) distance to the given pose's essential
+    matrix (``ransac_threshold_px``), then the road plane is fitted as in :func:`estimate_pair`.
+
+    Args:
+        frame_a, frame_b: ``(H, W, 3)`` uint8 RGB frames k and k+1.
+        K: ``(3, 3)`` intrinsics (px).
+        T_ab: ``(4, 4)`` frame a -> frame b, ``P_b = R P_a + t`` (any metric, e.g. metres).
+        normal_ref: ``(3,)`` mounting normal (up).
+        cfg: thresholds.
+
+    Return:
+        ``(unit up normal (3,) in frame a, camera height in the metric of T_ab)``, or None
+        (too little texture or parallax, no admissible road plane).
+    """
+    K, n_ref = check_inputs(frame_a, frame_b, K, normal_ref)
+    T_ab = np.asarray(T_ab, dtype=np.float64)
+    R, t = T_ab[:3, :3], T_ab[:3, 3]
+    if T_ab.shape != (4, 4) or not np.isfinite(T_ab).all() or np.linalg.norm(t) < 1e-12:
+        return None
+    ga, gb = gray(frame_a), gray(frame_b)
+    h, w = ga.shape
+    if min(h, w) < cfg.min_image_side:
+        return None
+    roi = road_roi(h, w, cfg)
+    try:
+        tracks = track(ga, gb, roi, cfg)
+    except cv2.error:
+        return None
+    if tracks is None or tracks[0].shape[0] < cfg.min_tracks:
+        return None
+    pa, pb = tracks
+    tn = np.linalg.norm(t)
+    tu = t / tn
+    E = np.array([[0, -tu[2], tu[1]], [tu[2], 0, -tu[0]], [-tu[1], tu[0], 0]]) @ R
+    F = np.linalg.inv(K).T @ E @ np.linalg.inv(K)
+    xa = np.concatenate([pa, np.ones((len(pa), 1))], axis=1)
+    xb = np.concatenate([pb, np.ones((len(pb), 1))], axis=1)
+    Fx = xa @ F.T
+    Ftx = xb @ F
+    num = np.einsum("ij,ij->i", xb, Fx) ** 2
+    den = Fx[:, 0] ** 2 + Fx[:, 1] ** 2 + Ftx[:, 0] ** 2 + Ftx[:, 1] ** 2
+    keep = num / np.maximum(den, 1e-18) < cfg.ransac_threshold_px**2
+    plane = road_plane(K, R, tu, pa[keep], pb[keep], roi, n_ref, cfg, ga, gb)
+    if isinstance(plane, str):
+        return None
+    n, h_unit, _ = plane
+    return n, float(h_unit * tn)
+
+
+def estimate_poses(
+    frames: Sequence[np.ndarray],
+    K: np.ndarray,
+    camera_height: float,
+    normal_ref: np.ndarray,
+    cfg: PoseEstimationConfig = PoseEstimationConfig(),
+    progress: Callable[[int, int], None] | None = None,
+) -> EstimatedPoses:
+    """Camera-to-world poses of a clip, chained from :func:`estimate_pair` on consecutive frames.
+
+    Args:
+        frames: ``N >= 2`` frames, each ``(H, W, 3)`` uint8 RGB at native resolution.
+        K: ``(3, 3)`` intrinsics (px).
+        camera_height: camera height above the road (m).
+        normal_ref: ``(3,)`` mounting normal (up).
+        cfg: thresholds.
+        progress: called as ``progress(done_pairs, total_pairs)`` after each pair.
+
+    Return:
+        :class:`EstimatedPoses` (frame 0 is the world frame; failed pairs bridged and flagged).
+
+    Raises:
+        ValueError: fewer than 2 frames, or malformed arguments.
+    """
+    n = len(frames)
+    if n < 2:
+        raise ValueError(f"frames: need at least 2, got {n}")
+    pairs: list[PairEstimate] = []
+    for k in range(n - 1):
+        pairs.append(estimate_pair(frames[k], frames[k + 1], K, camera_height, normal_ref, cfg))
+        if progress is not None:
+            progress(k + 1, n - 1)
+    ok = np.array([p.ok for p in pairs], dtype=bool)
+    rel = []
+    for k, p in enumerate(pairs):
+        if p.ok:
+            rel.append(p.T)
+            continue
+        prev = [j for j in range(k - 1, -1, -1) if ok[j]]
+        nxt = [j for j in range(k + 1, n - 1) if ok[j]]
+        j = prev[0] if prev else (nxt[0] if nxt else None)
+        rel.append(np.eye(4) if j is None else pairs[j].T)  # constant velocity bridge
+    poses = np.empty((n, 4, 4))
+    poses[0] = np.eye(4)
+    for k, T in enumerate(rel):
+        poses[k + 1] = poses[k] @ np.linalg.inv(T)
+    normals = np.full((n, 3), np.nan)
+    for i in range(n):
+        acc = np.zeros(3)
+        if i < n - 1 and ok[i]:
+            acc += pairs[i].road_normal
+        if i > 0 and ok[i - 1]:
+            acc += pairs[i - 1].T[:3, :3] @ pairs[i - 1].road_normal  # normal of frame i-1 rotated into frame i
+        if np.linalg.norm(acc) > 0:
+            normals[i] = acc / np.linalg.norm(acc)
+    return EstimatedPoses(poses=poses, pairs=pairs, pair_ok=ok, road_normals=normals)

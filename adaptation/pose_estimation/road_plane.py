@@ -1,0 +1,257 @@
+"""The road plane of a frame pair in the units of ``|t| = 1``: a RANSAC plane of triangulated road
+tracks whose normal is near the mounting normal, refined by dense photometric alignment of the road
+through the plane homography; its height gives the pair's metric scale."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from adaptation.pose_estimation.config import PoseEstimationConfig
+from adaptation.pose_estimation.two_view import triangulate
+
+__all__ = ["road_plane"]
+
+
+def _constrained_plane_ransac(points: np.ndarray, normal_ref: np.ndarray, max_angle_deg: float, threshold: float,
+                              iterations: int, seed: int) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """Vectorised three-point RANSAC over planes whose up normal is within ``max_angle_deg`` of ``normal_ref``.
+
+    Args:
+        points: ``(M, 3)`` points.
+        normal_ref: ``(3,)`` unit up reference.
+        max_angle_deg: admissible hypotheses (deg).
+        threshold: inlier distance (units of the points).
+        iterations: hypotheses drawn.
+        seed: sampler seed.
+
+    Return:
+        ``(normal (3,), h, inliers (M,) bool)`` with plane ``normal . P + h = 0`` (normal up,
+        refined by total least squares on the inliers), or None if no admissible hypothesis.
+    """
+    m = points.shape[0]
+    if m < 3:
+        return None
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, m, size=(iterations, 3))
+    p1, p2, p3 = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
+    cross = np.cross(p2 - p1, p3 - p1)  # K x 3
+    norm = np.linalg.norm(cross, axis=1)
+    ok = norm > 1e-12
+    normals = cross[ok] / norm[ok, None]
+    normals *= np.where(normals @ normal_ref < 0, -1.0, 1.0)[:, None]  # orient up
+    adm = normals @ normal_ref >= math.cos(math.radians(max_angle_deg))
+    if not adm.any():
+        return None
+    normals = normals[adm]
+    offsets = -np.einsum("kj,kj->k", normals, p1[ok][adm])
+    dist = np.abs(points @ normals.T + offsets[None, :])  # M x K
+    counts = (dist < threshold).sum(axis=0)
+    best = int(np.argmax(counts))
+    n, c = normals[best], float(offsets[best])
+    inl = np.abs(points @ n + c) < threshold
+    for _ in range(2):
+        if inl.sum() < 3:
+            break
+        cen = points[inl].mean(axis=0)
+        _, _, vt = np.linalg.svd(points[inl] - cen, full_matrices=False)
+        cn = vt[-1] * (1.0 if vt[-1] @ normal_ref >= 0 else -1.0)
+        cc = -float(cn @ cen)
+        cinl = np.abs(points @ cn + cc) < threshold
+        if cinl.sum() < inl.sum():
+            break
+        n, c, inl = cn, cc, cinl
+    return n, c, inl
+
+
+def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Sample ``(H, W, C)`` at float px ``x, y`` ``(M,)`` (caller keeps them inside) -> ``(M, C)``."""
+    x0 = np.floor(x).astype(np.int64)
+    y0 = np.floor(y).astype(np.int64)
+    fx = (x - x0)[:, None]
+    fy = (y - y0)[:, None]
+    return (img[y0, x0] * (1 - fx) * (1 - fy) + img[y0, x0 + 1] * fx * (1 - fy)
+            + img[y0 + 1, x0] * (1 - fx) * fy + img[y0 + 1, x0 + 1] * fx * fy).astype(np.float64)
+
+
+def _level_intrinsics(K: np.ndarray, from_size: tuple[int, int], to_size: tuple[int, int]) -> np.ndarray:
+    """Intrinsics after resizing ``(W, H)`` -> ``(W', H')`` (pixel-centre convention of cv2.resize)."""
+    sx, sy = to_size[0] / from_size[0], to_size[1] / from_size[1]
+    Ks = K.astype(np.float64).copy()
+    Ks[0, 0] *= sx
+    Ks[0, 1] *= sx
+    Ks[1, 1] *= sy
+    Ks[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    Ks[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return Ks
+
+
+def _photometric_cost(A: np.ndarray, B: np.ndarray, Ks: np.ndarray, R: np.ndarray, t: np.ndarray, m: np.ndarray,
+                      r: np.ndarray, Ia: np.ndarray) -> float:
+    """Mean |I_b(H p) - I_a(p)| over pixels that land inside B (inf if fewer than half do)."""
+    y = r @ R.T - np.outer(r @ m, t)
+    z = y[:, 2]
+    ok = (z > 1e-6) & (-(r @ m) > 0)
+    zs = np.where(ok, z, 1.0)
+    qx = Ks[0, 0] * y[:, 0] / zs + Ks[0, 1] * y[:, 1] / zs + Ks[0, 2]
+    qy = Ks[1, 1] * y[:, 1] / zs + Ks[1, 2]
+    ok &= (qx >= 0) & (qx < B.shape[1] - 1) & (qy >= 0) & (qy < B.shape[0] - 1)
+    if ok.sum() < max(50, 0.5 * ok.size):
+        return float("inf")
+    Ib = _bilinear(B[..., None], qx[ok], qy[ok])[:, 0]
+    return float(np.mean(np.abs(Ib - Ia[ok])))
+
+
+def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
+                        inits: list[tuple[np.ndarray, float]], roi: np.ndarray, normal_ref: np.ndarray,
+                        cfg: PoseEstimationConfig) -> tuple[np.ndarray, float] | None:
+    """Refine the road plane by dense photometric alignment through its homography.
+
+    Minimises ``sum_p rho(g * I_b(proj(K (R - t m^T) K^-1 p)) + b - I_a(p))`` over road-trapezoid
+    pixels ``p`` of frame a with texture, for ``m = n / h`` (3), gain ``g`` and bias ``b``;
+    Gauss-Newton with Huber weights (scale 1.345 x the residuals' MAD sigma), coarse to fine.
+
+    Args:
+        ga, gb: ``(H, W)`` uint8 grey frames a and b.
+        K: ``(3, 3)`` intrinsics of ga (px).
+        R, t: relative pose a -> b (t in any unit; h comes back in that unit).
+        inits: candidate initial planes ``(normal (3,), h)`` (e.g. the sparse fit); a log grid
+            of heights with ``normal_ref`` is always added, and the candidate with the lowest
+            mean absolute photometric residual on the coarsest level starts Gauss-Newton.
+        normal_ref: ``(3,)`` unit mounting normal (up).
+        roi: ``(H, W)`` bool road trapezoid.
+        cfg: dense_* settings and ``max_road_depth``.
+
+    Return:
+        ``(unit normal (3,), h)`` or None when the alignment has too few pixels or diverges.
+    """
+    t = np.ravel(t)
+    pyr_a, pyr_b = [ga.astype(np.float32)], [gb.astype(np.float32)]
+    for _ in range(cfg.dense_levels - 1):
+        if min(pyr_a[-1].shape) < 32:
+            break
+        pyr_a.append(cv2.pyrDown(pyr_a[-1]))
+        pyr_b.append(cv2.pyrDown(pyr_b[-1]))
+    finest = next((i for i, im in enumerate(pyr_a) if im.shape[1] <= cfg.dense_max_width), len(pyr_a) - 1)
+    gain, bias = 1.0, 0.0
+    H0, W0 = ga.shape
+    # height grid in the unit of t: |t| = 1 is the speed, camera_height / speed spans [1/max_speed-ish, 100]
+    grid = [(normal_ref, float(hh)) for hh in np.geomspace(0.05, 100.0, 48)]
+    m = None
+    last = None
+    for lev in range(len(pyr_a) - 1, finest - 1, -1):
+        A, B = pyr_a[lev], pyr_b[lev]
+        Hh, Ww = A.shape
+        Ks = _level_intrinsics(K, (W0, H0), (Ww, Hh))
+        roi_s = cv2.resize(roi.astype(np.uint8), (Ww, Hh), interpolation=cv2.INTER_NEAREST).astype(bool)
+        gxA = cv2.Sobel(A, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
+        gyA = cv2.Sobel(A, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)
+        stackB = np.stack([B, cv2.Sobel(B, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8),
+                           cv2.Sobel(B, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)], axis=-1)  # H x W x 3
+        v, u = np.nonzero(roi_s & (np.hypot(gxA, gyA) > cfg.dense_min_gradient))
+        if u.size < 50:
+            continue
+        Ia = A[v, u].astype(np.float64)
+        r = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64) @ np.linalg.inv(Ks).T  # M x 3, r_z = 1
+        fx, fy = Ks[0, 0], Ks[1, 1]
+        if m is None:  # coarsest level: pick the best starting plane
+            best = (np.inf, None)
+            for n0, h0 in list(inits) + grid:
+                c = _photometric_cost(A, B, Ks, R, t, n0 / h0, r, Ia)
+                if c < best[0]:
+                    best = (c, n0 / h0)
+            if best[1] is None:
+                return None
+            m = best[1]
+        for _ in range(cfg.dense_iterations):
+            inv_depth = -(r @ m)  # road z-depth d = 1 / (-m . r)
+            ok = inv_depth * cfg.max_road_depth / np.linalg.norm(m) > 1.0  # d < max_road_depth * h
+            y = r @ R.T - np.outer(r @ m, t)  # (R - t m^T) r, M x 3
+            z = y[:, 2]
+            ok &= z > 1e-6
+            zs = np.where(ok, z, 1.0)
+            qx = fx * y[:, 0] / zs + Ks[0, 1] * y[:, 1] / zs + Ks[0, 2]
+            qy = fy * y[:, 1] / zs + Ks[1, 2]
+            ok &= (qx >= 0) & (qx < Ww - 1) & (qy >= 0) & (qy < Hh - 1)
+            if ok.sum() < 50:
+                return None
+            s3 = _bilinear(stackB, qx[ok], qy[ok])  # M' x 3: I_b, dI/du, dI/dv
+            Ib, yo, zo, ro = s3[:, 0], y[ok], z[ok], r[ok]
+            dIdy = gain * (s3[:, 1:2] * np.stack([fx / zo, np.zeros_like(zo), -fx * yo[:, 0] / zo**2], 1)
+                           + s3[:, 2:3] * np.stack([np.zeros_like(zo), fy / zo, -fy * yo[:, 1] / zo**2], 1))
+            J = np.concatenate([-(dIdy @ t)[:, None] * ro, Ib[:, None], np.ones((Ib.size, 1))], axis=1)  # dy/dm = -t r^T
+            res = gain * Ib + bias - Ia[ok]
+            sigma = 1.4826 * float(np.median(np.abs(res - np.median(res)))) + 1e-6
+            if cfg.dense_tukey:  # redescending: pixels off the road plane (cars, curbs) get no weight
+                w = np.clip(1.0 - (res / (4.685 * sigma)) ** 2, 0.0, None) ** 2
+            else:  # Huber
+                w = np.where(np.abs(res) <= 1.345 * sigma, 1.0, 1.345 * sigma / np.maximum(np.abs(res), 1e-12))
+            A_n = J.T @ (J * w[:, None])
+            try:
+                dx = -np.linalg.solve(A_n + 1e-6 * np.diag(np.diag(A_n)), J.T @ (w * res))
+            except np.linalg.LinAlgError:
+                return None
+            last = A_n
+            m = m + dx[:3]
+            gain += float(dx[3])
+            bias += float(dx[4])
+            if not np.isfinite(m).all() or not 0.5 < gain < 2.0:
+                return None
+            if np.linalg.norm(dx[:3]) < 1e-4 * np.linalg.norm(m):
+                break
+    nm = float(np.linalg.norm(m))
+    if not nm > 0 or last is None:
+        return None
+    n_out = m / nm
+    return n_out, 1.0 / nm
+
+
+def road_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb: np.ndarray, roi: np.ndarray,
+                normal_ref: np.ndarray, cfg: PoseEstimationConfig, ga: np.ndarray | None = None,
+                gb: np.ndarray | None = None) -> tuple[np.ndarray, float, int] | str:
+    """Road plane in frame a from matched pixels and a pose (any scale of t).
+
+    Return:
+        ``(unit up normal (3,), height in the unit of t, road points)`` or a failure reason.
+    """
+    h, w = roi.shape
+    ui = np.clip(np.round(pa[:, 0]).astype(int), 0, w - 1)
+    vi = np.clip(np.round(pa[:, 1]).astype(int), 0, h - 1)
+    in_roi = roi[vi, ui]
+    sparse = _sparse_plane(K, R, t, pa[in_roi], pb[in_roi], normal_ref, cfg) if in_roi.sum() >= 3 else None
+    n_pts = 0 if sparse is None else sparse[2]
+    if cfg.dense_refine and ga is not None and gb is not None:
+        inits = [] if sparse is None else [(sparse[0], sparse[1])]
+        dense = _refine_plane_dense(ga, gb, K, R, t, inits, roi, normal_ref, cfg)
+        if dense is not None:
+            return dense[0], dense[1], n_pts
+    if sparse is None or n_pts < cfg.min_road_points:
+        return "few_road_points"
+    return sparse[0], sparse[1], n_pts
+
+
+def _sparse_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa_r: np.ndarray, pb_r: np.ndarray, normal_ref: np.ndarray,
+                  cfg: PoseEstimationConfig) -> tuple[np.ndarray, float, int] | None:
+    """Plane of triangulated road tracks (constrained RANSAC) or None."""
+    X, front = triangulate(K, R, t, pa_r, pb_r)
+    X = X[front]
+    if X.shape[0] < 3:
+        return None
+    h0 = float(np.median(-(X @ normal_ref)))  # rough camera height (unit of t)
+    if not h0 > 0:
+        return None
+    near = (X[:, 2] < cfg.max_road_depth * h0) & (-(X @ normal_ref) > 0)
+    X = X[near]
+    if X.shape[0] < 3:
+        return None
+    fit = _constrained_plane_ransac(X, normal_ref, cfg.max_normal_angle_deg, cfg.plane_threshold * h0,
+                                    cfg.plane_iterations, cfg.seed)
+    if fit is None:
+        return None
+    n, hc, inl = fit
+    count = int(inl.sum())
+    if not hc > 0 or count < 3:
+        return None
+    return n, float(hc), count
