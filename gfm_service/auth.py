@@ -12,21 +12,22 @@ Four kinds of token (settings; docs/SECURITY.md has the route-by-route table):
 
 With no tokens configured every request is allowed, as admin. The decision is made from the
 ``Authorization`` header and the path alone, by :class:`gfm_service.middleware.ServiceMiddleware`
-before any body byte is read (and again by the routes' dependencies, :class:`Requires`, which also
-document the scopes in the OpenAPI); checks that need a resource (the camera a form names, the
-camera and status of a version) are made by the route on the :class:`Caller`.
+before any body byte is read: it identifies the caller once (:class:`TokenTable`) and leaves it in
+the request's state, where the routes' dependencies (:class:`gfm_service.deps.Requires`, which also
+document the scopes in the OpenAPI) check it again. Checks that need a resource (the camera a form
+names, the camera and status of a version) are made by the route on the :class:`Caller`.
 """
 
 from __future__ import annotations
 
-import hmac
+import hashlib
 from dataclasses import dataclass
 from enum import Enum
 
 from gfm_service.errors import Forbidden, Unauthorized
 from gfm_service.settings import Settings
 
-__all__ = ["Caller", "Scope", "authorize", "identify"]
+__all__ = ["ANYONE", "Caller", "Scope", "TokenTable", "authorize"]
 
 
 class Scope(str, Enum):
@@ -89,37 +90,43 @@ ANYONE = Caller(_ADMIN)
 """The caller of every request while auth is off."""
 
 
-def _matches(token: str, candidates: list[str]) -> bool:
-    return any(hmac.compare_digest(token.encode(), c.encode()) for c in candidates)
+def _digest(token: str) -> str:
+    return hashlib.sha256(token.encode()).hexdigest()
 
 
-def identify(settings: Settings, authorization: str | None) -> Caller:
-    """The caller the ``Authorization`` header names (401 when it is missing or unknown)."""
-    if not settings.auth_enabled:
-        return ANYONE
-    if not authorization or not authorization.lower().startswith("bearer "):
-        raise Unauthorized("missing bearer token (Authorization: Bearer <token>)", code="missing_token")
-    token = authorization[7:].strip()
-    if _matches(token, settings.admin_tokens):
-        return ANYONE
-    if _matches(token, settings.read_tokens):
-        return Caller(_READ)
-    if _matches(token, settings.infer_tokens):
-        return Caller(_INFER)
-    for bound, cameras in settings.camera_tokens.items():
-        if hmac.compare_digest(token.encode(), bound.encode()):
-            return Caller(_VEHICLE, frozenset(cameras))
-    raise Unauthorized("unknown bearer token", code="invalid_token")
+class TokenTable:
+    """Every configured token, keyed by the sha256 of its value: one dict lookup per request
+    whatever the fleet's size, where comparing the presented token with each configured one in
+    constant time costs one compare per token (0.6 ms for 10,000 camera tokens). The lookup's
+    timing depends only on the digest of the presented guess, which tells nothing about a valid
+    token."""
+
+    def __init__(self, settings: Settings) -> None:
+        self.enabled = settings.auth_enabled
+        kinds = ((settings.infer_tokens, Caller(_INFER)), (settings.read_tokens, Caller(_READ)),
+                 (settings.admin_tokens, ANYONE))
+        self._callers = {_digest(t): caller for tokens, caller in kinds for t in tokens}
+        self._callers.update({_digest(t): Caller(_VEHICLE, frozenset(cameras))
+                              for t, cameras in settings.camera_tokens.items()})
+
+    def identify(self, authorization: str | None) -> Caller:
+        """The caller the ``Authorization`` header names (401 when it is missing or unknown)."""
+        if not self.enabled:
+            return ANYONE
+        if not authorization or not authorization.lower().startswith("bearer "):
+            raise Unauthorized("missing bearer token (Authorization: Bearer <token>)", code="missing_token")
+        caller = self._callers.get(_digest(authorization[7:].strip()))
+        if caller is None:
+            raise Unauthorized("unknown bearer token", code="invalid_token")
+        return caller
 
 
-def authorize(settings: Settings, authorization: str | None, any_of: frozenset[Scope],
-              camera_id: str | None = None, names_camera: bool = False) -> Caller:
-    """The caller, if it holds one of the scopes ``any_of`` (403 ``insufficient_scope``) and, for a
-    route whose path ``names_camera``, may act on ``camera_id`` (403 ``camera_not_allowed``)."""
-    caller = identify(settings, authorization)
+def authorize(caller: Caller, any_of: frozenset[Scope], camera_id: str | None = None,
+              names_camera: bool = False) -> None:
+    """403 ``insufficient_scope`` unless ``caller`` holds one of the scopes ``any_of``, and for a
+    route whose path ``names_camera``, 403 ``camera_not_allowed`` unless it may act on ``camera_id``."""
     if not caller.scopes & any_of:
         wanted = " or ".join(sorted(repr(s.value) for s in any_of))
         raise Forbidden(f"this token lacks the {wanted} scope", code="insufficient_scope")
     if names_camera:
         caller.require_camera(camera_id)
-    return caller

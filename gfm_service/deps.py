@@ -10,7 +10,7 @@ from typing import Annotated
 
 from fastapi import Depends, Header, Request
 
-from gfm_service.auth import Caller, Scope, authorize, identify
+from gfm_service.auth import Caller, Scope, authorize
 from gfm_service.context import AppContext
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService
@@ -83,18 +83,28 @@ HeldoutDep = Annotated[HeldoutRenderer, Depends(_heldout)]
 StorageDep = Annotated[StorageService, Depends(_storage)]
 
 
+def _caller_of(request: Request) -> Caller:
+    """The caller :class:`~gfm_service.middleware.ServiceMiddleware` identified for this request
+    (it does for every route with a :class:`Requires`, before the body is read)."""
+    caller = getattr(request.state, "caller", None)
+    if caller is None:
+        raise RuntimeError("no caller in the request state: the app must run behind ServiceMiddleware")
+    return caller
+
+
 class Requires:
     """A route (or router) dependency: the caller holds one of ``scopes`` and, on a path with a
     ``{camera_id}``, may act on that camera. The middleware finds these in each route's
-    dependencies and applies the same check before the body is read."""
+    dependencies and applies the same check before the body is read; here it is checked again
+    on the caller the middleware identified."""
 
     def __init__(self, *scopes: Scope) -> None:
         self.scopes = frozenset(scopes)
 
-    async def __call__(self, request: Request, settings: SettingsDep,
-                       authorization: Annotated[str | None, Header()] = None) -> None:
-        camera_id = request.path_params.get("camera_id")
-        authorize(settings, authorization, self.scopes, camera_id, names_camera="camera_id" in request.path_params)
+    async def __call__(self, request: Request,
+                       authorization: Annotated[str | None, Header()] = None) -> None:  # the OpenAPI's bearer header
+        authorize(_caller_of(request), self.scopes, request.path_params.get("camera_id"),
+                  names_camera="camera_id" in request.path_params)
 
 
 require_infer = Requires(Scope.infer)
@@ -109,9 +119,9 @@ require_admin = Requires(Scope.admin)
 """Writes."""
 
 
-async def caller(settings: SettingsDep, authorization: Annotated[str | None, Header()] = None) -> Caller:
+async def caller(request: Request) -> Caller:
     """The caller, for the checks a route makes on a resource (its camera, a version's status)."""
-    return identify(settings, authorization)
+    return _caller_of(request)
 
 
 CallerDep = Annotated[Caller, Depends(caller)]

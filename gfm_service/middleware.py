@@ -37,7 +37,7 @@ from starlette.routing import compile_path
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from gfm_service.auth import Scope as AuthScope
-from gfm_service.auth import authorize
+from gfm_service.auth import TokenTable, authorize
 from gfm_service.deps import Requires
 from gfm_service.errors import ServiceError, error_json
 from gfm_service.settings import Settings
@@ -143,6 +143,7 @@ class ServiceMiddleware:
         self.app = app
         self.rules = rules
         self.settings = settings
+        self.tokens = TokenTable(settings)
         self.body_limits = body_limits
         self.metrics = metrics
         self.infer_route = infer_route
@@ -194,14 +195,16 @@ class ServiceMiddleware:
     async def _handle(self, scope: Scope, receive: Receive, send: Send, policy: BodyPolicy, params: dict[str, str],
                       request_id: str, state: dict[str, Any]) -> None:
         headers = Headers(scope=scope)
-        for any_of in policy.scopes:
+        if policy.scopes:
             try:
-                authorize(self.settings, headers.get("authorization"), any_of, params.get("camera_id"),
-                          names_camera="camera_id" in params)
+                caller = self.tokens.identify(headers.get("authorization"))  # once: the routes read it from the state
+                for any_of in policy.scopes:
+                    authorize(caller, any_of, params.get("camera_id"), names_camera="camera_id" in params)
             except ServiceError as e:
                 extra = [(b"www-authenticate", b"Bearer")] if e.status == 401 else []
                 await _send_json(send, e.status, e.code, e.message, extra)
                 return
+            scope["state"]["caller"] = caller
         what = f"{scope.get('method', '')} {policy.template}"
         length = headers.get("content-length")
         if length is not None:
