@@ -158,7 +158,7 @@ class ClipService:
         409 ``clip_in_use`` naming them otherwise. Its frames' blobs go with the next sweep after
         the grace period, unless another clip or stream frame uses them."""
         with self.store.db.transaction() as conn:
-            jobs, versions = self.repo.users(conn, clip_id)
+            jobs, versions = self.repo.needed(conn).get(clip_id, ([], []))
             if jobs or versions:
                 raise Conflict(f"clip {clip_id} is still needed: jobs {jobs}, versions {versions} (delete or reject "
                                "those versions, or wait for the jobs, first)", code="clip_in_use")

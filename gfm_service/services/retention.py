@@ -80,7 +80,8 @@ def _expired_clips(store: DataStore, policy: RetentionPolicy, now: float) -> lis
         return []
     repo = ClipRepository(store.db)
     with store.db.transaction() as conn:
-        doomed = [c for c in repo.older_than(conn, now - policy.clips_days * DAY_S) if not any(repo.users(conn, c))]
+        needed = repo.needed(conn)
+        doomed = [c for c in repo.older_than(conn, now - policy.clips_days * DAY_S) if c not in needed]
         return [c for c in doomed if repo.delete(conn, c, now)]
 
 

@@ -42,16 +42,19 @@ class ClipRepository(Repository):
         return [int(r[0]) for r in conn.execute("SELECT id FROM clips WHERE created < ? ORDER BY id",
                                                 (cutoff,)).fetchall()]
 
-    def users(self, conn: Connection, clip_id: int) -> tuple[list[int], list[int]]:
-        """``(jobs, versions)`` that still need the clip, read in the caller's transaction: queued or
-        running jobs that list it, and versions not rejected whose lineage names it."""
-        jobs = [int(r["id"]) for r in conn.execute(
-            "SELECT id, spec FROM jobs WHERE state IN ('queued', 'running')").fetchall()
-            if clip_id in (json.loads(r["spec"]).get("clip_ids") or [])]
-        versions = [int(r["id"]) for r in conn.execute(
-            "SELECT id, clip_ids FROM model_versions WHERE deleted = 0 AND status != 'rejected'").fetchall()
-            if clip_id in json.loads(r["clip_ids"])]
-        return jobs, versions
+    def needed(self, conn: Connection) -> dict[int, tuple[list[int], list[int]]]:
+        """Every clip something still needs -> ``(jobs, versions)`` that need it, read in the caller's
+        transaction in one pass: queued or running jobs that list it, and versions not rejected
+        whose lineage names it."""
+        needs: dict[int, tuple[list[int], list[int]]] = {}
+        for r in conn.execute("SELECT id, spec FROM jobs WHERE state IN ('queued', 'running')").fetchall():
+            for clip_id in json.loads(r["spec"]).get("clip_ids") or []:
+                needs.setdefault(int(clip_id), ([], []))[0].append(int(r["id"]))
+        for r in conn.execute(
+                "SELECT id, clip_ids FROM model_versions WHERE deleted = 0 AND status != 'rejected'").fetchall():
+            for clip_id in json.loads(r["clip_ids"]):
+                needs.setdefault(int(clip_id), ([], []))[1].append(int(r["id"]))
+        return needs
 
     def delete(self, conn: Connection, clip_id: int, now: float) -> bool:
         """Delete the clip's row and its blob references (its frames' grace period starts now);
