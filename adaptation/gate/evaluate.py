@@ -153,6 +153,11 @@ def _score(model: torch.nn.Module, batch: TripletBatch, loss_cfg: LossConfig, cf
     return _Score(maps=maps, finite_outputs=finite, nonfinite_outputs=bad, geometry=geometry)
 
 
+def _at_most(name: str, value: float, limit: float, detail: str) -> GateCheck:
+    """A check that passes when ``value`` is measured (finite) and at most ``limit``."""
+    return GateCheck(name, value, limit, math.isfinite(value) and value <= limit, detail)
+
+
 def _fmt(x: float | None, spec: str = ".4f") -> str:
     return "n/a" if x is None or not math.isfinite(x) else format(x, spec)
 
@@ -228,8 +233,8 @@ def evaluate_gate(candidate: torch.nn.Module, parent: torch.nn.Module, heldout: 
                           ("road_gamma_flat", cfg.max_road_gamma_gradient)):
             checks.append(GateCheck(name, None, thr, False, f"{name}: not measured (non-finite outputs)"))
     else:
-        checks.append(GateCheck(
-            "normal", cg.normal_deg, cfg.max_normal_deg, cg.normal_deg <= cfg.max_normal_deg,
+        checks.append(_at_most(
+            "normal", cg.normal_deg, cfg.max_normal_deg,
             f"road normal {cg.normal_deg:.2f} deg from the mounting normal, median over frames "
             f"(max {cfg.max_normal_deg} deg; parent {p('normal_deg')})"))
         hr = cg.height_ratio
@@ -243,18 +248,14 @@ def evaluate_gate(candidate: torch.nn.Module, parent: torch.nn.Module, heldout: 
             f"{cfg.height_tolerance} and no more than {cfg.height_worsening} worse than the parent's "
             f"{p('height_ratio')}"
             f"{'' if math.isfinite(hr) else f'; fewer than half the frames measured, median road points {cg.road_points}'})"))
-        pn = cg.plane_normal_deg
-        ok = math.isfinite(pn) and pn <= cfg.plane_normal_tolerance_deg
-        checks.append(GateCheck(
-            "plane_normal", pn, cfg.plane_normal_tolerance_deg, ok,
-            f"RANSAC road plane {_fmt(pn, '.2f')} deg from the normal head, median over frames "
+        checks.append(_at_most(
+            "plane_normal", cg.plane_normal_deg, cfg.plane_normal_tolerance_deg,
+            f"RANSAC road plane {_fmt(cg.plane_normal_deg, '.2f')} deg from the normal head, median over frames "
             f"(max {cfg.plane_normal_tolerance_deg} deg; parent {p('plane_normal_deg')})"))
-        gg = cg.gamma_gradient
-        ok = math.isfinite(gg) and gg <= cfg.max_road_gamma_gradient
-        checks.append(GateCheck(
-            "road_gamma_flat", gg, cfg.max_road_gamma_gradient, ok,
-            f"road gamma gradient (median of max(|dg/du| fx, |dg/dv| fy) in the road ROI) {_fmt(gg)}, median "
-            f"over frames (max {cfg.max_road_gamma_gradient}; parent {p('gamma_gradient')})"))
+        checks.append(_at_most(
+            "road_gamma_flat", cg.gamma_gradient, cfg.max_road_gamma_gradient,
+            f"road gamma gradient (median of max(|dg/du| fx, |dg/dv| fy) in the road ROI) {_fmt(cg.gamma_gradient)}, "
+            f"median over frames (max {cfg.max_road_gamma_gradient}; parent {p('gamma_gradient')})"))
 
     if canary is None:
         for name in ("canary_gamma", "canary_depth"):
