@@ -117,6 +117,21 @@ def test_a_sweep_between_a_writes_bytes_and_its_rows_keeps_the_blob(client, synt
     assert r.status_code == 200 and r.content == images[0]
 
 
+def test_the_sweep_removes_the_onnx_exports_of_the_weights_it_deletes(client, tmp_path):
+    """This replica's exports (``<sha256>-<W>x<H>.onnx``, adapter graphs too) of deleted weights go
+    with them; exports of weights still stored, and other files, stay."""
+    store, registry = client.app.state.ctx.store, client.app.state.ctx.registry
+    doomed = store.put_blobs([b"weights nothing uses"])[0].sha256
+    kept = registry.default_version().sha256
+    exports = tmp_path / "exports"
+    exports.mkdir()
+    names = [f"{doomed}-128x64.onnx", f"{doomed}-adapters-128x64.onnx", f"{kept}-128x64.onnx", "notes.txt"]
+    for name in names:
+        (exports / name).write_bytes(b"x")
+    assert sweep(store, grace_s=0.0, now=time.time() + 1.0, exports_dir=exports).deleted == 1
+    assert sorted(p.name for p in exports.iterdir()) == sorted(names[2:])
+
+
 def test_one_replica_at_a_time_holds_the_sweep_lease(tmp_path, backend):
     settings = make_settings(tmp_path, backend, blob_sweep_interval_s=60.0)
     store = DataStore.from_settings(settings)
