@@ -9,9 +9,9 @@ import math
 
 import torch
 
-from models.ransac import lower_trapezoid_roi
 from models import geometry
 from models.checks import GeometryInputError, check_intrinsics, check_shape, check_unit_normal
+from models.road_region import PRIOR_ROAD_REGION, RoadRegion
 
 __all__ = ["angle_probability", "road_mask", "spatial_prior"]
 
@@ -22,9 +22,7 @@ def spatial_prior(
     *,
     sigma_u_frac: float = 0.25,
     sigma_v_frac: float = 0.15,
-    roi_top: float = 0.5,
-    roi_top_width: float = 0.4,
-    roi_bottom_width: float = 1.0,
+    region: RoadRegion = PRIOR_ROAD_REGION,
     device: torch.device | None = None,
     dtype: torch.dtype = torch.float32,
 ) -> torch.Tensor:
@@ -32,19 +30,16 @@ def spatial_prior(
 
     The Gaussian is centred at ``u = W / 2``, ``v = 0.75 H`` (a quarter of the height above
     the bottom edge) with standard deviations ``sigma_u_frac * W`` and ``sigma_v_frac * H``
-    and a maximum of 1. The trapezoid is :func:`models.ransac.lower_trapezoid_roi` (the
-    same region definition the RANSAC plane fit uses) with ``top=roi_top``,
-    ``top_width=roi_top_width`` and ``bottom_width=roi_bottom_width``; by default it keeps the
-    lower half of the image, 0.4 W wide at its top edge and the whole bottom row.
+    and a maximum of 1, times the lower trapezoid ``region`` (by default
+    :data:`models.road_region.PRIOR_ROAD_REGION`: the lower half of the image, 0.4 W wide at
+    its top edge and the whole bottom row).
 
     Args:
         height: image height H (px).
         width: image width W (px).
         sigma_u_frac: horizontal standard deviation as a fraction of W.
         sigma_v_frac: vertical standard deviation as a fraction of H.
-        roi_top: top edge of the trapezoid as a fraction of H, in ``[0, 1)``.
-        roi_top_width: width of its top edge as a fraction of W, in ``(0, 1]``.
-        roi_bottom_width: width of its bottom edge as a fraction of W, in ``(0, 1]``.
+        region: the trapezoid the prior is zero outside.
         device: device of the result.
         dtype: dtype of the result.
 
@@ -60,7 +55,7 @@ def spatial_prior(
     """
     if not (sigma_u_frac > 0 and sigma_v_frac > 0):
         raise GeometryInputError(f"spatial_prior: sigmas must be > 0, got {sigma_u_frac}, {sigma_v_frac}")
-    roi_np = lower_trapezoid_roi(height, width, top=roi_top, top_width=roi_top_width, bottom_width=roi_bottom_width)
+    roi_np = region.mask(height, width)
     grid = geometry.pixel_grid(height, width, device=device, dtype=dtype)
     u, v = grid[:, 0:1], grid[:, 1:2]
     cu, cv = width / 2, 0.75 * height

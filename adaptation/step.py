@@ -30,7 +30,7 @@ from models.gfm import GfMOutput
 from models.checks import GeometryInputError
 from models.geometry import pose_vec_to_matrix
 
-__all__ = ["StepResult", "adaptation_step", "compute_step_losses", "losses_of", "photometric_maps", "pose_anchor_loss",
+__all__ = ["StepResult", "adaptation_step", "apply_update", "compute_step_losses", "losses_of", "photometric_maps", "pose_anchor_loss",
            "source_views", "train_mode"]
 
 
@@ -191,12 +191,28 @@ def adaptation_step(
     train_mode(model, freeze_batchnorm)
     if posenet is not None:
         train_mode(posenet, freeze_batchnorm=False)  # trained in this run: its statistics too
-    optimizer.zero_grad(set_to_none=True)
     terms = compute_step_losses(model, batch, cfg, posenet)
-    logged = terms.as_dict()
-    if not math.isfinite(logged["total"]):
+    return apply_update(terms.total, optimizer, max_grad_norm, terms.as_dict())
+
+
+def apply_update(total: torch.Tensor, optimizer: torch.optim.Optimizer, max_grad_norm: float | None,
+                 logged: dict[str, float]) -> StepResult:
+    """The one optimiser update of every training step (adaptation, base training, the baseline).
+
+    Back-propagates the scalar ``total``, clips the gradient norm to ``max_grad_norm`` (None:
+    no clipping) and steps; a non-finite loss or gradient norm skips the update with the
+    gradients cleared, so no parameter changes.
+
+    Args:
+        total: ``()`` loss of this step's forward.
+        optimizer: optimiser over the parameters to update.
+        max_grad_norm: gradient-norm limit, or None.
+        logged: the step's loss terms as floats, returned in :attr:`StepResult.terms`.
+    """
+    optimizer.zero_grad(set_to_none=True)
+    if not torch.isfinite(total):
         return StepResult(terms=logged, updated=False, grad_norm=math.nan, skipped_reason="non-finite loss")
-    terms.total.backward()
+    total.backward()
     params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
     limit = math.inf if max_grad_norm is None else max_grad_norm
     grad_norm = float(torch.nn.utils.clip_grad_norm_(params, limit)) if params else 0.0

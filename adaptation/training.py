@@ -21,7 +21,7 @@ import torch.nn.functional as F
 from safetensors.torch import load_file, save
 
 from adaptation.losses import LossConfig
-from adaptation.step import StepResult, adaptation_step, train_mode
+from adaptation.step import StepResult, adaptation_step, apply_update, train_mode
 from adaptation.triplets import SupervisedTargets, TripletSource
 from models.checkpoint import save_checkpoint
 from models.files import atomic_write_bytes
@@ -176,22 +176,6 @@ StepFn = Callable[[TripletSource, list[int], torch.optim.Optimizer, torch.Genera
 """One update on the training triplets ``indices`` of a source."""
 
 
-def _update(total: torch.Tensor, optimizer: torch.optim.Optimizer, cfg: TrainConfig,
-            terms: dict[str, float]) -> StepResult:
-    """Back-propagate ``total`` and step, skipping non-finite losses and gradients."""
-    optimizer.zero_grad(set_to_none=True)
-    if not torch.isfinite(total):
-        return StepResult(terms=terms, updated=False, grad_norm=math.nan, skipped_reason="non-finite loss")
-    total.backward()
-    params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
-    grad_norm = float(torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)) if params else 0.0
-    if not math.isfinite(grad_norm):
-        optimizer.zero_grad(set_to_none=True)
-        return StepResult(terms=terms, updated=False, grad_norm=grad_norm, skipped_reason="non-finite gradient")
-    optimizer.step()
-    return StepResult(terms=terms, updated=True, grad_norm=grad_norm)
-
-
 def supervised_gfm_step(model: torch.nn.Module) -> StepFn:
     """Supervised updates of a GfM model on synthetic gamma and normal ground truth."""
     mcfg = model.config
@@ -203,7 +187,7 @@ def supervised_gfm_step(model: torch.nn.Module) -> StepFn:
         images = colour_jitter(data.target_images(indices), generator)
         out = model(images)
         terms = supervised_loss(out.logits, out.normal, data.targets(indices), gamma_range, mcfg.alpha)
-        return _update(terms["total"], optimizer, cfg, {k: float(v.detach()) for k, v in terms.items()})
+        return apply_update(terms["total"], optimizer, cfg.max_grad_norm, {k: float(v.detach()) for k, v in terms.items()})
 
     return step
 
@@ -224,7 +208,8 @@ def supervised_depth_step(model: torch.nn.Module) -> StepFn:
             full = F.interpolate(depth, size=log_gt.shape[-2:], mode="bilinear", align_corners=False)
             terms.append((full.log() - log_gt).abs()[valid].mean())
         total = torch.stack(terms).mean()
-        return _update(total, optimizer, cfg, {"total": float(total.detach()), "log_depth_l1": float(total.detach())})
+        return apply_update(total, optimizer, cfg.max_grad_norm,
+                            {"total": float(total.detach()), "log_depth_l1": float(total.detach())})
 
     return step
 

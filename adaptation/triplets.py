@@ -38,14 +38,12 @@ import torch
 
 from adaptation.batch import TripletBatch
 from adaptation.data.clips import Clip, GroundTruth
-from models.camera import scale_intrinsics
+from models.camera import LEVEL_NORMAL, mounting_normal, scale_intrinsics
 from models.images import resize_rgb
 from adaptation.pose_estimation import PoseEstimationConfig, estimate_poses, road_plane_from_pose
 from models.checks import GeometryInputError
-from models.geometry import normal_from_pitch_roll
 
 __all__ = [
-    "LEVEL_NORMAL",
     "ClipFrames",
     "MotionConfig",
     "PoseMode",
@@ -56,7 +54,6 @@ __all__ = [
     "TripletSource",
     "TripletSplit",
     "frame_motion",
-    "mounting_normal",
     "moving_targets",
     "pose_steps",
     "reference_normal",
@@ -64,7 +61,6 @@ __all__ = [
     "split_heldout",
 ]
 
-LEVEL_NORMAL = (0.0, -1.0, 0.0)
 _MOTION_SIZE = (64, 32)
 """Frames are compared at this (width, height): cheap, and insensitive to sensor noise."""
 
@@ -203,14 +199,6 @@ def reference_normal(clip: Clip) -> np.ndarray:
     if clip.pitch_deg is not None or clip.roll_deg is not None:
         return mounting_normal(clip.pitch_deg or 0.0, clip.roll_deg or 0.0)
     return np.asarray(LEVEL_NORMAL)
-
-
-def mounting_normal(pitch_deg: float, roll_deg: float) -> np.ndarray:
-    """``(3,)`` float64 up normal of a camera mounted at ``pitch_deg`` / ``roll_deg``
-    (:func:`models.geometry.normal_from_pitch_roll`; the service and the CLI both use this)."""
-    n = normal_from_pitch_roll(torch.tensor([float(pitch_deg)], dtype=torch.float64),
-                               torch.tensor([float(roll_deg)], dtype=torch.float64))
-    return n[0].numpy()
 
 
 @dataclass(frozen=True)

@@ -44,6 +44,7 @@ from adaptation.training import TrainConfig, self_supervised_step, train
 from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, TripletSource
 from models.adapters import adapter_bytes
 from models.checkpoint import checkpoint_bytes, load_checkpoint, save_checkpoint
+from models.config import input_size
 
 HELD_OUT = ("low-pitched-bumpy", "high-wide-potholes")
 NOISE = 0.02
@@ -78,7 +79,7 @@ def verdict(before: dict, after: dict) -> str:
 
 def run_gfm(checkpoint: Path, target: str, mode: str, seed: int, args: argparse.Namespace) -> dict[str, object]:
     parent = load_checkpoint(checkpoint).model
-    size = (parent.config.width, parent.config.height)
+    size = input_size(parent.config)
     adapt_clip, eval_clip, eval_cfg = clips_for(target, seed, size, args.data, args.adapt_frames)
     before = summarise(evaluate_model(parent, [eval_clip], eval_cfg, name="parent"))
     t0 = time.perf_counter()
@@ -121,7 +122,7 @@ def run_gfm(checkpoint: Path, target: str, mode: str, seed: int, args: argparse.
 def run_baseline(checkpoint: Path, seed: int, args: argparse.Namespace) -> dict[str, object]:
     """The depth-only model adapted on KITTI with given poses through the same loop and source."""
     model = load_checkpoint(checkpoint).model
-    size = (model.config.width, model.config.height)
+    size = input_size(model.config)
     adapt_clip, eval_clip, eval_cfg = clips_for("kitti", seed, size, args.data, args.adapt_frames)
     before = summarise(evaluate_model(model, [eval_clip], eval_cfg, name="parent"))
     torch.manual_seed(seed)

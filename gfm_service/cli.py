@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from adaptation.triplets import SourceConfig
+from models.config import input_size
 from models.registry import DEFAULT_VARIANT
 
 __all__ = ["build_parser", "main"]
@@ -298,13 +299,12 @@ def _predict_inputs(args: argparse.Namespace) -> tuple[list[tuple[str, Any]], An
 
 
 def cmd_predict(args: argparse.Namespace) -> int:
-    from gfm_service.services.runtimes import serving_size
     from models.prediction_files import save_prediction
     from models.predict import predict
 
     frames, camera, n_ref, n = _predict_inputs(args)
     model, label = _load_model(args.checkpoint, args.base)
-    size = serving_size(model.config, args.width, args.height)
+    size = input_size(model.config, args.width, args.height)
     runner = _runtime(args, model, Path(label), size)
     out = Path(args.out)
     model_info = {"checkpoint": label, "architecture": type(model).__name__, "config": model.config.to_dict(),
@@ -403,7 +403,7 @@ def _run_training(
     if not supervised and not is_gfm:
         raise CliError("self-supervised training needs a GfM model; depth-only variants train with --supervised")
     poses = "given" if supervised else _default_poses(args, clips)
-    size = (model.config.width, model.config.height)
+    size = input_size(model.config)
     source = _triplet_source(clips, size, poses, heldout_fraction=0.0, quiet=args.quiet)
     cfg = _train_config(args, freeze_batchnorm=False)  # training, not adaptation: BatchNorm learns too
     posenet = None
@@ -480,7 +480,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
         start, root_sha = AdapterStart(base=load_checkpoint(base_path).model, adapter=adapter), adapter.base_sha256
     clips = [_open_clip(args, args.clip)]
     poses = _default_poses(args, clips)
-    source = _triplet_source(clips, (parent.config.width, parent.config.height), poses,
+    source = _triplet_source(clips, input_size(parent.config), poses,
                              heldout_fraction=args.heldout_fraction, quiet=args.quiet)
     cfg = AdaptConfig(train=_train_config(args, freeze_batchnorm=True), device=args.device,
                       mode=AdaptMode(args.adapt_mode))

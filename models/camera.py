@@ -28,12 +28,9 @@ import numpy as np
 import torch
 
 from models.checks import GeometryInputError
-from models.geometry import normal_from_pitch_roll
+from models.geometry import LEVEL_NORMAL, normal_from_pitch_roll
 
-__all__ = ["LEVEL_NORMAL", "PinholeCamera", "mounting_normal", "scale_intrinsics"]
-
-LEVEL_NORMAL = (0.0, -1.0, 0.0)
-"""Up road normal of a level camera (camera frame)."""
+__all__ = ["LEVEL_NORMAL", "PinholeCamera", "mounting_normal", "scale_intrinsics"]  # LEVEL_NORMAL: models.geometry's
 
 
 def scale_intrinsics(K: np.ndarray, from_size: tuple[int, int], to_size: tuple[int, int]) -> np.ndarray:

@@ -32,6 +32,7 @@ __all__ = [
     "ModelConfig",
     "PoseNetConfig",
     "config_from_dict",
+    "input_size",
     "register_variant",
 ]
 
@@ -201,6 +202,20 @@ def config_from_dict(kind: str, data: dict[str, Any]) -> ModelConfig:
     if kind not in _KINDS:
         raise ConfigError(f"kind: unknown architecture {kind!r}, expected one of {sorted(_KINDS)}")
     return _KINDS[kind].from_dict(data)  # type: ignore[return-value]
+
+
+def input_size(config: ModelConfig, width: int | None = None, height: int | None = None) -> tuple[int, int]:
+    """``(width, height)`` in pixels a network of ``config`` runs at: each given side, else the
+    config's nominal one.
+
+    The one input-size rule: prediction, adaptation, the gate's canary and serving (where
+    ``width, height`` are the settings' ``model_width, model_height``) all take their size here.
+
+    Example:
+        >>> input_size(GfMConfig()), input_size(GfMConfig(), 320, None)
+        ((640, 192), (320, 192))
+    """
+    return int(width or config.width), int(height or config.height)
 
 
 VARIANTS: dict[str, ModelConfig] = {}

@@ -39,6 +39,7 @@ from models.checks import (
 
 __all__ = [
     "DEFAULT_MAX_DEPTH",
+    "LEVEL_NORMAL",
     "DepthResult",
     "backproject",
     "depth_from_gamma",
@@ -55,6 +56,10 @@ __all__ = [
     "residual_parallax_flow",
     "road_homography",
 ]
+
+LEVEL_NORMAL: tuple[float, float, float] = (0.0, -1.0, 0.0)
+"""Up road normal of a level camera in the camera frame (x right, y down, z forward): the one
+definition (mounting normals, the normal head's initial bias, the RANSAC plane's orientation)."""
 
 DEFAULT_MAX_DEPTH = 1000.0
 """Depth (m) reported for pixels with no finite road depth (horizon, sky, behind camera)."""

@@ -27,11 +27,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from models.checks import check_shape
+from models.geometry import LEVEL_NORMAL
 
-__all__ = ["AttentionPool2d", "NormalHead", "LEVEL_NORMAL"]
-
-LEVEL_NORMAL = (0.0, -1.0, 0.0)
-"""Road normal of a level camera (OpenCV frame, y down): the head's initial output."""
+__all__ = ["AttentionPool2d", "NormalHead"]
 
 
 class AttentionPool2d(nn.Module):

@@ -48,11 +48,12 @@ import torch.nn.functional as F
 
 from models.camera import PinholeCamera
 from models.checks import GeometryInputError
+from models import config as model_config
 from models.depth_net import DepthNet
-from models.geometry import depth_from_gamma
+from models.geometry import LEVEL_NORMAL, depth_from_gamma
 from models.gfm import GfM
 from models.images import check_rgb, image_tensor, resize_rgb
-from models.ransac import RANSAC_ITERATIONS, RANSAC_MAX_DEPTH, RANSAC_THRESHOLD, UP, PlaneFit, gamma_from_depth_ransac
+from models.ransac import RANSAC_ITERATIONS, RANSAC_MAX_DEPTH, RANSAC_THRESHOLD, PlaneFit, gamma_from_depth_ransac
 from models.runtime import GfmRuntime, TorchRuntime, eval_forward
 
 __all__ = ["GammaPath", "Prediction", "PredictTimings", "RansacOptions", "for_inference", "predict", "predict_batch"]
@@ -153,7 +154,7 @@ def _model_size(model: GfM | DepthNet | GfmRuntime, input_size: tuple[int, int] 
     config = getattr(model, "config", None)
     if config is None:
         raise GeometryInputError(f"model: {type(model).__name__} has no config to take its input size from")
-    return int(config.width), int(config.height)
+    return model_config.input_size(config)
 
 
 def _gamma_path(model: GfM | DepthNet | GfmRuntime, gamma_path: GammaPath | None) -> GammaPath:
@@ -175,7 +176,7 @@ def predict(
     output_size: tuple[int, int] | None = None,
     gamma_path: GammaPath | None = None,
     ransac: RansacOptions = RansacOptions(),
-    up: np.ndarray | Sequence[float] = UP,
+    up: np.ndarray | Sequence[float] = LEVEL_NORMAL,
 ) -> Prediction:
     """Predict the road geometry of one image.
 
@@ -214,7 +215,7 @@ def predict_batch(
     output_sizes: Sequence[tuple[int, int] | None] | None = None,
     gamma_path: GammaPath | None = None,
     ransac: RansacOptions = RansacOptions(),
-    up: np.ndarray | Sequence[float] = UP,
+    up: np.ndarray | Sequence[float] = LEVEL_NORMAL,
 ) -> list[Prediction]:
     """:func:`predict` for several images in one network forward (the service's micro-batches).
 

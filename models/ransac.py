@@ -1,7 +1,8 @@
 """RANSAC road-plane fit and gamma from a depth map (numpy).
 
 The paper's procedure (supplement, "Computing Gamma By Extracting the Road Plane Using
-RANSAC"): back-project finite points within range inside a lower trapezoid ROI, draw
+RANSAC"): back-project finite points within range inside the lower trapezoid
+:data:`models.road_region.PAPER_ROAD_REGION`, draw
 10,000 three-point hypotheses, keep the plane with the most inliers at 0.01 m, orient its
 normal up, then ``gamma = (n . P + h_c) / d`` for every pixel. This implementation scores
 all hypotheses at once (in chunks, one matrix product per chunk) and refines the winner by
@@ -31,17 +32,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from models.checks import GeometryInputError
+from models.geometry import LEVEL_NORMAL
+from models.road_region import PAPER_ROAD_REGION
 
 __all__ = [
     "RANSAC_ITERATIONS",
     "RANSAC_MAX_DEPTH",
     "RANSAC_THRESHOLD",
-    "UP",
     "PlaneFit",
     "RansacGamma",
     "fit_road_plane",
     "gamma_from_depth_ransac",
-    "lower_trapezoid_roi",
     "pixel_points",
 ]
 
@@ -51,8 +52,6 @@ RANSAC_THRESHOLD = 0.01
 """Inlier distance to the plane (m, paper)."""
 RANSAC_MAX_DEPTH = 80.0
 """Points farther than this (m) are left out of the fit (paper: within 80 m)."""
-UP: tuple[float, float, float] = (0.0, -1.0, 0.0)
-"""Reference "up" in the OpenCV camera frame of a level camera."""
 _MAX_CHUNK_ELEMENTS = 4_000_000
 """Upper bound on points x hypotheses scored in one matrix product (memory ~16 MB float32)."""
 
@@ -134,7 +133,7 @@ def fit_road_plane(
     threshold: float = RANSAC_THRESHOLD,
     seed: int = 0,
     *,
-    up: tuple[float, float, float] | np.ndarray = UP,
+    up: tuple[float, float, float] | np.ndarray = LEVEL_NORMAL,
     max_score_points: int = 20_000,
     refine_rounds: int = 2,
 ) -> PlaneFit:
@@ -205,46 +204,6 @@ def fit_road_plane(
     return PlaneFit(normal=normal, camera_height=float(offset), inliers=inliers, inlier_ratio=float(inliers.mean()))
 
 
-def lower_trapezoid_roi(
-    height: int,
-    width: int,
-    top: float = 0.55,
-    top_width: float = 0.4,
-    bottom_width: float = 1.0,
-) -> np.ndarray:
-    """Lower trapezoid region of interest where the road is expected.
-
-    The trapezoid is centred at ``u = W / 2``; its top edge lies at row ``top * H`` with width
-    ``top_width * W`` and it widens linearly to ``bottom_width * W`` at the bottom row.
-
-    Args:
-        height: image height H (px).
-        width: image width W (px).
-        top: row of the top edge as a fraction of H, in ``[0, 1)``.
-        top_width: width of the top edge as a fraction of W, in ``(0, 1]``.
-        bottom_width: width of the bottom edge as a fraction of W, in ``(0, 1]``.
-
-    Return:
-        ``(H, W)`` bool mask.
-
-    Example:
-        >>> lower_trapezoid_roi(4, 4, top=0.5, top_width=0.5).astype(int).tolist()
-        [[0, 0, 0, 0], [0, 0, 0, 0], [0, 1, 1, 0], [1, 1, 1, 1]]
-    """
-    if height <= 0 or width <= 0:
-        raise GeometryInputError(f"height/width: must be > 0, got {height}x{width}")
-    if not (0 <= top < 1 and 0 < top_width <= 1 and 0 < bottom_width <= 1):
-        raise GeometryInputError(
-            f"top/top_width/bottom_width: expected [0,1), (0,1], (0,1], got {top}, {top_width}, {bottom_width}"
-        )
-    v = np.arange(height, dtype=np.float64)[:, None] + 0.5  # row centres, H x 1
-    u = np.arange(width, dtype=np.float64)[None, :] + 0.5  # 1 x W
-    v0 = top * height
-    frac = np.clip((v - v0) / max(height - 0.5 - v0, 1e-9), 0.0, 1.0)  # 1 at the bottom row
-    half = 0.5 * width * (top_width + (bottom_width - top_width) * frac)
-    return (v >= v0) & (np.abs(u - 0.5 * width) <= half)
-
-
 def pixel_points(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Back-project a z-depth map: ``P = d * K^-1 [u, v, 1]``.
 
@@ -278,7 +237,7 @@ def gamma_from_depth_ransac(
     iterations: int = RANSAC_ITERATIONS,
     threshold: float = RANSAC_THRESHOLD,
     seed: int = 0,
-    up: tuple[float, float, float] | np.ndarray = UP,
+    up: tuple[float, float, float] | np.ndarray = LEVEL_NORMAL,
 ) -> RansacGamma:
     """Gamma of a depth map through a RANSAC road-plane fit (GT gamma, depth-only baselines).
 
@@ -286,7 +245,8 @@ def gamma_from_depth_ransac(
         depth: ``(H, W)`` z-depth (m); 0, negative or non-finite means no depth (sparse LiDAR).
         K: ``(3, 3)`` intrinsics in pixels of ``depth``.
         valid: optional ``(H, W)`` bool, extra pixels to leave out everywhere.
-        roi: ``(H, W)`` bool region the plane is fitted in; default :func:`lower_trapezoid_roi`.
+        roi: ``(H, W)`` bool region the plane is fitted in; default
+            :data:`models.road_region.PAPER_ROAD_REGION`.
         max_depth: points farther than this (m) are left out of the fit (they still get gamma).
         iterations, threshold, seed, up: see :func:`fit_road_plane`.
 
@@ -316,7 +276,7 @@ def gamma_from_depth_ransac(
             raise GeometryInputError(f"valid: expected shape {depth.shape}, got {np.shape(valid)}")
         usable &= np.asarray(valid, dtype=bool)
     if roi is None:
-        roi = lower_trapezoid_roi(h, w)
+        roi = PAPER_ROAD_REGION.mask(h, w)
     elif np.shape(roi) != depth.shape:
         raise GeometryInputError(f"roi: expected shape {depth.shape}, got {np.shape(roi)}")
     fit_pts = points[usable & in_range & np.asarray(roi, dtype=bool)]

@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from models.camera import scale_intrinsics
+from models.geometry import LEVEL_NORMAL
 from models.images import resize_rgb
 
 CLIP_FORMAT = "gfm-clip/1"
@@ -426,7 +427,7 @@ def _read_kitti(root: Path, K_override, h_override) -> Clip:
     gt = tuple((depth_dir / p.name) if (depth_dir / p.name).is_file() else None for p in frames)
     return Clip(root=root, source="kitti", frame_paths=tuple(frames), K=K, width=w, height=h,
                 camera_height=_check_height(KITTI_CAMERA_HEIGHT if h_override is None else h_override),
-                poses=poses, timestamps=ts, normal_ref=np.array([0.0, -1.0, 0.0]), pitch_deg=0.0, roll_deg=0.0,
+                poses=poses, timestamps=ts, normal_ref=np.array(LEVEL_NORMAL), pitch_deg=0.0, roll_deg=0.0,
                 gt_paths=gt if any(p is not None for p in gt) else None,
                 provenance={"layout": "kitti-odometry", "path": str(root)})
 

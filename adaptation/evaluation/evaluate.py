@@ -41,7 +41,7 @@ from adaptation.triplets import reference_normal
 from models.camera import PinholeCamera
 from models.checks import GeometryInputError
 from models.checkpoint import load_checkpoint
-from models.config import DepthNetConfig, GfMConfig
+from models.config import DepthNetConfig, GfMConfig, input_size
 from models.depth_net import DepthNet
 from models.geometry import DEFAULT_MAX_DEPTH
 from models.gfm import GfM
@@ -273,7 +273,8 @@ def evaluate_model(
         raise GeometryInputError(f"model: expected GfM or DepthNet, got {type(model).__name__}")
     path = cfg.gamma_path or default_path
     config: GfMConfig | DepthNetConfig = model.config  # type: ignore[assignment]
-    size = (config.height, config.width)
+    width, height = input_size(config)
+    size = (height, width)
     work = [(c, i) for c in clips for i in _frame_indices(len(c), cfg.max_frames)]
     t0 = time.perf_counter()
     results: list[_FrameResult] = []

@@ -53,16 +53,15 @@ What each geometric check sees (all at the held-out input size):
 The canary (:func:`load_canary`) is a fixed set of synthetic frames with exact ground truth
 shipped in the package (``adaptation/canary/canary.npz``, made by
 ``scripts/make_canary.py``) from the base model's training domains. Both networks run on it
-at the parent's nominal input size (``model.config.width x height``) through the one
+at the parent's nominal input size (:func:`models.config.input_size` of its config) through the one
 prediction pipeline (:func:`models.predict.predict_batch`, once per network: gamma at the
 ground truth's resolution, depth in closed form) and are scored as the evaluation protocol of
 :mod:`adaptation.evaluation.evaluate` scores (direct path, 80 m cap).
 
 Convention:
     METHOD.md: ``n`` up, ``gamma = h / d``, road gamma 0, z-depth, OpenCV camera frame.
-    The road region of interest is the lower trapezoid :data:`ROAD_ROI` of
-    :func:`models.ransac.lower_trapezoid_roi` (lower centre of the model input, where the
-    road is almost always visible).
+    The road region of interest is :data:`models.road_region.GATE_ROAD_REGION` (lower centre
+    of the model input, where the road is almost always visible).
 
 Example:
     >>> cfg = GateConfig()
@@ -71,7 +70,7 @@ Example:
 """
 
 from adaptation.gate.canary import CANARY_PATH, Canary, canary_scores, load_canary
-from adaptation.gate.config import CHECK_NAMES, ROAD_ROI, GateConfig
+from adaptation.gate.config import CHECK_NAMES, GateConfig
 from adaptation.gate.evaluate import GateCheck, GateResult, evaluate_gate, nonfinite_tensors
 from adaptation.gate.photometric_score import common_mask_errors
 from adaptation.gate.road_geometry import road_geometry
@@ -83,7 +82,6 @@ __all__ = [
     "GateCheck",
     "GateConfig",
     "GateResult",
-    "ROAD_ROI",
     "canary_scores",
     "common_mask_errors",
     "evaluate_gate",

@@ -5,13 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["CHECK_NAMES", "GateConfig", "ROAD_ROI"]
-
-ROAD_ROI: dict[str, float] = {"top": 0.6, "top_width": 0.3, "bottom_width": 0.7}
-"""Keyword arguments of :func:`models.ransac.lower_trapezoid_roi` for the road region:
-rows from 0.6 H down, 0.3 W wide at the top widening to 0.7 W at the bottom, centred. Within
-~20 m on a level KITTI-like camera, a few metres ahead on a 12-degree-pitched one; narrower
-than the paper's GT trapezoid to keep most curbs, sidewalks and parked cars out."""
+__all__ = ["CHECK_NAMES", "GateConfig"]
 
 CHECK_NAMES = (
     "finite_weights", "weights_changed", "finite_outputs", "photometric", "normal", "plane_height",

@@ -16,6 +16,7 @@ from adaptation.gate.road_geometry import RoadGeometry, road_geometry
 from adaptation.losses import LossConfig, PathError
 from adaptation.step import photometric_maps
 from models.checks import GeometryInputError
+from models.config import input_size
 
 __all__ = ["GateCheck", "GateResult", "evaluate_gate", "nonfinite_tensors"]
 
@@ -106,13 +107,6 @@ def _changed_tensors(candidate: torch.nn.Module, parent: torch.nn.Module) -> int
         if t.shape != u.shape or t.dtype != u.dtype or not torch.equal(t.detach().cpu(), u.detach().cpu()):
             changed += 1
     return changed
-
-
-def _input_size(model: torch.nn.Module, fallback: tuple[int, int]) -> tuple[int, int]:
-    """``(width, height)`` the model was trained at (its ``config``), else ``fallback``."""
-    cfg = getattr(model, "config", None)
-    w, h = getattr(cfg, "width", None), getattr(cfg, "height", None)
-    return (int(w), int(h)) if isinstance(w, int) and isinstance(h, int) else fallback
 
 
 def _run(model: torch.nn.Module, fn):
@@ -261,7 +255,7 @@ def evaluate_gate(candidate: torch.nn.Module, parent: torch.nn.Module, heldout: 
         for name in ("canary_gamma", "canary_depth"):
             checks.append(GateCheck(name, None, None, True, f"{name}: skipped (no canary given)"))
     else:
-        size = _input_size(parent, (int(heldout.frames.shape[-1]), int(heldout.frames.shape[-2])))
+        size = input_size(parent.config)  # where the parent's fit, and the canary's ratio limits, hold
         pga, pda = canary_scores(parent, canary, size)
         cga, cda = canary_scores(candidate, canary, size)
         metrics.update(parent_canary_gamma_abs_diff=pga, candidate_canary_gamma_abs_diff=cga,

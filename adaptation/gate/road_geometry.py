@@ -11,10 +11,11 @@ import torch
 import torch.nn.functional as F
 
 from adaptation.batch import TripletBatch
-from adaptation.gate.config import ROAD_ROI, GateConfig
+from adaptation.gate.config import GateConfig
 from models.checks import GeometryInputError
 from models.geometry import depth_from_gamma
-from models.ransac import fit_road_plane, lower_trapezoid_roi, pixel_points
+from models.ransac import fit_road_plane, pixel_points
+from models.road_region import GATE_ROAD_REGION
 
 __all__ = ["RoadGeometry", "road_geometry"]
 
@@ -55,7 +56,7 @@ def road_geometry(gamma: torch.Tensor, normal: torch.Tensor, batch: TripletBatch
     B, _, H, W = gamma.shape
     normal_deg = torch.rad2deg(torch.acos((n * n_ref).sum(-1).clamp(-1.0, 1.0)))
     depth = depth_from_gamma(gamma, K, n, h_c, max_depth=cfg.road_max_depth)
-    roi = lower_trapezoid_roi(H, W, **ROAD_ROI)
+    roi = GATE_ROAD_REGION.mask(H, W)
     D = _gradient_step(W)
     interior = np.zeros((H, W), dtype=bool)
     interior[D:-D, D:-D] = True

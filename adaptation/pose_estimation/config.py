@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from models.road_region import PAPER_ROAD_REGION, RoadRegion
+
 __all__ = ["EstimatedPoses", "PairEstimate", "PoseEstimationConfig", "failed_pair"]
 
 
@@ -34,8 +36,8 @@ class PoseEstimationConfig:
             (``|p_{k+1} - K R K^-1 p_k|``) below this -> ``"low_parallax"`` (pure rotation).
         min_inliers: essential-matrix inliers (after cheirality) below this -> ``"few_inliers"``.
         min_inlier_ratio: inliers / tracks below this -> ``"low_inlier_ratio"``.
-        roi_top, roi_top_width, roi_bottom_width: lower road trapezoid
-            (:func:`models.ransac.lower_trapezoid_roi` fractions).
+        road_region: where road corners are added and the road is aligned
+            (:data:`models.road_region.PAPER_ROAD_REGION`).
         max_road_depth: road points farther than this many camera heights are not used
             (their triangulated depth is too noisy).
         min_road_points: plane inliers below this -> ``"few_road_points"``.
@@ -80,9 +82,7 @@ class PoseEstimationConfig:
     min_translation_parallax_px: float = 0.5
     min_inliers: int = 30
     min_inlier_ratio: float = 0.3
-    roi_top: float = 0.55
-    roi_top_width: float = 0.4
-    roi_bottom_width: float = 1.0
+    road_region: RoadRegion = PAPER_ROAD_REGION
     max_road_depth: float = 25.0
     min_road_points: int = 15
     plane_threshold: float = 0.03

@@ -11,6 +11,7 @@ import numpy as np
 
 from adaptation.pose_estimation.config import PoseEstimationConfig
 from adaptation.pose_estimation.two_view import triangulate
+from models.camera import scale_intrinsics
 
 __all__ = ["road_plane"]
 
@@ -76,18 +77,6 @@ def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
             + img[y0 + 1, x0] * (1 - fx) * fy + img[y0 + 1, x0 + 1] * fx * fy).astype(np.float64)
 
 
-def _level_intrinsics(K: np.ndarray, from_size: tuple[int, int], to_size: tuple[int, int]) -> np.ndarray:
-    """Intrinsics after resizing ``(W, H)`` -> ``(W', H')`` (pixel-centre convention of cv2.resize)."""
-    sx, sy = to_size[0] / from_size[0], to_size[1] / from_size[1]
-    Ks = K.astype(np.float64).copy()
-    Ks[0, 0] *= sx
-    Ks[0, 1] *= sx
-    Ks[1, 1] *= sy
-    Ks[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    Ks[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    return Ks
-
-
 def _photometric_cost(A: np.ndarray, B: np.ndarray, Ks: np.ndarray, R: np.ndarray, t: np.ndarray, m: np.ndarray,
                       r: np.ndarray, Ia: np.ndarray) -> float:
     """Mean |I_b(H p) - I_a(p)| over pixels that land inside B (inf if fewer than half do)."""
@@ -144,7 +133,7 @@ def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.nda
     for lev in range(len(pyr_a) - 1, finest - 1, -1):
         A, B = pyr_a[lev], pyr_b[lev]
         Hh, Ww = A.shape
-        Ks = _level_intrinsics(K, (W0, H0), (Ww, Hh))
+        Ks = scale_intrinsics(K, (W0, H0), (Ww, Hh))
         roi_s = cv2.resize(roi.astype(np.uint8), (Ww, Hh), interpolation=cv2.INTER_NEAREST).astype(bool)
         gxA = cv2.Sobel(A, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
         gyA = cv2.Sobel(A, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)

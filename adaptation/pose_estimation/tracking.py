@@ -6,7 +6,6 @@ import cv2
 import numpy as np
 
 from adaptation.pose_estimation.config import PoseEstimationConfig
-from models.ransac import lower_trapezoid_roi
 
 __all__ = ["gray", "road_roi", "track"]
 
@@ -21,7 +20,7 @@ def gray(img: np.ndarray) -> np.ndarray:
 
 
 def road_roi(h: int, w: int, cfg: PoseEstimationConfig) -> np.ndarray:
-    return lower_trapezoid_roi(h, w, cfg.roi_top, cfg.roi_top_width, cfg.roi_bottom_width)
+    return cfg.road_region.mask(h, w)
 
 
 def track(ga: np.ndarray, gb: np.ndarray, roi: np.ndarray, cfg: PoseEstimationConfig) -> tuple[np.ndarray, np.ndarray] | None:

@@ -22,7 +22,7 @@ from gfm_service.services.clips import ClipService
 from gfm_service.services.encoding import encoded_map, png_b64
 from gfm_service.services.model_cache import ModelCache
 from gfm_service.services.registry import ModelRegistry
-from gfm_service.services.runtimes import serving_size
+from models.config import input_size
 from models.images import resize_rgb
 from models.predict import Prediction, predict
 
@@ -65,7 +65,7 @@ class HeldoutRenderer:
         spec = self.cameras.spec(version.camera_id)
         camera = spec.intrinsics.camera(spec.camera_height)
         parent, candidate = self.cache.get(version.parent_id), self.cache.get(version_id)
-        size = serving_size(candidate.config, self.model_width, self.model_height)
+        size = input_size(candidate.config, self.model_width, self.model_height)
         frames, decoded = [], {}
         for ref in held[:MAX_FRAMES]:
             clip_id, index = ref.clip_id, ref.frame

@@ -39,7 +39,7 @@ from gfm_service.services.encoding import encoded_map, npz_bytes, png_b64
 from gfm_service.services.imaging import decode_image
 from gfm_service.services.model_cache import ModelCache
 from gfm_service.services.registry import ModelRegistry
-from gfm_service.services.runtimes import serving_size
+from models.config import input_size
 from models.predict import Prediction, predict
 from models.visualize import DEPTH_STYLE, GAMMA_STYLE, HEIGHT_STYLE, colourise
 
@@ -143,7 +143,7 @@ class InferenceEngine:
         loaded = self.cache.get(version_id)  # one resolve per request: hot swap never splits it
         camera = intr.camera(h_c)
         t1 = time.perf_counter()
-        size = serving_size(loaded.config, self.model_width, self.model_height)
+        size = input_size(loaded.config, self.model_width, self.model_height)
         out_size = camera.size if req.output_size is OutputSize.input else None
         if self.batcher is None:
             pred = predict(loaded.runtime, rgb, camera, input_size=size, output_size=out_size)

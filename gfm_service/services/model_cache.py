@@ -34,7 +34,8 @@ from dataclasses import dataclass
 from gfm_service.errors import ServiceUnavailable
 from gfm_service.schemas.models import ModelVersionPublic, VersionKind
 from gfm_service.services.registry import ModelRegistry
-from gfm_service.services.runtimes import OnnxExports, serving_size
+from gfm_service.services.runtimes import OnnxExports
+from models.config import input_size
 from gfm_service.services.weights import load_adapter_bytes, load_weights
 from models.adapter_runtime import AdapterGraph, AdapterRuntime, SharedBase
 from models.config import GfMConfig
@@ -187,7 +188,7 @@ class ModelCache:
         serve with torch and the export starts in the background (set on ``shared`` when ready)."""
         if self.exports is None or not self.exports.wants(shared.config):
             return
-        size = serving_size(shared.config, *self.size)
+        size = input_size(shared.config, *self.size)
         graph = self.exports.shared_ready(base.sha256, size)
         if graph is not None:
             shared.graph = graph
@@ -202,7 +203,7 @@ class ModelCache:
         """ONNX Runtime if the export is on disk; else torch, and the export starts in the background."""
         if self.exports is None or not self.exports.wants(model.config):
             return TorchRuntime(model)
-        size = serving_size(model.config, *self.size)
+        size = input_size(model.config, *self.size)
         ready = self.exports.ready(model, version.sha256, size)
         if ready is not None:
             return ready

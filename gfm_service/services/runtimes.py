@@ -29,7 +29,7 @@ from typing import TypeVar
 import torch
 
 from gfm_service.settings import Settings
-from models.config import GfMConfig
+from models.config import GfMConfig, input_size
 from models.adapter_runtime import AdapterGraph, SharedBase
 from models.gfm import GfM
 from models.onnx_adapters import OnnxSharedBase, export_shared_onnx, shared_onnx_file_name
@@ -37,8 +37,7 @@ from models.onnx_runtime import OnnxRuntime, cached_onnx, onnx_file_name
 from models.predict import for_inference
 from models.runtime import GfmRuntime
 
-__all__ = ["ONNX_FASTER_ENCODERS", "OnnxExports", "export_encoders", "export_for_registration", "onnx_exports", "serving_size",
-           "use_onnx"]
+__all__ = ["ONNX_FASTER_ENCODERS", "OnnxExports", "export_encoders", "export_for_registration", "onnx_exports", "use_onnx"]
 
 log = logging.getLogger("gfm.runtimes")
 T = TypeVar("T")
@@ -57,11 +56,6 @@ def use_onnx(runtime: str) -> bool:
 def export_encoders(runtime: str) -> frozenset[str] | None:
     """The encoders ``runtime`` serves on ONNX Runtime (None: all of them)."""
     return None if runtime == "onnx" else ONNX_FASTER_ENCODERS
-
-
-def serving_size(config: GfMConfig, model_width: int | None, model_height: int | None) -> tuple[int, int]:
-    """``(width, height)`` a version is served at: the settings' override, else the checkpoint's own."""
-    return model_width or config.width, model_height or config.height
 
 
 class OnnxExports:
@@ -188,7 +182,7 @@ def export_for_registration(settings: Settings, model: GfM, sha256: str, adapter
     exports = onnx_exports(settings)
     if exports is None or not exports.wants(model.config):
         return None
-    width, height = serving_size(model.config, settings.model_width, settings.model_height)
+    width, height = input_size(model.config, settings.model_width, settings.model_height)
     if not adapter_graph:
         return cached_onnx(model, sha256, width, height, exports.directory)
     path = exports.directory / shared_onnx_file_name(sha256, width, height)

@@ -43,7 +43,8 @@ from gfm_service.services import jobs as job_states
 from gfm_service.services.cameras import CameraService
 from gfm_service.services.clips import ClipService, motion_config
 from gfm_service.services.registry import ModelRegistry, NewVersion
-from gfm_service.services.runtimes import export_for_registration, serving_size
+from gfm_service.services.runtimes import export_for_registration
+from models.config import input_size
 from gfm_service.services.weights import adapter_to_bytes, checkpoint_to_bytes, load_adapter_bytes, load_weights
 from gfm_service.settings import Settings
 from gfm_service.store import Database, DataStore, sha256_hex
@@ -155,7 +156,7 @@ def load_inputs(settings: Settings, store: DataStore, spec: JobSpec,
         root, root_bytes = registry.verified_weights(parent_version.base_id)
         _, adapter = registry.verified_weights(parent_version.id)
         start = AdapterStart(base=load_weights(root_bytes).model, adapter=load_adapter_bytes(adapter))
-    size = serving_size(parent.config, settings.model_width, settings.model_height)
+    size = input_size(parent.config, settings.model_width, settings.model_height)
     K = np.array(camera.intrinsics.matrix(), dtype=np.float64)
     normal_ref = np.asarray(camera.mounting.reference_normal(), dtype=np.float64)
     clips = ClipService(store, cameras, settings)

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from adaptation.road_mask import angle_probability, road_mask, spatial_prior
+from models.road_region import RoadRegion
 from models import geometry as G
 from models.checks import GeometryInputError
 
@@ -67,7 +68,7 @@ def test_angle_probability_ramp() -> None:
 def test_spatial_prior_options_move_and_narrow_it() -> None:
     wide, narrow = spatial_prior(H, W), spatial_prior(H, W, sigma_u_frac=0.05)
     assert narrow.sum() < 0.5 * wide.sum() and narrow.max() == 1.0
-    low_roi = spatial_prior(H, W, roi_top=0.8)
+    low_roi = spatial_prior(H, W, region=RoadRegion(top=0.8, top_width=0.4, bottom_width=1.0))
     assert (low_roi[0, 0, : int(0.8 * H) - 1] == 0).all() and low_roi.sum() < wide.sum()
     assert spatial_prior(H, W, dtype=torch.float64).dtype == torch.float64
     with pytest.raises(GeometryInputError, match="sigmas"):

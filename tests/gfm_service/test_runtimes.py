@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from gfm_service.services.runtimes import ONNX_FASTER_ENCODERS, OnnxExports, serving_size, use_onnx
+from gfm_service.services.runtimes import ONNX_FASTER_ENCODERS, OnnxExports, use_onnx
 from gfm_service.settings import Settings
 from models.config import GfMConfig
 from models.gfm import GfM
@@ -29,12 +29,6 @@ def test_a_missing_or_unreadable_export_is_not_served(tmp_path: Path) -> None:
     bad.write_bytes(b"not an onnx graph")
     assert exports.ready(model, "abc", (128, 64)) is None
     assert not bad.exists()  # deleted, so the next load exports again
-
-
-def test_the_serving_size_is_the_override_else_the_checkpoints() -> None:
-    config = GfMConfig(width=320, height=96)
-    assert serving_size(config, None, None) == (320, 96)
-    assert serving_size(config, 640, 192) == (640, 192)
 
 
 @pytest.mark.slow

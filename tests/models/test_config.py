@@ -14,6 +14,7 @@ from models.config import (
     GfMConfig,
     PoseNetConfig,
     config_from_dict,
+    input_size,
     register_variant,
 )
 from models.gamma_map import LOW_PITCHED_RANGE
@@ -104,3 +105,10 @@ def test_variant_table_uses_the_declared_encoders():
     assert VARIANTS["gfm-lite-mono-8m-lowpitch"].gamma_range == LOW_PITCHED_RANGE
     for config in VARIANTS.values():
         assert config.encoder in (POSE_ENCODERS if isinstance(config, PoseNetConfig) else ENCODERS)
+
+
+def test_input_size_is_each_given_side_else_the_configs() -> None:
+    config = GfMConfig(width=320, height=96)
+    assert input_size(config) == (320, 96)
+    assert input_size(config, 640, 192) == (640, 192)
+    assert input_size(config, None, 192) == (320, 192)

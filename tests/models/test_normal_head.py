@@ -4,7 +4,8 @@ import pytest
 import torch
 
 from models.checks import GeometryInputError
-from models.normal_head import LEVEL_NORMAL, AttentionPool2d, NormalHead
+from models.geometry import LEVEL_NORMAL
+from models.normal_head import AttentionPool2d, NormalHead
 
 
 def test_normal_head_unit_vectors_and_gradients():

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from models.road_region import GATE_ROAD_REGION, PAPER_ROAD_REGION, PRIOR_ROAD_REGION, RoadRegion
 from models.ransac import (
     fit_road_plane,
     gamma_from_depth_ransac,
-    lower_trapezoid_roi,
     pixel_points,
 )
 from models.checks import GeometryInputError
@@ -81,8 +81,8 @@ def test_bad_input_raises() -> None:
         fit_road_plane(np.array([[0.0, 1, 1], [0, 1, 2], [0, 1, 3], [0, 1, 4]]), iterations=50)
 
 
-def test_lower_trapezoid_roi() -> None:
-    roi = lower_trapezoid_roi(64, 128)
+def test_the_papers_road_region() -> None:
+    roi = PAPER_ROAD_REGION.mask(64, 128)
     assert roi.shape == (64, 128) and roi.dtype == bool
     assert not roi[: int(0.55 * 64)].any()
     assert roi[-1].all()  # full-width bottom row
@@ -140,3 +140,16 @@ def test_gamma_from_depth_respects_range_and_mask() -> None:
         gamma_from_depth_ransac(depth, K, valid=np.zeros_like(depth, bool))
     with pytest.raises(GeometryInputError, match="roi"):
         gamma_from_depth_ransac(depth, K, roi=np.ones((3, 3), bool))
+
+
+def test_a_road_region_is_checked_and_scales_with_the_image() -> None:
+    with pytest.raises(GeometryInputError, match="RoadRegion"):
+        RoadRegion(top=1.0, top_width=0.4, bottom_width=1.0)
+    with pytest.raises(GeometryInputError, match="height/width"):
+        PAPER_ROAD_REGION.mask(0, 10)
+    small, large = PAPER_ROAD_REGION.mask(32, 64), PAPER_ROAD_REGION.mask(128, 256)
+    assert abs(small.mean() - large.mean()) < 0.02  # fractions of the image: the same share at every size
+    # the gate's region is inside the paper's, which is inside the prior's support
+    for h, w in ((96, 320), (192, 640)):
+        gate, paper, prior = (r.mask(h, w) for r in (GATE_ROAD_REGION, PAPER_ROAD_REGION, PRIOR_ROAD_REGION))
+        assert not (gate & ~paper).any() and not (paper & ~prior).any()

@@ -1,4 +1,4 @@
-"""The storage section of docs/BENCHMARKS.md (issue 20), called by ``write_report.py``: the soak
+"""The storage section of docs/BENCHMARKS.md (issue 20): the soak
 of the embedded default (``soak.json``, ``benchmarks/soak.py``)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The fleet sections of docs/BENCHMARKS.md (issue 19), called by ``write_report.py``:
+"""The fleet sections of docs/BENCHMARKS.md (issue 19):
 adapter against full adaptation (``adaptation/*-adapter-lr*.json`` against the full runs),
 serving many cameras (``fleet.json``) and clip upload to gated version (``clip_to_version.json``)."""
 

@@ -1,0 +1,46 @@
+"""The section "Pose estimation" (``poses.json``, ``pose_benchmark.py``): errors per set and the
+camera-height sanity check."""
+
+from __future__ import annotations
+
+from .numbers import num, number
+from .results import KITTI_NOTE
+
+
+def poses_section(poses: dict) -> list[str]:
+    size = poses.get("size") or ["?", "?"]
+    out = ["## Pose estimation", "",
+           f"`python benchmarks/pose_benchmark.py` (`adaptation.pose_estimation`, {size[0]}x{size[1]}, "
+           f"{poses.get('frames')} frames per synthetic clip, seeds {', '.join(map(str, poses.get('seeds') or []))}; "
+           "KITTI 04: all its frames). "
+           "Errors are median (p90) over the pairs that pass the quality test. Road normal: against the "
+           "synthetic world's exact normal, on KITTI against a RANSAC plane fitted to the frame's LiDAR road "
+           "points. Step error: the chained trajectory's relative step-length error over all pairs. "
+           + KITTI_NOTE, "",
+           "| set | pairs ok / all | dropped (reason) | rotation (deg) | translation direction (deg) | "
+           "scale error | road normal (deg) | step error | s per pair |", "|---" * 9 + "|"]
+
+    def mp(d: dict | None, digits: int) -> str:
+        d = d or {}
+        return f"{number(num(d.get('median')), digits)} ({number(num(d.get('p90')), digits)})"
+
+    for name, s in poses.get("sets", {}).items():
+        a = s.get("aggregate", {})
+        why = ", ".join(f"{k} {v}" for k, v in sorted((a.get("dropped_reasons") or {}).items())) or "-"
+        out.append(f"| {name} | {a.get('pairs_ok')} / {a.get('pairs')} | {why} | {mp(a.get('rotation_deg'), 3)} | "
+                   f"{mp(a.get('translation_dir_deg'), 2)} | {mp(a.get('scale_error'), 3)} | "
+                   f"{mp(a.get('normal_deg'), 2)} | {mp(a.get('step_error'), 3)} | "
+                   f"{number(num(a.get('seconds_per_pair')), 2)} |")
+    out.append("")
+    for name, s in poses.get("sets", {}).items():
+        for run in s.get("runs") or []:
+            sanity = run.get("sanity")
+            if not sanity:
+                continue
+            gtp, lid = sanity.get("gt_pose_road_height_m") or {}, sanity.get("lidar_plane_height_m") or {}
+            out += [f"Sanity ({name}): stated camera height {number(num(sanity.get('stated_camera_height_m')), 2)} m; "
+                    f"the road plane that the ground-truth poses imply sits at {number(num(gtp.get('median')), 3)} m "
+                    f"(p10-p90 {number(num(gtp.get('p10')), 2)}-{number(num(gtp.get('p90')), 2)}), the LiDAR road "
+                    f"plane at {number(num(lid.get('median')), 3)} m (p10-p90 {number(num(lid.get('p10')), 2)}-"
+                    f"{number(num(lid.get('p90')), 2)}).", ""]
+    return out
