@@ -36,9 +36,6 @@ class TripletBatch:
             ``[t-1, t+1]`` (``P_s = poses[:, i] @ P_t``), metres: given with the clip or
             estimated from it (``adaptation.pose_estimation``). None only for a batch whose
             poses a PoseNet alone provides. With a PoseNet they are its translation anchor.
-        road_normal: ``(B, 3)`` unit up normal of the road plane of each target frame measured
-            from two views (triangulated road points, ``adaptation.pose_estimation``), NaN rows
-            where no measurement passed its quality test; None when not measured.
 
     Raises:
         GeometryInputError: on wrong shapes, dtypes, or values (non-unit normal, height <= 0,
@@ -50,7 +47,6 @@ class TripletBatch:
     camera_height: torch.Tensor
     normal_ref: torch.Tensor
     poses: torch.Tensor | None = None
-    road_normal: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         check_shape(self.frames, ["B", "3", "3", "H", "W"], "frames")
@@ -70,13 +66,6 @@ class TripletBatch:
             if not bool(torch.isfinite(self.poses).all()) or not bool((self.poses[..., 3, :] == bottom).all()):
                 raise GeometryInputError("poses: must be finite rigid transforms with bottom row [0, 0, 0, 1]")
             named.append(("poses", self.poses))
-        if self.road_normal is not None:
-            check_shape(self.road_normal, ["B", "3"], "road_normal")
-            check_float(self.road_normal, "road_normal")
-            measured = torch.isfinite(self.road_normal).all(dim=1)
-            if measured.any():
-                check_unit_normal(self.road_normal[measured], "road_normal")
-            named.append(("road_normal", self.road_normal))
         check_same_batch(*named)
 
     @property
@@ -104,5 +93,4 @@ class TripletBatch:
             camera_height=self.camera_height.to(device),
             normal_ref=self.normal_ref.to(device),
             poses=None if self.poses is None else self.poses.to(device),
-            road_normal=None if self.road_normal is None else self.road_normal.to(device),
         )

@@ -46,7 +46,6 @@ __all__ = [
     "road_gamma_trend",
     "normal_distance",
     "normal_loss",
-    "road_normal_loss",
     "smoothness_loss",
 ]
 
@@ -59,10 +58,6 @@ class LossConfig:
         w_homo: weight of the road-homography loss ``L_homo``.
         w_norm: weight of the normal-consistency loss ``L_norm``.
         w_smooth: weight of the edge-aware smoothness ``L_smooth``.
-        w_road_normal: weight of ``L_road = |n_pred - n_road|``, the distance to the two-view
-            road normal of the frame (where the batch measured one). 0 by default: on KITTI 04
-            the two-view normals are 0.84 deg (median) from the LiDAR plane, the network's
-            own 0.6 deg, and the term did not change gamma there (docs/BENCHMARKS.md).
         w_plane: weight of ``L_plane = |a|``, the linear-in-the-ray trend of road gamma
             (:func:`road_gamma_trend`): 0 iff the normal head agrees with the plane of its own
             road depth. Its gradient goes into gamma; the photometric loss keeps the depth, so
@@ -83,7 +78,6 @@ class LossConfig:
     w_homo: float = 1.0
     w_norm: float = 0.1
     w_smooth: float = 0.01
-    w_road_normal: float = 0.0
     w_pose_anchor: float = 0.1
     w_plane: float = 0.3
     theta_thres_deg: float = 5.0
@@ -95,7 +89,7 @@ class LossConfig:
     max_depth: float = geometry.DEFAULT_MAX_DEPTH
 
     def __post_init__(self) -> None:
-        for name in ("w_homo", "w_norm", "w_smooth", "w_road_normal", "w_pose_anchor"):
+        for name in ("w_homo", "w_norm", "w_smooth", "w_pose_anchor"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"LossConfig.{name}: must be a finite number >= 0, got {value}")
@@ -133,7 +127,6 @@ class LossTerms:
         photo_depth: depth-path photometric term (mean over scales).
         homography: ``L_homo`` (0 when disabled).
         normal: ``L_norm`` (batch mean).
-        road_normal: ``L_road`` (mean over frames with a measured road normal; 0 if none).
         plane: ``L_plane`` (0 when ``w_plane`` is 0).
         pose_anchor: ``L_anchor`` (0 without a PoseNet).
         smooth: ``L_smooth`` (Monodepth2 scale weighting, mean over scales).
@@ -147,7 +140,6 @@ class LossTerms:
     normal: float
     smooth: float
     valid_fraction: float
-    road_normal: float = 0.0
     pose_anchor: float = 0.0
     plane: float = 0.0
 
@@ -158,7 +150,6 @@ class LossTerms:
             "photo_depth": self.photo_depth,
             "homography": self.homography,
             "normal": self.normal,
-            "road_normal": self.road_normal,
             "plane": self.plane,
             "pose_anchor": self.pose_anchor,
             "smooth": self.smooth,
@@ -290,31 +281,6 @@ def depth_path_errors(
             for s in cfg.scales]
 
 
-def road_normal_loss(n_pred: torch.Tensor, n_road: torch.Tensor | None) -> torch.Tensor:
-    """:func:`normal_distance` between predicted and measured road normals, mean over measured frames.
-
-    Args:
-        n_pred: ``(B, 3)`` predicted unit normals.
-        n_road: ``(B, 3)`` measured unit normals, NaN rows where not measured; or None.
-
-    Returns:
-        scalar; 0 when nothing was measured.
-
-    Example:
-        >>> n = torch.tensor([[0.0, -1.0, 0.0], [0.0, -1.0, 0.0]])
-        >>> road_normal_loss(n, torch.tensor([[0.0, -1.0, 0.0], [float("nan")] * 3])).item()
-        0.0
-    """
-    check_shape(n_pred, ["B", "3"], "n_pred")
-    if n_road is None:
-        return n_pred.sum() * 0.0
-    check_shape(n_road, ["B", "3"], "n_road")
-    measured = torch.isfinite(n_road).all(dim=1)
-    if not bool(measured.any()):
-        return n_pred.sum() * 0.0
-    return normal_distance(n_pred[measured], n_road[measured]).mean()
-
-
 def road_gamma_trend(gamma: torch.Tensor, K: torch.Tensor, weight: torch.Tensor, robust_scale: float = 0.01,
                      iterations: int = 3) -> torch.Tensor:
     """The part of road gamma that is linear in the ray: ``a`` of ``gamma ~ a . r`` on the road.
@@ -424,7 +390,6 @@ def compute_losses(
     camera_height: torch.Tensor,
     normal_ref: torch.Tensor,
     cfg: LossConfig,
-    road_normal: torch.Tensor | None = None,
 ) -> LossTerms:
     """The full self-supervised objective for one batch.
 
@@ -438,7 +403,6 @@ def compute_losses(
         camera_height: ``(B,)`` camera height (m).
         normal_ref: ``(B, 3)`` reference normal for ``L_norm``.
         cfg: weights and switches.
-        road_normal: ``(B, 3)`` two-view road normals for ``L_road`` (NaN rows: not measured).
 
     Returns:
         :class:`LossTerms` (``pose_anchor`` is added by the caller that owns the PoseNet).
@@ -453,8 +417,7 @@ def compute_losses(
     total = photo_depth
     smooth = _multiscale_smoothness(sigmoid, target, cfg.scales)
     norm = normal_loss(normal_pred, normal_ref, cfg.theta_thres_deg).mean()
-    road = road_normal_loss(normal_pred, road_normal)
-    total = total + cfg.w_norm * norm + cfg.w_road_normal * road + cfg.w_smooth * smooth
+    total = total + cfg.w_norm * norm + cfg.w_smooth * smooth
     gamma_full = _upsample(gamma[0], target)
     mask = _road_weights(gamma_full, K, normal_pred, camera_height, cfg)
     homo = torch.zeros((), dtype=total.dtype, device=total.device)
@@ -472,7 +435,6 @@ def compute_losses(
         normal=float(norm.detach()),
         smooth=float(smooth.detach()),
         valid_fraction=float(photo[0].valid.float().mean()),
-        road_normal=float(road.detach()),
         plane=float(plane.detach()),
     )
 

@@ -141,7 +141,6 @@ def losses_of(
             camera_height=batch.camera_height,
             normal_ref=batch.normal_ref,
             cfg=cfg,
-            road_normal=batch.road_normal,
         )
     anchor = pose_anchor_loss(views, batch) if posenet is not None else None
     if anchor is None:

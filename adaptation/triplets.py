@@ -40,7 +40,7 @@ from adaptation.batch import TripletBatch
 from adaptation.data.clips import Clip, GroundTruth
 from models.camera import LEVEL_NORMAL, mounting_normal, scale_intrinsics
 from models.images import resize_rgb
-from adaptation.pose_estimation import PoseEstimationConfig, estimate_poses, road_plane_from_pose
+from adaptation.pose_estimation import PoseEstimationConfig, estimate_poses
 from models.checks import GeometryInputError
 
 __all__ = [
@@ -70,18 +70,21 @@ class StaticClipError(GeometryInputError):
 
 
 class PoseMode(str, enum.Enum):
-    """Where the relative poses of the triplets come from."""
+    """Where the relative poses of the triplets come from: the clips' own (``given``),
+    two-view geometry scaled by the road and the camera height (``estimated``), a PoseNet
+    anchored to the estimated poses (``learned``); ``auto``: given when every clip has poses,
+    else estimated. The one enum of the library, the CLI (``--poses``) and the API (``poses``)."""
 
     given = "given"
     estimated = "estimated"
     learned = "learned"
+    auto = "auto"
 
-    @classmethod
-    def default(cls, every_clip_has_poses: bool) -> PoseMode:
-        """The mode used when none is asked for: the clips' own poses when every clip has
-        them, else poses estimated from the video (``gfm adapt``/``train`` and the service's
-        ``poses=auto`` both decide here)."""
-        return cls.given if every_clip_has_poses else cls.estimated
+    def resolve(self, every_clip_has_poses: bool) -> PoseMode:
+        """The mode a run uses: ``auto`` decided by the clips, any other mode itself."""
+        if self is not PoseMode.auto:
+            return self
+        return PoseMode.given if every_clip_has_poses else PoseMode.estimated
 
 
 @dataclass(frozen=True)
@@ -248,9 +251,6 @@ class SourceConfig:
         heldout_fraction: share of each clip's usable targets held out for the gate (the
             last ones); 0 keeps every target for training (base-weight training, no gate).
         max_heldout: cap on held-out triplets (the gate's cost).
-        road_normals: measure each target's road plane from two views (for ``L_road``;
-            estimated poses measure them anyway). Off by default: about a second per frame
-            pair on this CPU, and ``L_road`` is off by default.
         pose_estimation: options of :mod:`adaptation.pose_estimation`.
     """
 
@@ -258,10 +258,11 @@ class SourceConfig:
     motion: MotionConfig = field(default_factory=MotionConfig)
     heldout_fraction: float = 0.25
     max_heldout: int = 8
-    road_normals: bool = False
     pose_estimation: PoseEstimationConfig = field(default_factory=PoseEstimationConfig)
 
     def __post_init__(self) -> None:
+        if self.pose_mode is PoseMode.auto:
+            raise ValueError("SourceConfig.pose_mode: auto must be resolved against the clips first (PoseMode.resolve)")
         if not 0 <= self.heldout_fraction < 1:
             raise ValueError(f"SourceConfig.heldout_fraction: must be in [0, 1), got {self.heldout_fraction}")
         if self.max_heldout < 1:
@@ -280,22 +281,8 @@ class TripletRef:
 class _PreparedClip:
     frames: ClipFrames
     poses: np.ndarray | None  # (N, 4, 4) camera-to-world used by batches
-    road_normals: np.ndarray | None  # (N, 3), NaN where not measured
     targets: list[int]  # usable targets: moving, with poses that passed
     report: dict[str, object]
-
-
-def _given_road_normals(clip: ClipFrames, targets: Sequence[int], cfg: SourceConfig) -> np.ndarray:
-    """Road normal of each target from its pair ``(t, t+1)`` and the given metric pose."""
-    assert clip.poses is not None
-    normals = np.full((len(clip.frames), 3), np.nan)
-    for t in targets:
-        T_ab = np.linalg.inv(clip.poses[t + 1]) @ clip.poses[t]
-        plane = road_plane_from_pose(clip.frames[t], clip.frames[t + 1], clip.K, T_ab, clip.normal_ref,
-                                     cfg.pose_estimation)
-        if plane is not None:
-            normals[t] = plane[0]
-    return normals
 
 
 def _prepare(clip: ClipFrames, cfg: SourceConfig, progress: Callable[[int, int], None] | None) -> _PreparedClip:
@@ -307,7 +294,6 @@ def _prepare(clip: ClipFrames, cfg: SourceConfig, progress: Callable[[int, int],
         poses = np.asarray(clip.poses, dtype=np.float64)
         targets = moving_targets(clip.frames, poses, cfg.motion)
         report["moving"] = len(targets)
-        normals = _given_road_normals(clip, targets, cfg) if cfg.road_normals else None
     else:
         estimated = estimate_poses(clip.frames, clip.K, clip.camera_height, clip.normal_ref,
                                    cfg.pose_estimation, progress=progress)
@@ -316,11 +302,8 @@ def _prepare(clip: ClipFrames, cfg: SourceConfig, progress: Callable[[int, int],
         moving = moving_targets(clip.frames, poses, cfg.motion)
         targets = [t for t in moving if t in usable]
         report.update(moving=len(moving), pose_estimation=estimated.summary())
-        normals = estimated.road_normals if cfg.road_normals else None
     report["usable"] = len(targets)
-    if normals is not None:
-        report["road_normals_measured"] = int(np.isfinite(normals[targets]).all(axis=1).sum()) if targets else 0
-    return _PreparedClip(frames=clip, poses=poses, road_normals=normals, targets=targets, report=report)
+    return _PreparedClip(frames=clip, poses=poses, targets=targets, report=report)
 
 
 class TripletSource:
@@ -401,7 +384,7 @@ class TripletSource:
 
     def batch_of(self, refs: Sequence[TripletRef]) -> TripletBatch:
         """The triplets ``refs`` as one :class:`TripletBatch` (in the order given)."""
-        frames, Ks, heights, normals, poses, road = [], [], [], [], [], []
+        frames, Ks, heights, normals, poses = [], [], [], [], []
         for ref in refs:
             clip = self._clips[ref.clip]
             fr = clip.frames
@@ -412,8 +395,6 @@ class TripletSource:
             if clip.poses is not None:
                 P = clip.poses
                 poses.append(np.stack([np.linalg.inv(P[ref.target + o]) @ P[ref.target] for o in (-1, 1)]))
-            if clip.road_normals is not None:
-                road.append(clip.road_normals[ref.target])
         B = len(refs)
         return TripletBatch(
             frames=torch.from_numpy(np.stack(frames)).float(),
@@ -421,7 +402,6 @@ class TripletSource:
             camera_height=torch.tensor(heights, dtype=torch.float32),
             normal_ref=torch.from_numpy(np.stack(normals)).float(),
             poses=torch.from_numpy(np.stack(poses)).float() if len(poses) == B else None,
-            road_normal=torch.from_numpy(np.stack(road)).float() if len(road) == B else None,
         )
 
     def batch(self, indices: Sequence[int]) -> TripletBatch:

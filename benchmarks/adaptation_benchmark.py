@@ -84,7 +84,7 @@ def run_gfm(checkpoint: Path, target: str, mode: str, seed: int, args: argparse.
     before = summarise(evaluate_model(parent, [eval_clip], eval_cfg, name="parent"))
     t0 = time.perf_counter()
     source = TripletSource([ClipFrames.from_clip(adapt_clip)], size,
-                           SourceConfig(pose_mode=PoseMode(mode), road_normals="w_road_normal" in " ".join(args.loss)))
+                           SourceConfig(pose_mode=PoseMode(mode)))
     prepare_s = time.perf_counter() - t0
     train_cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=seed, checkpoint_every=10**9)
     loss_cfg = LossConfig()
@@ -127,7 +127,7 @@ def run_baseline(checkpoint: Path, seed: int, args: argparse.Namespace) -> dict[
     before = summarise(evaluate_model(model, [eval_clip], eval_cfg, name="parent"))
     torch.manual_seed(seed)
     source = TripletSource([ClipFrames.from_clip(adapt_clip)], size,
-                           SourceConfig(pose_mode=PoseMode.given, road_normals=False))
+                           SourceConfig(pose_mode=PoseMode.given))
     summary = train(model, source, TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=seed,
                                                checkpoint_every=10**9), self_supervised_step(model, LossConfig()))
     after = summarise(evaluate_model(model, [eval_clip], eval_cfg, name="adapted"))

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from adaptation.triplets import SourceConfig
+from adaptation.triplets import PoseMode, SourceConfig
 from models.config import input_size
 from models.registry import DEFAULT_VARIANT
 
@@ -346,7 +346,7 @@ def _step_callback(bar: Any) -> Callable[[Any], bool]:
 def _triplet_source(clips: list[Any], size: tuple[int, int], poses: str, *, heldout_fraction: float,
                     quiet: bool) -> Any:
     """The library's one triplet source over the clips, with a progress bar for pose estimation."""
-    from adaptation.triplets import ClipFrames, PoseMode, TripletSource
+    from adaptation.triplets import ClipFrames, TripletSource
 
     if poses == "given" and not all(c.poses is not None for c in clips):
         bad = next(str(c.root) for c in clips if c.poses is None)
@@ -366,10 +366,8 @@ def _triplet_source(clips: list[Any], size: tuple[int, int], poses: str, *, held
     return source
 
 
-def _default_poses(args: argparse.Namespace, clips: list[Any]) -> str:
-    from adaptation.triplets import PoseMode
-
-    return args.poses or PoseMode.default(all(c.poses is not None for c in clips)).value
+def _resolved_poses(args: argparse.Namespace, clips: list[Any]) -> str:
+    return PoseMode(args.poses).resolve(all(c.poses is not None for c in clips)).value
 
 
 def _train_config(args: argparse.Namespace, *, freeze_batchnorm: bool) -> Any:
@@ -402,7 +400,7 @@ def _run_training(
     is_gfm = isinstance(model, GfM)
     if not supervised and not is_gfm:
         raise CliError("self-supervised training needs a GfM model; depth-only variants train with --supervised")
-    poses = "given" if supervised else _default_poses(args, clips)
+    poses = "given" if supervised else _resolved_poses(args, clips)
     size = input_size(model.config)
     source = _triplet_source(clips, size, poses, heldout_fraction=0.0, quiet=args.quiet)
     cfg = _train_config(args, freeze_batchnorm=False)  # training, not adaptation: BatchNorm learns too
@@ -479,7 +477,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
         assert base_path is not None, "_network merged the adapter onto a base"
         start, root_sha = AdapterStart(base=load_checkpoint(base_path).model, adapter=adapter), adapter.base_sha256
     clips = [_open_clip(args, args.clip)]
-    poses = _default_poses(args, clips)
+    poses = _resolved_poses(args, clips)
     source = _triplet_source(clips, input_size(parent.config), poses,
                              heldout_fraction=args.heldout_fraction, quiet=args.quiet)
     cfg = AdaptConfig(train=_train_config(args, freeze_batchnorm=True), device=args.device,
@@ -633,11 +631,11 @@ def _common() -> argparse.ArgumentParser:
 
 def _training_options(p: argparse.ArgumentParser, default_lr: float) -> None:
     p.add_argument("--steps", type=_count, required=True, metavar="N", help="optimiser updates to run (a resumed run counts the earlier ones)")
-    p.add_argument("--poses", choices=("given", "estimated", "learned"), default=None,
+    p.add_argument("--poses", choices=[m.value for m in PoseMode], default=PoseMode.auto.value,
                    help="'given': the clips' own metric poses; 'estimated': two-view geometry (OpenCV) with the metric "
                         "scale from the road plane and the camera height, pairs failing the quality test dropped; "
                         "'learned': a PoseNet trained jointly, its translation anchored to the estimated poses. "
-                        "Default: 'given' when every clip has poses, else 'estimated'")
+                        "'auto' (default): 'given' when every clip has poses, else 'estimated'")
     p.add_argument("--batch-size", type=_count, default=2, metavar="B", help="triplets per update (default 2)")
     p.add_argument("--lr", type=_positive, default=default_lr, help=f"peak learning rate of the cosine schedule, AdamW (default {default_lr:g})")
     p.add_argument("--checkpoint-every", type=_count, default=100, metavar="N", help="steps between checkpoints and training-state saves (default 100)")

@@ -27,6 +27,7 @@ Example:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,13 +137,16 @@ def fit_road_plane(
     up: tuple[float, float, float] | np.ndarray = LEVEL_NORMAL,
     max_score_points: int = 20_000,
     refine_rounds: int = 2,
+    max_angle_deg: float | None = None,
 ) -> PlaneFit:
     """Fit the dominant plane of ``points`` with vectorised RANSAC, then refine it.
 
     All ``iterations`` triplets are drawn at once and scored by chunked matrix products on
     (at most) ``max_score_points`` randomly chosen points; the best hypothesis is refined by
     total least squares on its inliers among *all* points, ``refine_rounds`` times, keeping
-    the refinement only while it does not lose inliers.
+    the refinement only while it does not lose inliers. With ``max_angle_deg`` only
+    hypotheses whose normal lies within that angle of ``up`` compete (the road plane of pose
+    estimation, near the mounting normal); the refinement is not constrained.
 
     Args:
         points: ``(N, 3)`` finite points (m) in the camera frame, ``N >= 3``.
@@ -152,13 +156,14 @@ def fit_road_plane(
         up: reference direction; the returned normal has ``normal . up > 0``.
         max_score_points: size of the random subset used to score hypotheses.
         refine_rounds: least-squares refinement rounds on the inliers.
+        max_angle_deg: admissible hypotheses' angle to ``up`` (deg); None: every hypothesis.
 
     Return:
         :class:`PlaneFit` with ``inliers`` over all ``N`` points.
 
     Raises:
         GeometryInputError: wrong shape, fewer than 3 points, non-finite values, bad options,
-            or all sampled triplets degenerate (collinear points).
+            all sampled triplets degenerate (collinear points), or none within ``max_angle_deg``.
     """
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
@@ -186,6 +191,12 @@ def fit_road_plane(
         raise GeometryInputError("points: every sampled triplet is degenerate (collinear or repeated points)")
     normals = cross[ok] / norm[ok, None]
     offsets = -np.einsum("kj,kj->k", normals, p1[ok])  # n . P1 + c = 0
+    if max_angle_deg is not None:
+        cos_up = np.abs(normals @ up_v)  # the orientation of a hypothesis does not change its inliers
+        admissible = cos_up >= math.cos(math.radians(max_angle_deg))
+        if not admissible.any():
+            raise GeometryInputError(f"points: no sampled plane within {max_angle_deg} deg of up")
+        normals, offsets = normals[admissible], offsets[admissible]
     counts = _score_hypotheses(sample, normals, offsets, threshold)
     best = int(np.argmax(counts))
     normal, offset = normals[best], float(offsets[best])

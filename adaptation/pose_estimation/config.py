@@ -162,15 +162,11 @@ class EstimatedPoses:
             identity if none) and flagged in ``pair_ok``.
         pairs: ``N - 1`` :class:`PairEstimate`, pair k is frames ``(k, k+1)``.
         pair_ok: ``(N - 1,)`` bool.
-        road_normals: ``(N, 3)`` per-frame unit road normal in that frame's camera, averaged
-            from the adjacent ok pairs (pair k's normal for frame k, pair k-1's normal
-            rotated into frame k); NaN rows where neither is ok.
     """
 
     poses: np.ndarray
     pairs: list[PairEstimate]
     pair_ok: np.ndarray
-    road_normals: np.ndarray
 
     def usable_targets(self) -> list[int]:
         """Target frames ``t`` in ``1 .. N-2`` whose pairs ``(t-1, t)`` and ``(t, t+1)`` are both ok."""

@@ -210,13 +210,4 @@ def estimate_poses(
     poses[0] = np.eye(4)
     for k, T in enumerate(rel):
         poses[k + 1] = poses[k] @ np.linalg.inv(T)
-    normals = np.full((n, 3), np.nan)
-    for i in range(n):
-        acc = np.zeros(3)
-        if i < n - 1 and ok[i]:
-            acc += pairs[i].road_normal
-        if i > 0 and ok[i - 1]:
-            acc += pairs[i - 1].T[:3, :3] @ pairs[i - 1].road_normal  # normal of frame i-1 rotated into frame i
-        if np.linalg.norm(acc) > 0:
-            normals[i] = acc / np.linalg.norm(acc)
-    return EstimatedPoses(poses=poses, pairs=pairs, pair_ok=ok, road_normals=normals)
+    return EstimatedPoses(poses=poses, pairs=pairs, pair_ok=ok)

@@ -4,67 +4,16 @@ through the plane homography; its height gives the pair's metric scale."""
 
 from __future__ import annotations
 
-import math
-
 import cv2
 import numpy as np
 
 from adaptation.pose_estimation.config import PoseEstimationConfig
 from adaptation.pose_estimation.two_view import triangulate
 from models.camera import scale_intrinsics
+from models.checks import GeometryInputError
+from models.ransac import fit_road_plane
 
 __all__ = ["road_plane"]
-
-
-def _constrained_plane_ransac(points: np.ndarray, normal_ref: np.ndarray, max_angle_deg: float, threshold: float,
-                              iterations: int, seed: int) -> tuple[np.ndarray, float, np.ndarray] | None:
-    """Vectorised three-point RANSAC over planes whose up normal is within ``max_angle_deg`` of ``normal_ref``.
-
-    Args:
-        points: ``(M, 3)`` points.
-        normal_ref: ``(3,)`` unit up reference.
-        max_angle_deg: admissible hypotheses (deg).
-        threshold: inlier distance (units of the points).
-        iterations: hypotheses drawn.
-        seed: sampler seed.
-
-    Return:
-        ``(normal (3,), h, inliers (M,) bool)`` with plane ``normal . P + h = 0`` (normal up,
-        refined by total least squares on the inliers), or None if no admissible hypothesis.
-    """
-    m = points.shape[0]
-    if m < 3:
-        return None
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, m, size=(iterations, 3))
-    p1, p2, p3 = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
-    cross = np.cross(p2 - p1, p3 - p1)  # K x 3
-    norm = np.linalg.norm(cross, axis=1)
-    ok = norm > 1e-12
-    normals = cross[ok] / norm[ok, None]
-    normals *= np.where(normals @ normal_ref < 0, -1.0, 1.0)[:, None]  # orient up
-    adm = normals @ normal_ref >= math.cos(math.radians(max_angle_deg))
-    if not adm.any():
-        return None
-    normals = normals[adm]
-    offsets = -np.einsum("kj,kj->k", normals, p1[ok][adm])
-    dist = np.abs(points @ normals.T + offsets[None, :])  # M x K
-    counts = (dist < threshold).sum(axis=0)
-    best = int(np.argmax(counts))
-    n, c = normals[best], float(offsets[best])
-    inl = np.abs(points @ n + c) < threshold
-    for _ in range(2):
-        if inl.sum() < 3:
-            break
-        cen = points[inl].mean(axis=0)
-        _, _, vt = np.linalg.svd(points[inl] - cen, full_matrices=False)
-        cn = vt[-1] * (1.0 if vt[-1] @ normal_ref >= 0 else -1.0)
-        cc = -float(cn @ cen)
-        cinl = np.abs(points @ cn + cc) < threshold
-        if cinl.sum() < inl.sum():
-            break
-        n, c, inl = cn, cc, cinl
-    return n, c, inl
 
 
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -235,12 +184,12 @@ def _sparse_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa_r: np.ndarray,
     X = X[near]
     if X.shape[0] < 3:
         return None
-    fit = _constrained_plane_ransac(X, normal_ref, cfg.max_normal_angle_deg, cfg.plane_threshold * h0,
-                                    cfg.plane_iterations, cfg.seed)
-    if fit is None:
+    try:  # the library's plane RANSAC, over planes near the mounting normal
+        fit = fit_road_plane(X, cfg.plane_iterations, cfg.plane_threshold * h0, cfg.seed, up=normal_ref,
+                             max_angle_deg=cfg.max_normal_angle_deg)
+    except GeometryInputError:
         return None
-    n, hc, inl = fit
-    count = int(inl.sum())
+    n, hc, count = fit.normal, fit.camera_height, int(fit.inliers.sum())
     if not hc > 0 or count < 3:
         return None
     return n, float(hc), count

@@ -7,6 +7,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field, model_validator
 
+from adaptation.triplets import PoseMode  # the library's one enum; auto resolved in services.jobs
 from gfm_service.schemas.common import MAX_STEPS, DbId, FiniteFloat, Strict
 from gfm_service.schemas.models import GateReport
 from models.adapters import AdaptMode
@@ -26,17 +27,6 @@ class JobState(str, Enum):
 
 TERMINAL_STATES = frozenset({JobState.succeeded, JobState.rejected, JobState.failed, JobState.cancelled, JobState.interrupted})
 RETRYABLE_STATES = frozenset({JobState.failed, JobState.cancelled, JobState.interrupted})
-
-
-class PoseMode(str, Enum):
-    """Where a job's poses come from: the clips' own (``given``), two-view geometry scaled
-    by the road and the camera height (``estimated``), a PoseNet anchored to the estimated
-    poses (``learned``); ``auto``: given when every clip has poses, else estimated."""
-
-    given = "given"
-    estimated = "estimated"
-    learned = "learned"
-    auto = "auto"
 
 
 class DataSource(str, Enum):

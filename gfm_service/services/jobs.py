@@ -25,7 +25,6 @@ import uuid
 from collections.abc import Callable
 from typing import Any
 
-from adaptation.triplets import PoseMode as TripletPoseMode
 from gfm_service.errors import BadInput, Conflict, NotFound, QueueFull
 from gfm_service.schemas.adaptations import (
     RETRYABLE_STATES,
@@ -107,7 +106,7 @@ class JobService:
         return JobSpec(
             camera_id=req.camera_id, source=req.source, clip_ids=clip_ids,
             base_version=base, steps=steps, time_budget_s=req.time_budget_s,
-            pose_mode=PoseMode(TripletPoseMode.default(poses_known).value) if req.poses is PoseMode.auto else req.poses,
+            pose_mode=req.poses.resolve(poses_known),
             promote=req.promote, learning_rate=req.learning_rate or self.settings.learning_rate,
             seed=self.settings.seed_adaptation, adapt_mode=req.adapt_mode or self.settings.adapt_mode,
         )

@@ -35,7 +35,6 @@ from adaptation.gate import GateResult
 from adaptation.losses import LossConfig
 from adaptation.training import StepLog, TrainConfig
 from adaptation.triplets import ClipFrames, SourceConfig, StaticClipError, TripletSource
-from adaptation.triplets import PoseMode as TripletPoseMode
 from gfm_service.logs import configure_logging
 from gfm_service.schemas.adaptations import JobSpec, JobState, PoseMode
 from gfm_service.schemas.models import GateReport, HeldoutRef, ModelVersionPublic, Provenance
@@ -86,7 +85,7 @@ def adapt_config(settings: Settings, spec: JobSpec) -> AdaptConfig:
 
 
 def source_config(settings: Settings, pose_mode: PoseMode) -> SourceConfig:
-    return SourceConfig(pose_mode=TripletPoseMode(pose_mode.value), motion=motion_config(settings),
+    return SourceConfig(pose_mode=pose_mode, motion=motion_config(settings),
                         heldout_fraction=settings.heldout_fraction, max_heldout=settings.gate_max_triplets)
 
 

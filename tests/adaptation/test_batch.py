@@ -9,7 +9,7 @@ from adaptation.batch import SOURCE_OFFSETS, TripletBatch
 from models.checks import GeometryInputError
 
 B, H, W = 2, 32, 64  # make_triplet_batch's defaults
-FIELDS = ("frames", "K", "camera_height", "normal_ref", "poses", "road_normal")
+FIELDS = ("frames", "K", "camera_height", "normal_ref", "poses")
 
 
 def test_triplet_batch_accessors_and_to(make_triplet_batch) -> None:
@@ -25,7 +25,7 @@ def test_triplet_batch_accessors_and_to(make_triplet_batch) -> None:
     assert batch.source_pose(0)[1].tolist() == [[0.0, 0.0, 0.5]] * B
     moved = batch.to("cpu")
     assert isinstance(moved, TripletBatch) and torch.equal(moved.frames, batch.frames)
-    assert torch.equal(moved.poses, batch.poses) and moved.road_normal is None
+    assert torch.equal(moved.poses, batch.poses)
     with pytest.raises(GeometryInputError, match="no poses"):
         make_triplet_batch(with_poses=False).source_pose(0)
 
@@ -46,9 +46,6 @@ def test_triplet_batch_accessors_and_to(make_triplet_batch) -> None:
         ("poses", torch.eye(4).repeat(B, 2, 1, 1) * torch.tensor(float("nan")), "poses: must be finite"),
         ("poses", torch.eye(4).repeat(B, 3, 1, 1), "poses: expected shape (B, 2, 4, 4)"),
         ("poses", torch.eye(4).repeat(B + 1, 2, 1, 1), "batch sizes differ"),
-        ("road_normal", torch.tensor([[0.0, -2.0, 0.0]] * B), "road_normal: must be unit length"),
-        ("road_normal", torch.tensor([[0.0, -1.0, 0.0]] * (B + 1)), "batch sizes differ"),
-        ("road_normal", torch.tensor([0.0, -1.0, 0.0]), "road_normal: expected shape (B, 3)"),
     ],
 )
 def test_triplet_batch_rejects_bad_fields(make_triplet_batch, field: str, value: torch.Tensor, message: str) -> None:
@@ -58,22 +55,3 @@ def test_triplet_batch_rejects_bad_fields(make_triplet_batch, field: str, value:
     with pytest.raises(GeometryInputError) as info:
         TripletBatch(**kwargs)
     assert message in str(info.value)
-
-
-def test_road_normal_rows_may_be_unmeasured(make_triplet_batch) -> None:
-    """NaN rows mean 'no measurement'; only the measured rows must be unit vectors."""
-    good = make_triplet_batch()
-    kwargs = {name: getattr(good, name) for name in FIELDS}
-    kwargs["road_normal"] = torch.tensor([[float("nan")] * 3, [0.0, -1.0, 0.0]])
-    batch = TripletBatch(**kwargs)
-    assert torch.isnan(batch.to("cpu").road_normal[0]).all()
-    kwargs["road_normal"] = torch.full((B, 3), float("nan"))
-    TripletBatch(**kwargs)
-    kwargs["road_normal"] = torch.tensor([[float("nan")] * 3, [0.0, -3.0, 0.0]])
-    with pytest.raises(GeometryInputError, match="road_normal: must be unit length"):
-        TripletBatch(**kwargs)
-
-
-def test_a_batch_for_a_posenet_alone_has_no_poses(make_triplet_batch) -> None:
-    batch = make_triplet_batch(with_poses=False, batch=1, height=32, width=32)
-    assert batch.poses is None and batch.frames.shape == (1, 3, 3, 32, 32)

@@ -91,7 +91,7 @@ def test_compute_losses_finite_and_reduced(plane_triplet, use_homo: bool) -> Non
     cfg = L.LossConfig(use_homography_loss=use_homo)
     terms = L.compute_losses(target, sources, gamma, sigmoid, normal, K, height, normal, cfg)
     values = terms.as_dict()
-    assert set(values) == {"total", "photo_depth", "homography", "normal", "road_normal", "plane",
+    assert set(values) == {"total", "photo_depth", "homography", "normal", "plane",
                            "pose_anchor", "smooth", "valid_fraction"}
     assert all(math.isfinite(v) for v in values.values())
     assert terms.total.ndim == 0 and values["normal"] == 0

@@ -144,9 +144,8 @@ class TestEstimatePoses:
         # trajectory in frame 0: heading matches GT (camera centres move along +z)
         c_gt = (np.linalg.inv(gt[0]) @ gt[-1])[:3, 3]
         assert _dir_err_deg(est.poses[-1, :3, 3], c_gt) < 3.0
-        assert np.isfinite(est.road_normals).all()
-        for i in range(N):
-            assert _dir_err_deg(est.road_normals[i], frames[i].normal) < 2.5
+        for k in range(N - 1):  # each pair's road normal, in frame k's camera
+            assert _dir_err_deg(est.pairs[k].road_normal, frames[k].normal) < 2.5
         summ = est.summary()
         assert summ["pairs_ok"] == N - 1 and summ["pairs_dropped"] == 0
         json.dumps(summ)
@@ -160,7 +159,7 @@ class TestEstimatePoses:
         np.testing.assert_allclose(np.linalg.inv(est.poses[2]) @ est.poses[1], est.pairs[0].T, atol=1e-9)
         assert est.usable_targets() == []
         assert est.summary()["dropped_reasons"] == {"static": 1}
-        assert np.isfinite(est.road_normals).all()  # every frame touches an ok pair
+        assert not np.isfinite(est.pairs[1].road_normal).any()  # a dropped pair measures no road
 
     def test_needs_two_frames(self, clip):
         frames, n_ref = clip

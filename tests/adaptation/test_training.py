@@ -33,7 +33,7 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> TripletSource:
     path = tmp_path_factory.mktemp("clips") / "kitti-like"
     write_clip(path, render_clip("kitti-like", 5, seed=3, width=W, height=H), domain="kitti-like")
     return TripletSource([ClipFrames.from_clip(read_clip(path))], (W, H),
-                         SourceConfig(pose_mode=PoseMode.given, heldout_fraction=0.0, road_normals=False))
+                         SourceConfig(pose_mode=PoseMode.given, heldout_fraction=0.0))
 
 
 def test_dataset_batches_carry_poses_and_ground_truth(dataset: TripletSource) -> None:

@@ -49,7 +49,7 @@ def test_split_is_disjoint() -> None:
 
 
 def test_given_poses_batches_shapes_scaled_K_and_relative_poses(clip: ClipFrames) -> None:
-    source = TripletSource([clip], (64, 32), SourceConfig(pose_mode=PoseMode.given, road_normals=False))
+    source = TripletSource([clip], (64, 32), SourceConfig(pose_mode=PoseMode.given))
     train_frames = {f for r in source.train for f in (r.target - 1, r.target, r.target + 1)}
     held_frames = {f for r in source.heldout for f in (r.target - 1, r.target, r.target + 1)}
     assert source.train and source.heldout and not train_frames & held_frames
@@ -60,7 +60,6 @@ def test_given_poses_batches_shapes_scaled_K_and_relative_poses(clip: ClipFrames
     t = source.train[0].target
     expected = np.linalg.inv(clip.poses[t - 1]) @ clip.poses[t]  # target t -> source t-1
     np.testing.assert_allclose(b.poses[0, 0].numpy(), expected, atol=1e-5)
-    assert b.road_normal is None
     assert torch.equal(source.target_images([0, 1]), b.frames[:, 1])
 
 
@@ -74,12 +73,11 @@ def test_static_clip_gives_a_named_error(clip: ClipFrames) -> None:
     static = ClipFrames(frames=[clip.frames[0]] * 8, K=clip.K, camera_height=clip.camera_height,
                         normal_ref=clip.normal_ref, poses=np.repeat(clip.poses[:1], 8, axis=0))
     with pytest.raises(StaticClipError, match="0 training and 0 held-out usable triplets"):
-        TripletSource([static], (64, 32), SourceConfig(pose_mode=PoseMode.given, road_normals=False))
+        TripletSource([static], (64, 32), SourceConfig(pose_mode=PoseMode.given))
 
 
 def test_no_heldout_split_keeps_every_moving_target(clip: ClipFrames) -> None:
-    source = TripletSource([clip], (64, 32), SourceConfig(pose_mode=PoseMode.given, heldout_fraction=0.0,
-                                                          road_normals=False))
+    source = TripletSource([clip], (64, 32), SourceConfig(pose_mode=PoseMode.given, heldout_fraction=0.0))
     assert [r.target for r in source.train] == list(range(1, 9)) and not source.heldout
     with pytest.raises(StaticClipError, match="no held-out"):
         source.heldout_batch()

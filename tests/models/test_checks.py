@@ -1,4 +1,4 @@
-"""models/checks.py: every guard names its argument; the guards can be switched off and back."""
+"""models/checks.py: every guard names its argument."""
 
 from __future__ import annotations
 
@@ -15,21 +15,9 @@ from models.checks import (
     check_same_dtype,
     check_shape,
     check_unit_normal,
-    checks_disabled,
-    checks_enabled,
-    set_checks_enabled,
 )
 
 K = torch.tensor([[[50.0, 0.0, 32.0], [0.0, 40.0, 16.0], [0.0, 0.0, 1.0]]])
-
-
-@pytest.fixture(autouse=True)
-def _guards_on():
-    """Every test starts with the guards on and leaves them as it found them."""
-    before = checks_enabled()
-    set_checks_enabled(True)
-    yield
-    set_checks_enabled(before)
 
 
 def test_check_shape_accepts_symbols_and_exact_sizes() -> None:
@@ -91,30 +79,3 @@ def test_batch_and_dtype_agreement_list_every_argument() -> None:
     check_same_dtype(("a", torch.zeros(1)), ("b", torch.zeros(2)))
     with pytest.raises(GeometryInputError, match="dtypes differ: a=torch.float32, b=torch.float16"):
         check_same_dtype(("a", torch.zeros(1)), ("b", torch.zeros(1, dtype=torch.float16)))
-
-
-def test_checks_disabled_switches_every_guard_off_and_restores() -> None:
-    bad = torch.zeros(3)
-    with checks_disabled():
-        assert not checks_enabled()
-        check_shape(bad, ["B", "3", "H", "W"], "x")
-        check_float(bad.long(), "x")
-        check_positive(bad, "x")
-        check_intrinsics(bad)
-        check_unit_normal(bad)
-        check_same_batch(("a", torch.zeros(1)), ("b", torch.zeros(2)))
-        check_same_dtype(("a", torch.zeros(1)), ("b", torch.zeros(1).double()))
-    assert checks_enabled()
-    with pytest.raises(GeometryInputError):
-        check_positive(bad, "x")
-
-
-def test_checks_disabled_restores_the_previous_state_even_on_error() -> None:
-    with pytest.raises(RuntimeError):
-        with checks_disabled():
-            raise RuntimeError("inside")
-    assert checks_enabled()
-    set_checks_enabled(False)
-    with checks_disabled():
-        pass
-    assert not checks_enabled()  # it was off before: it stays off

@@ -10,7 +10,7 @@ from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 from kornia.geometry.depth import depth_to_3d_v2
 
 from models import geometry as G
-from models.checks import GeometryInputError, checks_disabled
+from models.checks import GeometryInputError
 
 DTYPES = [torch.float64, torch.float32]
 # Per-dtype tolerances, in one place: pixel error for projections, relative error for depth.
@@ -465,10 +465,3 @@ def test_sizes_and_angles_are_checked() -> None:
         G.normal_from_pitch_roll(float("nan"))
 
 
-def test_checks_can_be_disabled() -> None:
-    kwargs = _good()
-    kwargs["normal"] = 2 * kwargs["normal"]
-    with checks_disabled():
-        G.depth_from_gamma(**kwargs)
-    with pytest.raises(GeometryInputError, match="normal: must be unit length"):
-        G.depth_from_gamma(**kwargs)
