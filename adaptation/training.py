@@ -28,14 +28,19 @@ from models.files import atomic_write_bytes
 from models.gamma_map import GammaRange, sigmoid_from_gamma
 
 
+BASE_TRAINING_LR = 2e-4
+"""Peak learning rate of ``gfm train`` (a model trained, not adapted: twice the adaptation rate)."""
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Options of one training run.
 
     Attributes:
         steps: optimiser updates to run in total (a resumed run counts the earlier ones).
-        batch_size: triplets per update.
-        lr: peak learning rate of the cosine schedule (AdamW, as in the paper).
+        batch_size: triplets per update (2: the service's and ``gfm adapt``'s default).
+        lr: peak learning rate of the cosine schedule (AdamW, as in the paper); 1e-4 adapts a
+            trained checkpoint (the service, ``gfm adapt``), :data:`BASE_TRAINING_LR` trains one.
         weight_decay: AdamW weight decay.
         checkpoint_every: steps between checkpoints (and training-state saves).
         seed: seed of the triplet sampler.
@@ -54,8 +59,8 @@ class TrainConfig:
     """
 
     steps: int
-    batch_size: int = 4
-    lr: float = 2e-4
+    batch_size: int = 2
+    lr: float = 1e-4
     weight_decay: float = 1e-2
     checkpoint_every: int = 100
     seed: int = 0

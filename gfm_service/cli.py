@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from adaptation.training import BASE_TRAINING_LR, TrainConfig
 from adaptation.triplets import PoseMode, SourceConfig
 from models.config import input_size
 from models.registry import DEFAULT_VARIANT
@@ -371,8 +372,6 @@ def _resolved_poses(args: argparse.Namespace, clips: list[Any]) -> str:
 
 
 def _train_config(args: argparse.Namespace, *, freeze_batchnorm: bool) -> Any:
-    from adaptation.training import TrainConfig
-
     return TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, checkpoint_every=args.checkpoint_every,
                        seed=args.seed, freeze_batchnorm=freeze_batchnorm)
 
@@ -636,10 +635,13 @@ def _training_options(p: argparse.ArgumentParser, default_lr: float) -> None:
                         "scale from the road plane and the camera height, pairs failing the quality test dropped; "
                         "'learned': a PoseNet trained jointly, its translation anchored to the estimated poses. "
                         "'auto' (default): 'given' when every clip has poses, else 'estimated'")
-    p.add_argument("--batch-size", type=_count, default=2, metavar="B", help="triplets per update (default 2)")
+    p.add_argument("--batch-size", type=_count, default=TrainConfig.batch_size, metavar="B",
+                   help=f"triplets per update (default {TrainConfig.batch_size})")
     p.add_argument("--lr", type=_positive, default=default_lr, help=f"peak learning rate of the cosine schedule, AdamW (default {default_lr:g})")
-    p.add_argument("--checkpoint-every", type=_count, default=100, metavar="N", help="steps between checkpoints and training-state saves (default 100)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the triplet sampler and augmentation (default 0)")
+    p.add_argument("--checkpoint-every", type=_count, default=TrainConfig.checkpoint_every, metavar="N",
+                   help=f"steps between checkpoints and training-state saves (default {TrainConfig.checkpoint_every})")
+    p.add_argument("--seed", type=int, default=TrainConfig.seed,
+                   help=f"seed of the triplet sampler and augmentation (default {TrainConfig.seed})")
     p.add_argument("--plot", metavar="PNG", default=None, help="also write the loss curves to this PNG")
 
 
@@ -707,7 +709,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=_size, default=None, help="model input height (multiple of 32; default: the variant's nominal size)")
     p.add_argument("--gamma-range", type=_finite, nargs=2, default=None, metavar=("MIN", "MAX"),
                    help="gamma output range of a fresh model (default: the variant's, e.g. -0.1 5.0)")
-    _training_options(p, default_lr=2e-4)
+    _training_options(p, default_lr=BASE_TRAINING_LR)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("adapt", parents=[common], help="self-supervised fine-tuning of a checkpoint on one clip",
@@ -732,7 +734,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--heldout-fraction", type=float, default=SourceConfig.heldout_fraction, metavar="F",
                    help=f"share of the clip's usable triplets held out for the gate (default "
                         f"{SourceConfig.heldout_fraction}, as the service)")
-    _training_options(p, default_lr=1e-4)
+    _training_options(p, default_lr=TrainConfig.lr)
     p.set_defaults(func=cmd_adapt, resume=False)
 
     p = sub.add_parser("eval", parents=[common], help="depth and gamma metrics per range bin on clips with ground truth",

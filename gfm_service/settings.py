@@ -15,6 +15,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from adaptation.adapt import DEVICE_PATTERN, AdaptConfig, AdaptMode
 from adaptation.gate import GateConfig
+from adaptation.training import TrainConfig
 from adaptation.triplets import MotionConfig, SourceConfig
 from models.registry import DEFAULT_VARIANT
 
@@ -126,18 +127,18 @@ class Settings(BaseSettings):
     # Adaptation defaults.
     default_steps: int = Field(200, ge=1)
     max_steps: int = Field(20000, ge=1)
-    learning_rate: float = Field(1e-4, gt=0)
+    learning_rate: float = Field(TrainConfig.lr, gt=0)
     adapt_mode: AdaptMode = Field(AdaptConfig.mode, description="adapter: train and store a 0.9 MB adapter on the "
                                   "parent's base; full: every weight (a 21.8 MB version)")
     adapter_lr_scale: float = Field(AdaptConfig.adapter_lr_scale, gt=0,
                                     description="learning-rate multiplier of adapter mode")
-    batch_size: int = Field(2, ge=1)
+    batch_size: int = Field(TrainConfig.batch_size, ge=1)
     progress_every_s: float = Field(0.5, gt=0)
     min_motion: float = Field(MotionConfig.min_motion, ge=0, description="mean |dI| in [0,1] below: static")
     min_translation_m: float = Field(MotionConfig.min_translation_m, ge=0)
     heldout_fraction: float = Field(SourceConfig.heldout_fraction, gt=0, lt=1)
     gate_max_triplets: int = Field(SourceConfig.max_heldout, ge=1, description="held-out triplets the gate scores")
-    seed_adaptation: int = 0
+    seed_adaptation: int = TrainConfig.seed
 
     # Gate (adaptation/gate/config.py GateConfig documents each default and why).
     gate_margin: float = Field(GateConfig.margin, ge=-1.0, lt=1.0, description="required relative photometric gain, strict")

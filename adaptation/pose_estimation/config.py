@@ -50,7 +50,7 @@ class PoseEstimationConfig:
             against 46 at 3 degrees with the same errors, and with the mounting pitch stated 4
             degrees wrong 49 of 50 against 11 (``benchmarks/pose_normal_limit.py``).
         dense_refine: refine the plane ``m = n / h`` by dense photometric alignment of the
-            road trapezoid through the plane homography (coarse to fine, Gauss-Newton, Huber,
+            road trapezoid through the plane homography (coarse to fine, Gauss-Newton, Tukey,
             with a gain/bias brightness model). Uses every textured road pixel instead of the
             ~100 tracked corners; on KITTI 04 with its GT poses it cuts the spread of the
             fitted camera height from ~8 % to ~2 %.
@@ -58,7 +58,9 @@ class PoseEstimationConfig:
         dense_iterations: Gauss-Newton iterations per level.
         dense_max_width: the finest level used is the first whose width is <= this (px);
             finer levels cost time and, measured on KITTI, add no accuracy.
-        dense_tukey: Tukey (redescending) instead of Huber weights in the dense alignment.
+        dense_tukey: Tukey (redescending) instead of Huber weights in the dense alignment. On
+            KITTI 04 Tukey keeps 50 of 50 pairs (scale error median 0.041, p90 0.130), Huber 44
+            (0.035, 0.101): Huber's pairs are a little better, Tukey's six more pass.
         dense_min_gradient: road pixels whose gradient magnitude (8-bit levels per px) is
             below this carry no information and are skipped.
         max_speed: plausible translation per frame (m); above -> ``"implausible_speed"``.

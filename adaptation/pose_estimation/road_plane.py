@@ -49,7 +49,8 @@ def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.nda
 
     Minimises ``sum_p rho(g * I_b(proj(K (R - t m^T) K^-1 p)) + b - I_a(p))`` over road-trapezoid
     pixels ``p`` of frame a with texture, for ``m = n / h`` (3), gain ``g`` and bias ``b``;
-    Gauss-Newton with Huber weights (scale 1.345 x the residuals' MAD sigma), coarse to fine.
+    Gauss-Newton with Tukey weights (4.685 x the residuals' MAD sigma; Huber, 1.345 sigma, with
+    ``cfg.dense_tukey`` off), coarse to fine.
 
     Args:
         ga, gb: ``(H, W)`` uint8 grey frames a and b.

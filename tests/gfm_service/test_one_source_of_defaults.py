@@ -1,13 +1,15 @@
 """Each default is written once (issue 22): the service's settings and the CLI take the gate's,
-the motion gate's and the held-out split's defaults from the library's configs, so a change to a
-config reaches every entry point. This test fails when one of them writes its own number."""
+the motion gate's, the held-out split's and the loop's (learning rate, batch, seed) defaults from
+the library's configs, so a change to a config reaches every entry point. This test fails when
+one of them writes its own number."""
 
 from __future__ import annotations
 
 import dataclasses
 
 from adaptation.gate import GateConfig
-from adaptation.triplets import MotionConfig, SourceConfig
+from adaptation.training import BASE_TRAINING_LR, TrainConfig
+from adaptation.triplets import MotionConfig, PoseMode, SourceConfig
 from gfm_service.cli import build_parser
 from gfm_service.settings import Settings
 
@@ -23,3 +25,17 @@ def test_the_services_gate_and_split_defaults_are_the_librarys():
 def test_the_clis_split_default_is_the_librarys():
     args = build_parser().parse_args(["adapt", "--clip", "c", "--out", "o.safetensors", "--steps", "1"])
     assert args.heldout_fraction == SourceConfig.heldout_fraction
+
+
+def test_the_learning_rate_batch_and_seed_are_the_loops_everywhere():
+    """The service, ``gfm adapt`` and the loop adapt with one learning rate, batch size and seed;
+    ``gfm train`` trains at BASE_TRAINING_LR with the same batch, checkpoint period and seed."""
+    settings = Settings()
+    assert (settings.learning_rate, settings.batch_size, settings.seed_adaptation) == (
+        TrainConfig.lr, TrainConfig.batch_size, TrainConfig.seed)
+    adapt = build_parser().parse_args(["adapt", "--clip", "c", "--out", "o.safetensors", "--steps", "1"])
+    train = build_parser().parse_args(["train", "--clips", "c", "--out", "o.safetensors", "--steps", "1"])
+    assert (adapt.lr, adapt.batch_size, adapt.seed, adapt.checkpoint_every) == (
+        TrainConfig.lr, TrainConfig.batch_size, TrainConfig.seed, TrainConfig.checkpoint_every)
+    assert (train.lr, train.batch_size, train.seed) == (BASE_TRAINING_LR, TrainConfig.batch_size, TrainConfig.seed)
+    assert adapt.poses == train.poses == PoseMode.auto.value

@@ -11,17 +11,15 @@ import pytest
 from fastapi.testclient import TestClient
 
 from gfm_service.app import create_app
-from service_support import make_settings, zip_bytes
+from service_support import RELAXED_GATE, make_settings, zip_bytes
 
 pytestmark = pytest.mark.slow
 
-RELAXED = dict(gate_margin=-1.0, gate_max_normal_deg=180.0, gate_height_tolerance=1000.0,
-               gate_plane_normal_tolerance_deg=90.0, gate_max_road_gamma_gradient=1e6, gate_canary=False)
 
 
 def test_a_finished_job_is_not_stopped_by_the_heartbeat(tmp_path, synthetic_clip, caplog):
     # a 1 s lease: a heartbeat every 0.25 s, so one falls while the worker exits
-    settings = make_settings(tmp_path, batch_size=1, job_lease_s=1.0, progress_every_s=0.1, **RELAXED)
+    settings = make_settings(tmp_path, batch_size=1, job_lease_s=1.0, progress_every_s=0.1, **RELAXED_GATE)
     with caplog.at_level(logging.INFO, logger="gfm_service.runner"), TestClient(create_app(settings)) as c:
         assert c.put("/v1/cameras/cam", json=synthetic_clip.camera_body()).status_code == 201
         clip = c.post("/v1/clips", files={"file": ("c", zip_bytes(synthetic_clip.images, synthetic_clip.poses))},

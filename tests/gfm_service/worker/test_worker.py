@@ -80,7 +80,7 @@ def test_nan_candidate_rejected_without_a_version(tmp_path, synthetic_clip, monk
 
 @pytest.mark.parametrize("backend", ["sqlite", pytest.param("postgres-s3", marks=pytest.mark.slow)], indirect=True)
 def test_cancel_is_honoured(tmp_path, synthetic_clip, backend):
-    """(Estimated and learned poses: tests/service/test_service_one_loop.py.)"""
+    """(Estimated and learned poses: tests/gfm_service/worker/test_one_loop.py.)"""
     settings, client, clip = _setup(tmp_path, synthetic_clip, backend, **RELAXED_GATE)
     try:
         job = client.post("/v1/adaptations", json={"camera_id": "cam", "clip_ids": [clip], "steps": 5}).json()
