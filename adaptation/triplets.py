@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from adaptation.batch import TripletBatch
+from adaptation.keyframes import KeyframeConfig, select_keyframes
 from adaptation.data.clips import Clip, GroundTruth
 from models.camera import LEVEL_NORMAL, mounting_normal, scale_intrinsics
 from models.images import resize_rgb
@@ -251,6 +252,8 @@ class SourceConfig:
         heldout_fraction: share of each clip's usable targets held out for the gate (the
             last ones); 0 keeps every target for training (base-weight training, no gate).
         max_heldout: cap on held-out triplets (the gate's cost).
+        keyframes: which frames form the triplets (:mod:`adaptation.keyframes`: by parallax,
+            so a creeping camera still gets a baseline); None: every frame.
         pose_estimation: options of :mod:`adaptation.pose_estimation`.
     """
 
@@ -258,6 +261,7 @@ class SourceConfig:
     motion: MotionConfig = field(default_factory=MotionConfig)
     heldout_fraction: float = 0.25
     max_heldout: int = 8
+    keyframes: KeyframeConfig | None = field(default_factory=KeyframeConfig)
     pose_estimation: PoseEstimationConfig = field(default_factory=PoseEstimationConfig)
 
     def __post_init__(self) -> None:
@@ -271,39 +275,57 @@ class SourceConfig:
 
 @dataclass(frozen=True)
 class TripletRef:
-    """One triplet: a clip and the index of its centre (target) frame."""
+    """One triplet: a clip and its three frames' indices in that clip, ``prev < target < next``
+    (consecutive keyframes: ``target - 1, target, target + 1`` unless the camera crept)."""
 
     clip: int
     target: int
+    prev: int
+    next: int
+
+    @property
+    def frames(self) -> tuple[int, int, int]:
+        """``(prev, target, next)``: the order of :class:`~adaptation.batch.TripletBatch` frames."""
+        return self.prev, self.target, self.next
 
 
 @dataclass
 class _PreparedClip:
     frames: ClipFrames
-    poses: np.ndarray | None  # (N, 4, 4) camera-to-world used by batches
-    targets: list[int]  # usable targets: moving, with poses that passed
+    keys: list[int]  # the keyframes' indices in the clip
+    poses: np.ndarray | None  # (N, 4, 4) camera-to-world of every frame, NaN but at keyframes
+    targets: list[int]  # usable targets, as positions in keys: moving, with poses that passed
     report: dict[str, object]
+
+    def ref(self, clip: int, k: int) -> TripletRef:
+        """The triplet centred on keyframe ``k`` (a position in ``keys``)."""
+        return TripletRef(clip, self.keys[k], self.keys[k - 1], self.keys[k + 1])
 
 
 def _prepare(clip: ClipFrames, cfg: SourceConfig, progress: Callable[[int, int], None] | None) -> _PreparedClip:
     n = len(clip.frames)
-    report: dict[str, object] = {"name": clip.name, "frames": n, "triplets": max(n - 2, 0)}
+    keys = list(range(n)) if cfg.keyframes is None else select_keyframes(clip.frames, cfg.keyframes)
+    frames = [clip.frames[i] for i in keys]
+    report: dict[str, object] = {"name": clip.name, "frames": n, "keyframes": len(keys),
+                                 "triplets": max(len(keys) - 2, 0)}
     if cfg.pose_mode is PoseMode.given:
         if clip.poses is None:
             raise GeometryInputError(f"poses: mode 'given' but clip {clip.name} has no poses (use 'estimated')")
-        poses = np.asarray(clip.poses, dtype=np.float64)
-        targets = moving_targets(clip.frames, poses, cfg.motion)
+        key_poses = np.asarray(clip.poses, dtype=np.float64)[keys]
+        targets = moving_targets(frames, key_poses, cfg.motion)
         report["moving"] = len(targets)
     else:
-        estimated = estimate_poses(clip.frames, clip.K, clip.camera_height, clip.normal_ref,
-                                   cfg.pose_estimation, progress=progress)
-        poses = estimated.poses
+        estimated = estimate_poses(frames, clip.K, clip.camera_height, clip.normal_ref, cfg.pose_estimation,
+                                   progress=progress)
+        key_poses = estimated.poses
         usable = set(estimated.usable_targets())
-        moving = moving_targets(clip.frames, poses, cfg.motion)
+        moving = moving_targets(frames, key_poses, cfg.motion)
         targets = [t for t in moving if t in usable]
         report.update(moving=len(moving), pose_estimation=estimated.summary())
     report["usable"] = len(targets)
-    return _PreparedClip(frames=clip, poses=poses, targets=targets, report=report)
+    poses = np.full((n, 4, 4), np.nan)
+    poses[keys] = key_poses
+    return _PreparedClip(frames=clip, keys=keys, poses=poses, targets=targets, report=report)
 
 
 class TripletSource:
@@ -330,17 +352,17 @@ class TripletSource:
         self.train: list[TripletRef] = []
         self.heldout: list[TripletRef] = []
         for ci, clip in enumerate(self._clips):
-            targets = clip.targets
+            targets = clip.targets  # split among keyframes: disjoint there, disjoint in the clip
             if cfg.heldout_fraction == 0:
-                self.train += [TripletRef(ci, t) for t in targets]
+                self.train += [clip.ref(ci, k) for k in targets]
                 continue
             try:
                 split = split_heldout(targets, cfg.heldout_fraction)
             except StaticClipError:
-                self.train += [TripletRef(ci, t) for t in targets]
+                self.train += [clip.ref(ci, k) for k in targets]
                 continue
-            self.train += [TripletRef(ci, t) for t in split.train]
-            self.heldout += [TripletRef(ci, t) for t in split.heldout]
+            self.train += [clip.ref(ci, k) for k in split.train]
+            self.heldout += [clip.ref(ci, k) for k in split.heldout]
         self.heldout = self.heldout[: cfg.max_heldout]
         if not self.train or (cfg.heldout_fraction > 0 and not self.heldout):
             need = ("at least one of each (a clip needs >= 2 non-overlapping moving triplets whose poses pass the "
@@ -372,7 +394,8 @@ class TripletSource:
                 "train_triplets": len(self.train), "heldout_triplets": len(self.heldout)}
 
     def camera_poses(self, clip: int = 0) -> np.ndarray | None:
-        """``(N, 4, 4)`` camera-to-world poses the batches of ``clip`` use (given or estimated)."""
+        """``(N, 4, 4)`` camera-to-world poses the batches of ``clip`` use (given or estimated),
+        NaN at frames that are not keyframes."""
         return self._clips[clip].poses
 
     def _frame(self, ci: int, i: int) -> np.ndarray:
@@ -388,13 +411,13 @@ class TripletSource:
         for ref in refs:
             clip = self._clips[ref.clip]
             fr = clip.frames
-            frames.append(np.stack([self._frame(ref.clip, ref.target + o) for o in (-1, 0, 1)]))
+            frames.append(np.stack([self._frame(ref.clip, i) for i in ref.frames]))
             Ks.append(scale_intrinsics(fr.K, fr.size, self.size))
             heights.append(fr.camera_height)
             normals.append(fr.normal_ref)
             if clip.poses is not None:
                 P = clip.poses
-                poses.append(np.stack([np.linalg.inv(P[ref.target + o]) @ P[ref.target] for o in (-1, 1)]))
+                poses.append(np.stack([np.linalg.inv(P[i]) @ P[ref.target] for i in (ref.prev, ref.next)]))
         B = len(refs)
         return TripletBatch(
             frames=torch.from_numpy(np.stack(frames)).float(),

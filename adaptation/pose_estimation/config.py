@@ -121,6 +121,9 @@ class PairEstimate:
         road_normal: ``(3,)`` unit up normal of the road plane in frame k's camera (NaN if none).
         normal_angle_deg: angle between road_normal and the mounting normal (deg; NaN if none).
         scale: metres per unit of the essential-matrix translation (= |t| in m; NaN if none).
+        plane_model: the road plane the scale came from: ``"free"`` or ``"mounting"`` (dense
+            alignment, a free tilt or the mounting normal's), ``"sparse"`` (tracks alone), or
+            None when no plane was fitted.
     """
 
     T: np.ndarray
@@ -133,6 +136,7 @@ class PairEstimate:
     road_normal: np.ndarray
     normal_angle_deg: float
     scale: float
+    plane_model: str | None = None
 
     def as_dict(self) -> dict:
         """JSON-friendly dict (NaN becomes None)."""
@@ -151,6 +155,7 @@ class PairEstimate:
             "road_normal": None if not np.isfinite(self.road_normal).all() else [float(x) for x in self.road_normal],
             "normal_angle_deg": f(self.normal_angle_deg),
             "scale": f(self.scale),
+            "plane_model": self.plane_model,
         }
 
 
@@ -195,6 +200,7 @@ class EstimatedPoses:
             "median_road_points": med([float(p.road_points) for p in ok]),
             "median_speed_m": med([p.scale for p in ok]),
             "median_normal_angle_deg": med([p.normal_angle_deg for p in ok]),
+            "plane_models": dict(Counter(p.plane_model for p in ok)),
         }
 
 
@@ -203,8 +209,8 @@ _NAN3 = np.full(3, np.nan)
 
 def failed_pair(reason: str, *, T: np.ndarray | None = None, inliers: int = 0, inlier_ratio: float = float("nan"),
           parallax: float = float("nan"), road_points: int = 0, normal: np.ndarray = _NAN3,
-          angle: float = float("nan"), scale: float = float("nan")) -> PairEstimate:
+          angle: float = float("nan"), scale: float = float("nan"), plane_model: str | None = None) -> PairEstimate:
     return PairEstimate(T=np.eye(4) if T is None else T, ok=False, reason=reason, inliers=int(inliers),
                         inlier_ratio=float(inlier_ratio), parallax_px=float(parallax), road_points=int(road_points),
                         road_normal=np.asarray(normal, dtype=np.float64).copy(), normal_angle_deg=float(angle),
-                        scale=float(scale))
+                        scale=float(scale), plane_model=plane_model)

@@ -91,18 +91,19 @@ def estimate_pair(
     plane = road_plane(K, R, t, pa[inl], pb[inl], roi, n_ref, cfg, ga, gb)
     if isinstance(plane, str):
         return failed_pair(plane, **common)
-    n, h_unit, road_pts = plane
+    n, h_unit, road_pts, plane_model = plane
     angle = angle_deg(n, n_ref)
     scale = camera_height / h_unit
     T = rigid(R, t * scale)
     full = dict(T=T, inliers=n_inl, inlier_ratio=ratio, parallax=parallax, road_points=road_pts, normal=n,
-                angle=angle, scale=scale)
+                angle=angle, scale=scale, plane_model=plane_model)
     if angle > cfg.max_normal_angle_deg:
         return failed_pair("road_normal", **full)
     if scale > cfg.max_speed:
         return failed_pair("implausible_speed", **full)
     return PairEstimate(T=T, ok=True, reason=None, inliers=n_inl, inlier_ratio=float(ratio), parallax_px=parallax,
-                        road_points=road_pts, road_normal=n, normal_angle_deg=angle, scale=float(scale))
+                        road_points=road_pts, road_normal=n, normal_angle_deg=angle, scale=float(scale),
+                        plane_model=plane_model)
 
 
 def road_plane_from_pose(
@@ -160,7 +161,7 @@ def road_plane_from_pose(
     plane = road_plane(K, R, tu, pa[keep], pb[keep], roi, n_ref, cfg, ga, gb)
     if isinstance(plane, str):
         return None
-    n, h_unit, _ = plane
+    n, h_unit = plane[0], plane[1]
     return n, float(h_unit * tn)
 
 

@@ -4,6 +4,9 @@ through the plane homography; its height gives the pair's metric scale."""
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
@@ -42,15 +45,125 @@ def _photometric_cost(A: np.ndarray, B: np.ndarray, Ks: np.ndarray, R: np.ndarra
     return float(np.mean(np.abs(Ib - Ia[ok])))
 
 
+@dataclass(frozen=True)
+class _Level:
+    """One pyramid level of the dense alignment: frames, intrinsics, frame b with its gradients,
+    and the textured road pixels of frame a (rays ``r``, ``r_z = 1``, and grey levels ``Ia``)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    Ks: np.ndarray
+    stackB: np.ndarray  # (H, W, 3): I_b, dI_b/du, dI_b/dv
+    r: np.ndarray  # (M, 3)
+    Ia: np.ndarray  # (M,)
+
+
+def _levels(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, roi: np.ndarray, cfg: PoseEstimationConfig) -> list[_Level]:
+    """The pyramid levels the alignment runs on, coarsest first (levels with under 50 pixels left out)."""
+    pyr_a, pyr_b = [ga.astype(np.float32)], [gb.astype(np.float32)]
+    for _ in range(cfg.dense_levels - 1):
+        if min(pyr_a[-1].shape) < 32:
+            break
+        pyr_a.append(cv2.pyrDown(pyr_a[-1]))
+        pyr_b.append(cv2.pyrDown(pyr_b[-1]))
+    finest = next((i for i, im in enumerate(pyr_a) if im.shape[1] <= cfg.dense_max_width), len(pyr_a) - 1)
+    H0, W0 = ga.shape
+    levels = []
+    for lev in range(len(pyr_a) - 1, finest - 1, -1):
+        A, B = pyr_a[lev], pyr_b[lev]
+        Hh, Ww = A.shape
+        Ks = scale_intrinsics(K, (W0, H0), (Ww, Hh))
+        roi_s = cv2.resize(roi.astype(np.uint8), (Ww, Hh), interpolation=cv2.INTER_NEAREST).astype(bool)
+        gxA = cv2.Sobel(A, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
+        gyA = cv2.Sobel(A, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)
+        stackB = np.stack([B, cv2.Sobel(B, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8),
+                           cv2.Sobel(B, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)], axis=-1)
+        v, u = np.nonzero(roi_s & (np.hypot(gxA, gyA) > cfg.dense_min_gradient))
+        if u.size < 50:
+            continue
+        r = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64) @ np.linalg.inv(Ks).T
+        levels.append(_Level(A=A, B=B, Ks=Ks, stackB=stackB, r=r, Ia=A[v, u].astype(np.float64)))
+    return levels
+
+
+def _start(level: _Level, R: np.ndarray, t: np.ndarray, inits: list[tuple[np.ndarray, float]],
+           normal_ref: np.ndarray) -> np.ndarray | None:
+    """``m = n / h`` of the candidate plane with the lowest photometric cost on ``level``: the
+    ``inits`` and a log grid of heights (unit of t, |t| = 1) with the mounting normal."""
+    grid = [(normal_ref, float(hh)) for hh in np.geomspace(0.05, 100.0, 48)]
+    best = (np.inf, None)
+    for n0, h0 in list(inits) + grid:
+        c = _photometric_cost(level.A, level.B, level.Ks, R, t, n0 / h0, level.r, level.Ia)
+        if c < best[0]:
+            best = (c, n0 / h0)
+    return best[1]
+
+
+def _gauss_newton(levels: list[_Level], R: np.ndarray, t: np.ndarray, m: np.ndarray, basis: np.ndarray,
+                  cfg: PoseEstimationConfig) -> np.ndarray | None:
+    """Robust Gauss-Newton on ``m = n / h`` moving only along the columns of ``basis`` ``(3, k)``
+    (the identity: a free plane; the mounting normal alone: its height), with gain and bias,
+    coarse to fine; ``m`` or None when it runs out of pixels or diverges."""
+    gain, bias = 1.0, 0.0
+    for L in levels:
+        Hh, Ww = L.A.shape
+        fx, fy = L.Ks[0, 0], L.Ks[1, 1]
+        r = L.r
+        for _ in range(cfg.dense_iterations):
+            inv_depth = -(r @ m)  # road z-depth d = 1 / (-m . r)
+            ok = inv_depth * cfg.max_road_depth / np.linalg.norm(m) > 1.0  # d < max_road_depth * h
+            y = r @ R.T - np.outer(r @ m, t)  # (R - t m^T) r, M x 3
+            z = y[:, 2]
+            ok &= z > 1e-6
+            zs = np.where(ok, z, 1.0)
+            qx = fx * y[:, 0] / zs + L.Ks[0, 1] * y[:, 1] / zs + L.Ks[0, 2]
+            qy = fy * y[:, 1] / zs + L.Ks[1, 2]
+            ok &= (qx >= 0) & (qx < Ww - 1) & (qy >= 0) & (qy < Hh - 1)
+            if ok.sum() < 50:
+                return None
+            s3 = _bilinear(L.stackB, qx[ok], qy[ok])  # M' x 3: I_b, dI/du, dI/dv
+            Ib, yo, zo, ro = s3[:, 0], y[ok], z[ok], r[ok]
+            dIdy = gain * (s3[:, 1:2] * np.stack([fx / zo, np.zeros_like(zo), -fx * yo[:, 0] / zo**2], 1)
+                           + s3[:, 2:3] * np.stack([np.zeros_like(zo), fy / zo, -fy * yo[:, 1] / zo**2], 1))
+            J_m = -(dIdy @ t)[:, None] * ro  # dy/dm = -t r^T
+            J = np.concatenate([J_m @ basis, Ib[:, None], np.ones((Ib.size, 1))], axis=1)
+            res = gain * Ib + bias - L.Ia[ok]
+            sigma = 1.4826 * float(np.median(np.abs(res - np.median(res)))) + 1e-6
+            if cfg.dense_tukey:  # redescending: pixels off the road plane (cars, curbs) get no weight
+                w = np.clip(1.0 - (res / (4.685 * sigma)) ** 2, 0.0, None) ** 2
+            else:  # Huber
+                w = np.where(np.abs(res) <= 1.345 * sigma, 1.0, 1.345 * sigma / np.maximum(np.abs(res), 1e-12))
+            A_n = J.T @ (J * w[:, None])
+            try:
+                dx = -np.linalg.solve(A_n + 1e-6 * np.diag(np.diag(A_n)), J.T @ (w * res))
+            except np.linalg.LinAlgError:
+                return None
+            k = basis.shape[1]
+            step = basis @ dx[:k]
+            m = m + step
+            gain += float(dx[k])
+            bias += float(dx[k + 1])
+            if not np.isfinite(m).all() or not 0.5 < gain < 2.0:
+                return None
+            if np.linalg.norm(step) < 1e-4 * np.linalg.norm(m):
+                break
+    return m if np.linalg.norm(m) > 0 else None
+
+
 def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
                         inits: list[tuple[np.ndarray, float]], roi: np.ndarray, normal_ref: np.ndarray,
-                        cfg: PoseEstimationConfig) -> tuple[np.ndarray, float] | None:
+                        cfg: PoseEstimationConfig) -> tuple[np.ndarray, float, str] | None:
     """Refine the road plane by dense photometric alignment through its homography.
 
     Minimises ``sum_p rho(g * I_b(proj(K (R - t m^T) K^-1 p)) + b - I_a(p))`` over road-trapezoid
-    pixels ``p`` of frame a with texture, for ``m = n / h`` (3), gain ``g`` and bias ``b``;
+    pixels ``p`` of frame a with texture, for ``m = n / h``, gain ``g`` and bias ``b``;
     Gauss-Newton with Tukey weights (4.685 x the residuals' MAD sigma; Huber, 1.345 sigma, with
-    ``cfg.dense_tukey`` off), coarse to fine.
+    ``cfg.dense_tukey`` off), coarse to fine. A free plane (``m`` in 3-D) first; when its normal
+    lies beyond ``cfg.max_normal_angle_deg`` of the mounting normal, the mounting normal's plane
+    (its height alone) instead. Such a free fit is far more often a fit that wandered than a road
+    that steep: on synthetic kitti-like drives whose road stays within 0.15 degrees of the
+    mounting normal, free fits land 5 to 28 degrees off, while KITTI 04's 50 pairs all stay
+    within the limit (median 0.9 degrees from the LiDAR plane) and are unchanged.
 
     Args:
         ga, gb: ``(H, W)`` uint8 grey frames a and b.
@@ -64,96 +177,34 @@ def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.nda
         cfg: dense_* settings and ``max_road_depth``.
 
     Return:
-        ``(unit normal (3,), h)`` or None when the alignment has too few pixels or diverges.
+        ``(unit normal (3,), h, model)`` with model ``"free"`` or ``"mounting"``, or None when
+        the alignment has too few pixels or diverges.
     """
     t = np.ravel(t)
-    pyr_a, pyr_b = [ga.astype(np.float32)], [gb.astype(np.float32)]
-    for _ in range(cfg.dense_levels - 1):
-        if min(pyr_a[-1].shape) < 32:
-            break
-        pyr_a.append(cv2.pyrDown(pyr_a[-1]))
-        pyr_b.append(cv2.pyrDown(pyr_b[-1]))
-    finest = next((i for i, im in enumerate(pyr_a) if im.shape[1] <= cfg.dense_max_width), len(pyr_a) - 1)
-    gain, bias = 1.0, 0.0
-    H0, W0 = ga.shape
-    # height grid in the unit of t: |t| = 1 is the speed, camera_height / speed spans [1/max_speed-ish, 100]
-    grid = [(normal_ref, float(hh)) for hh in np.geomspace(0.05, 100.0, 48)]
-    m = None
-    last = None
-    for lev in range(len(pyr_a) - 1, finest - 1, -1):
-        A, B = pyr_a[lev], pyr_b[lev]
-        Hh, Ww = A.shape
-        Ks = scale_intrinsics(K, (W0, H0), (Ww, Hh))
-        roi_s = cv2.resize(roi.astype(np.uint8), (Ww, Hh), interpolation=cv2.INTER_NEAREST).astype(bool)
-        gxA = cv2.Sobel(A, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
-        gyA = cv2.Sobel(A, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)
-        stackB = np.stack([B, cv2.Sobel(B, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8),
-                           cv2.Sobel(B, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)], axis=-1)  # H x W x 3
-        v, u = np.nonzero(roi_s & (np.hypot(gxA, gyA) > cfg.dense_min_gradient))
-        if u.size < 50:
-            continue
-        Ia = A[v, u].astype(np.float64)
-        r = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64) @ np.linalg.inv(Ks).T  # M x 3, r_z = 1
-        fx, fy = Ks[0, 0], Ks[1, 1]
-        if m is None:  # coarsest level: pick the best starting plane
-            best = (np.inf, None)
-            for n0, h0 in list(inits) + grid:
-                c = _photometric_cost(A, B, Ks, R, t, n0 / h0, r, Ia)
-                if c < best[0]:
-                    best = (c, n0 / h0)
-            if best[1] is None:
-                return None
-            m = best[1]
-        for _ in range(cfg.dense_iterations):
-            inv_depth = -(r @ m)  # road z-depth d = 1 / (-m . r)
-            ok = inv_depth * cfg.max_road_depth / np.linalg.norm(m) > 1.0  # d < max_road_depth * h
-            y = r @ R.T - np.outer(r @ m, t)  # (R - t m^T) r, M x 3
-            z = y[:, 2]
-            ok &= z > 1e-6
-            zs = np.where(ok, z, 1.0)
-            qx = fx * y[:, 0] / zs + Ks[0, 1] * y[:, 1] / zs + Ks[0, 2]
-            qy = fy * y[:, 1] / zs + Ks[1, 2]
-            ok &= (qx >= 0) & (qx < Ww - 1) & (qy >= 0) & (qy < Hh - 1)
-            if ok.sum() < 50:
-                return None
-            s3 = _bilinear(stackB, qx[ok], qy[ok])  # M' x 3: I_b, dI/du, dI/dv
-            Ib, yo, zo, ro = s3[:, 0], y[ok], z[ok], r[ok]
-            dIdy = gain * (s3[:, 1:2] * np.stack([fx / zo, np.zeros_like(zo), -fx * yo[:, 0] / zo**2], 1)
-                           + s3[:, 2:3] * np.stack([np.zeros_like(zo), fy / zo, -fy * yo[:, 1] / zo**2], 1))
-            J = np.concatenate([-(dIdy @ t)[:, None] * ro, Ib[:, None], np.ones((Ib.size, 1))], axis=1)  # dy/dm = -t r^T
-            res = gain * Ib + bias - Ia[ok]
-            sigma = 1.4826 * float(np.median(np.abs(res - np.median(res)))) + 1e-6
-            if cfg.dense_tukey:  # redescending: pixels off the road plane (cars, curbs) get no weight
-                w = np.clip(1.0 - (res / (4.685 * sigma)) ** 2, 0.0, None) ** 2
-            else:  # Huber
-                w = np.where(np.abs(res) <= 1.345 * sigma, 1.0, 1.345 * sigma / np.maximum(np.abs(res), 1e-12))
-            A_n = J.T @ (J * w[:, None])
-            try:
-                dx = -np.linalg.solve(A_n + 1e-6 * np.diag(np.diag(A_n)), J.T @ (w * res))
-            except np.linalg.LinAlgError:
-                return None
-            last = A_n
-            m = m + dx[:3]
-            gain += float(dx[3])
-            bias += float(dx[4])
-            if not np.isfinite(m).all() or not 0.5 < gain < 2.0:
-                return None
-            if np.linalg.norm(dx[:3]) < 1e-4 * np.linalg.norm(m):
-                break
-    nm = float(np.linalg.norm(m))
-    if not nm > 0 or last is None:
+    levels = _levels(ga, gb, K, roi, cfg)
+    if not levels:
         return None
-    n_out = m / nm
-    return n_out, 1.0 / nm
+    m0 = _start(levels[0], R, t, inits, normal_ref)
+    if m0 is None:
+        return None
+    model, m = "free", _gauss_newton(levels, R, t, m0, np.eye(3), cfg)
+    if m is not None and float(m @ normal_ref) / float(np.linalg.norm(m)) < math.cos(math.radians(cfg.max_normal_angle_deg)):
+        model, m = "mounting", _gauss_newton(levels, R, t, normal_ref * float(m0 @ normal_ref), normal_ref[:, None], cfg)
+    if m is None:
+        return None
+    nm = float(np.linalg.norm(m))
+    return m / nm, 1.0 / nm, model
 
 
 def road_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb: np.ndarray, roi: np.ndarray,
                 normal_ref: np.ndarray, cfg: PoseEstimationConfig, ga: np.ndarray | None = None,
-                gb: np.ndarray | None = None) -> tuple[np.ndarray, float, int] | str:
+                gb: np.ndarray | None = None) -> tuple[np.ndarray, float, int, str] | str:
     """Road plane in frame a from matched pixels and a pose (any scale of t).
 
     Return:
-        ``(unit up normal (3,), height in the unit of t, road points)`` or a failure reason.
+        ``(unit up normal (3,), height in the unit of t, road points, model)`` with model
+        ``"free"`` or ``"mounting"`` (the dense alignment's choice) or ``"sparse"`` (the
+        triangulated tracks alone), or a failure reason.
     """
     h, w = roi.shape
     ui = np.clip(np.round(pa[:, 0]).astype(int), 0, w - 1)
@@ -165,10 +216,10 @@ def road_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb: 
         inits = [] if sparse is None else [(sparse[0], sparse[1])]
         dense = _refine_plane_dense(ga, gb, K, R, t, inits, roi, normal_ref, cfg)
         if dense is not None:
-            return dense[0], dense[1], n_pts
+            return dense[0], dense[1], n_pts, dense[2]
     if sparse is None or n_pts < cfg.min_road_points:
         return "few_road_points"
-    return sparse[0], sparse[1], n_pts
+    return sparse[0], sparse[1], n_pts, "sparse"
 
 
 def _sparse_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa_r: np.ndarray, pb_r: np.ndarray, normal_ref: np.ndarray,

@@ -18,6 +18,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from adaptation.data.clips import read_clip
+from adaptation.keyframes import select_keyframes
 from adaptation.synthetic.domains import write_domain_clip
 from gfm_service.app import create_app
 from gfm_service.schemas.adaptations import JobState
@@ -125,6 +126,8 @@ def test_pose_estimation_reports_its_pairs_and_stops_on_cancel(tmp_path: Path,
             assert state.result(timeout=120) is JobState.cancelled
         final = client.get(f"/v1/adaptations/{job_id}").json()
         assert final["state"] == "cancelled" and final["step"] == 0  # stopped before training
-        assert final["terms"]["pose_pairs_done"] < final["terms"]["pose_pairs_total"] == 39  # mid-estimation
+        c = read_clip(long_clip)
+        pairs = len(select_keyframes([c.load_image(i) for i in range(len(c))])) - 1  # between keyframes
+        assert final["terms"]["pose_pairs_done"] < final["terms"]["pose_pairs_total"] == pairs  # mid-estimation
     finally:
         client.__exit__(None, None, None)
