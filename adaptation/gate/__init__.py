@@ -26,10 +26,13 @@ check                  passes when
                        ``heldout.camera_height`` within ``1 +- height_tolerance`` and no more
                        than ``height_worsening`` further from 1 than the parent's
 ``plane_normal``       that RANSAC plane's normal within ``plane_normal_tolerance_deg`` of the
-                       normal head's prediction
+                       normal head's prediction (or no further than the parent's, if it is over)
 ``road_gamma_flat``    median over ROI pixels of ``max(|dg/du| f_x, |dg/dv| f_y)`` (the local
                        tilt of the road surface implied by gamma, about radians; central
-                       differences over +-W/32 px) below ``max_road_gamma_gradient``
+                       differences over +-W/32 px) below ``max_road_gamma_gradient`` (or no
+                       higher than the parent's, if it is over: a candidate is not refused for
+                       what production already does, measured on a creeping kitti-like drive
+                       where the base sits at 0.37 and a better candidate at 0.26)
 ``canary_gamma``       canary gamma Abs Diff <= parent's ``* (1 + canary_margin) + floor``
 ``canary_depth``       canary depth Abs Rel <= parent's ``* (1 + canary_depth_margin) + floor``
 =====================  ==========================================================================

@@ -152,6 +152,12 @@ def _at_most(name: str, value: float, limit: float, detail: str) -> GateCheck:
     return GateCheck(name, value, limit, math.isfinite(value) and value <= limit, detail)
 
 
+def _no_worse_than(limit: float, parent: float | None) -> float:
+    """``limit``, or the parent's own value where the parent is already over it: a candidate is
+    held to the limit, or to not being worse than the production it would replace."""
+    return max(limit, parent) if parent is not None and math.isfinite(parent) else limit
+
+
 def _fmt(x: float | None, spec: str = ".4f") -> str:
     return "n/a" if x is None or not math.isfinite(x) else format(x, spec)
 
@@ -242,14 +248,17 @@ def evaluate_gate(candidate: torch.nn.Module, parent: torch.nn.Module, heldout: 
             f"{cfg.height_tolerance} and no more than {cfg.height_worsening} worse than the parent's "
             f"{p('height_ratio')}"
             f"{'' if math.isfinite(hr) else f'; fewer than half the frames measured, median road points {cg.road_points}'})"))
+        limit = _no_worse_than(cfg.plane_normal_tolerance_deg, None if pg is None else pg.plane_normal_deg)
         checks.append(_at_most(
-            "plane_normal", cg.plane_normal_deg, cfg.plane_normal_tolerance_deg,
+            "plane_normal", cg.plane_normal_deg, limit,
             f"RANSAC road plane {_fmt(cg.plane_normal_deg, '.2f')} deg from the normal head, median over frames "
-            f"(max {cfg.plane_normal_tolerance_deg} deg; parent {p('plane_normal_deg')})"))
+            f"(max {limit:.2f} deg: {cfg.plane_normal_tolerance_deg}, or the parent's {p('plane_normal_deg')} if over it)"))
+        limit = _no_worse_than(cfg.max_road_gamma_gradient, None if pg is None else pg.gamma_gradient)
         checks.append(_at_most(
-            "road_gamma_flat", cg.gamma_gradient, cfg.max_road_gamma_gradient,
+            "road_gamma_flat", cg.gamma_gradient, limit,
             f"road gamma gradient (median of max(|dg/du| fx, |dg/dv| fy) in the road ROI) {_fmt(cg.gamma_gradient)}, "
-            f"median over frames (max {cfg.max_road_gamma_gradient}; parent {p('gamma_gradient')})"))
+            f"median over frames (max {limit:.4f}: {cfg.max_road_gamma_gradient}, or the parent's "
+            f"{p('gamma_gradient')} if over it)"))
 
     if canary is None:
         for name in ("canary_gamma", "canary_depth"):

@@ -359,3 +359,17 @@ def test_one_odd_frame_neither_rejects_nor_passes_alone():
     assert _robust([1.01, 1.02, 0.99, 1.6, 1.0]) == pytest.approx(1.01)
     assert _robust([1.01, math.nan, 1.03, 1.0]) == pytest.approx(1.01)
     assert math.isnan(_robust([1.0, math.nan, math.nan, math.nan]))
+
+
+def test_flatness_is_held_to_the_limit_or_to_a_parent_already_over_it(base, heldout, canary, cameras, bad_results):
+    """A candidate over the absolute flatness limit is refused against a flat parent, but not for
+    what a parent already over the limit does itself (it must only not be worse)."""
+    tilted = Perturbed(base, "height1.3", cameras)
+    worse = Perturbed(base, "roll14", cameras)
+    own = bad_results["height1.3"].check("road_gamma_flat")
+    assert not own.passed and own.threshold == CFG.max_road_gamma_gradient  # against the flat base
+    parent_value = bad_results["roll14"].check("road_gamma_flat").value
+    against_worse = evaluate_gate(tilted, worse, heldout, LOSS, CFG, canary).check("road_gamma_flat")
+    assert own.value < parent_value and against_worse.passed and against_worse.threshold == parent_value
+    reverse = evaluate_gate(worse, tilted, heldout, LOSS, CFG, canary).check("road_gamma_flat")
+    assert not reverse.passed  # worse than its (over-the-limit) parent: refused
