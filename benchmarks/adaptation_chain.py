@@ -1,0 +1,107 @@
+"""Long drives: a chain of online jobs on one synthetic drive, against one job on all of it.
+
+    python benchmarks/adaptation_chain.py --domain low-pitched-bumpy --frames 1000 --jobs 10 --steps 50
+
+The drive (world seed 200 + seed) is cut into ``--jobs`` consecutive chunks. Job j adapts the
+current production on chunk j alone (estimated poses, adapter mode, the service's defaults
+otherwise, through ``adaptation.adapt.adapt``: triplet source, loop, gate), and its candidate
+becomes production only if the gate accepts it, as a camera's stream jobs with ``promote``
+would. After every job, production is scored on a drive it never saw (world seed 999, 8
+frames). Then one job adapts the base on every chunk at once with the chain's total steps:
+the question is whether the chain, which only ever sees 100 frames, ends as well, and whether
+an accepted job is ever worse than the production it replaced (the gate's job).
+
+Writes ``benchmarks/results/adaptation-chain/<domain>-seed<S>.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import time
+from pathlib import Path
+
+import torch
+from benchmarks_common import RESULTS, summarise, synthetic_clip, write_json
+
+from adaptation.adapt import AdaptConfig, AdapterStart, adapt
+from adaptation.evaluation.evaluate import EvalConfig, evaluate_model
+from adaptation.training import TrainConfig
+from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, StaticClipError, TripletSource
+from models.adapters import Adapter
+from models.checkpoint import load_checkpoint
+from models.config import input_size
+
+
+def _score(model: torch.nn.Module, clip) -> dict:  # noqa: ANN001
+    s = summarise(evaluate_model(model, [clip], EvalConfig(), name="production"))["le80m"]
+    return {k: s[k] for k in ("depth_abs_rel", "gamma_abs_diff")}
+
+
+def _job(parent: torch.nn.Module, start: AdapterStart | None, clips: list[ClipFrames], size: tuple[int, int],
+         steps: int, seed: int):  # noqa: ANN202
+    source = TripletSource(clips, size, SourceConfig(pose_mode=PoseMode.estimated))
+    cfg = AdaptConfig(train=TrainConfig(steps=steps, seed=seed, checkpoint_every=10**9))
+    return adapt(parent, source, cfg, start=start)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--gfm", type=Path, default=Path("models/weights/gfm-effnet-lite0.safetensors"))
+    p.add_argument("--domain", default="low-pitched-bumpy")
+    p.add_argument("--frames", type=int, default=1000)
+    p.add_argument("--jobs", type=int, default=10)
+    p.add_argument("--steps", type=int, default=50, help="steps per chain job (the single job gets jobs x steps)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--data", type=Path, default=Path("runs/bench-data"))
+    p.add_argument("--out", type=Path, default=RESULTS / "adaptation-chain")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+
+    base = load_checkpoint(args.gfm).model.eval()
+    base_sha = hashlib.sha256(args.gfm.read_bytes()).hexdigest()
+    size = input_size(base.config)
+    drive = synthetic_clip(args.data, args.domain, args.frames, 200 + args.seed, 640, 192)
+    held_out = synthetic_clip(args.data, args.domain, 8, 999, 640, 192)
+    per = args.frames // args.jobs
+    chunks = [ClipFrames.from_clip(drive.frames(j * per, (j + 1) * per)) for j in range(args.jobs)]
+
+    base_score = _score(base, held_out)
+    production, start, rows = base, None, []
+    print(f"base: {base_score}", flush=True)
+    for j, chunk in enumerate(chunks):
+        t0 = time.perf_counter()
+        row: dict[str, object] = {"job": j, "frames": [j * per, (j + 1) * per], "before": _score(production, held_out)}
+        try:
+            outcome = _job(production, start, [chunk], size, args.steps, args.seed + j)
+        except StaticClipError as e:
+            row.update(refused=str(e), accepted=False, after=row["before"])
+            rows.append(row)
+            continue
+        accepted = outcome.gate is not None and outcome.gate.passed
+        candidate = _score(outcome.model, held_out)
+        row.update(candidate=candidate, accepted=accepted, gate_reasons=list(outcome.gate.reasons),
+                   triplets=outcome.source, seconds=time.perf_counter() - t0)
+        if accepted:
+            production = outcome.model
+            start = AdapterStart(base=base, adapter=Adapter(tensors=outcome.adapter, base_sha256=base_sha,
+                                                            config=outcome.model.config, provenance={}))
+        row["after"] = _score(production, held_out)
+        rows.append(row)
+        print(f"job {j}: candidate {candidate} {'ACCEPTED' if accepted else 'rejected'}; production {row['after']} "
+              f"({row['seconds']:.0f} s)", flush=True)
+
+    t0 = time.perf_counter()
+    single = _job(base, None, chunks, size, args.steps * args.jobs, args.seed)
+    one_job = {"candidate": _score(single.model, held_out), "accepted": single.gate is not None and single.gate.passed,
+               "gate_reasons": list(single.gate.reasons), "seconds": time.perf_counter() - t0}
+    print(f"one job on every chunk: {one_job}", flush=True)
+    write_json(args.out / f"{args.domain}-seed{args.seed}.json", {
+        "domain": args.domain, "frames": args.frames, "jobs": args.jobs, "steps_per_job": args.steps,
+        "seed": args.seed, "base": base_score, "chain": rows, "one_job": one_job,
+        "final_production": rows[-1]["after"] if rows else base_score})
+
+
+if __name__ == "__main__":
+    main()
