@@ -16,24 +16,21 @@ from models.checks import (
     check_unit_normal,
 )
 
-__all__ = ["SOURCE_OFFSETS", "TripletBatch"]
-
-SOURCE_OFFSETS = (-1, 1)
-"""Frame offsets of the two sources, in the order of ``frames[:, [0, 2]]`` and ``poses[:, i]``."""
+__all__ = ["TripletBatch"]
 
 
 @dataclass(frozen=True)
 class TripletBatch:
-    """Frame triplets ``[t-1, t, t+1]`` of one camera model, with calibration and optional poses.
+    """Frame triplets ``[prev, target, next]`` of one camera model, with calibration and optional poses.
 
     Attributes:
-        frames: ``(B, 3, 3, H, W)`` RGB in ``[0, 1]``, frame order ``[t-1, t, t+1]``.
+        frames: ``(B, 3, 3, H, W)`` RGB in ``[0, 1]``, frame order ``[prev, target, next]``.
         K: ``(B, 3, 3)`` intrinsics (px) of the ``H x W`` frames (shared by the triplet).
         camera_height: ``(B,)`` camera height above the road (m), > 0.
         normal_ref: ``(B, 3)`` unit reference road normal (camera frame, up), e.g. from
             :func:`models.geometry.normal_from_pitch_roll`.
         poses: ``(B, 2, 4, 4)`` rigid transforms target -> source for the sources
-            ``[t-1, t+1]`` (``P_s = poses[:, i] @ P_t``), metres: given with the clip or
+            ``[prev, next]`` (``P_s = poses[:, i] @ P_t``), metres: given with the clip or
             estimated from it (``adaptation.pose_estimation``). None only for a batch whose
             poses a PoseNet alone provides. With a PoseNet they are its translation anchor.
 
@@ -70,16 +67,16 @@ class TripletBatch:
 
     @property
     def target(self) -> torch.Tensor:
-        """``(B, 3, H, W)`` the centre frame t."""
+        """``(B, 3, H, W)`` the centre frame (target)."""
         return self.frames[:, 1]
 
     @property
     def sources(self) -> list[torch.Tensor]:
-        """``[(B, 3, H, W)] * 2`` the frames t-1 and t+1."""
+        """``[(B, 3, H, W)] * 2`` the frames prev and next."""
         return [self.frames[:, 0], self.frames[:, 2]]
 
     def source_pose(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(R (B, 3, 3), t (B, 3))`` target -> source for source ``index`` (0: t-1, 1: t+1)."""
+        """``(R (B, 3, 3), t (B, 3))`` target -> source for source ``index`` (0: prev, 1: next)."""
         if self.poses is None:
             raise GeometryInputError("poses: this batch carries no poses")
         T = self.poses[:, index]

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from adaptation.pose_estimation.tracking import gray
+
 __all__ = ["KeyframeConfig", "select_keyframes", "median_displacement"]
 
 
@@ -50,10 +52,13 @@ class KeyframeConfig:
             raise ValueError("KeyframeConfig: min_parallax_px >= 0, width >= 32 and max_gap >= 1 required")
 
 
+_CORNERS = {"maxCorners": 300, "qualityLevel": 0.01, "minDistance": 5}
+"""Corners of a keyframe that are tracked into the next frames (cv2.goodFeaturesToTrack)."""
+
+
 def _grey(frame: np.ndarray, width: int) -> np.ndarray:
     h, w = frame.shape[:2]
-    grey = cv2.cvtColor(np.ascontiguousarray(frame[..., :3]), cv2.COLOR_RGB2GRAY) if frame.ndim == 3 else frame
-    return cv2.resize(grey, (width, max(1, round(h * width / w))), interpolation=cv2.INTER_AREA)
+    return cv2.resize(gray(frame), (width, max(1, round(h * width / w))), interpolation=cv2.INTER_AREA)
 
 
 def median_displacement(corners: np.ndarray | None, ga: np.ndarray, gb: np.ndarray) -> float:
@@ -82,10 +87,10 @@ def select_keyframes(frames: Sequence[np.ndarray], cfg: KeyframeConfig = Keyfram
     threshold = cfg.min_parallax_px * width / cfg.width
     keys = [0]
     last = _grey(frames[0], width)
-    corners = cv2.goodFeaturesToTrack(last, 300, 0.01, 5)
+    corners = cv2.goodFeaturesToTrack(last, **_CORNERS)
     for j in range(1, len(frames)):
         grey = _grey(frames[j], width)
         if j - keys[-1] >= cfg.max_gap or median_displacement(corners, last, grey) >= threshold:
             keys.append(j)
-            last, corners = grey, cv2.goodFeaturesToTrack(grey, 300, 0.01, 5)
+            last, corners = grey, cv2.goodFeaturesToTrack(grey, **_CORNERS)
     return keys

@@ -1,11 +1,14 @@
 """The one triplet source: clips -> motion-gated, pose-checked triplets -> batches.
 
 Every consumer of frame triplets (``gfm train``, ``gfm adapt``, the service worker, the
-benchmarks, the gate) builds its batches here. A triplet is three consecutive frames
-``(t-1, t, t+1)`` of one camera; ``t`` is the target.
+benchmarks, the gate) builds its batches here. A triplet is three consecutive keyframes
+``(prev, target, next)`` of one camera (:class:`TripletRef`, indices of the clip's frames):
+``(t-1, t, t+1)`` at driving speed, further apart when the camera creeps.
 
 What a clip goes through, in order:
 
+0. **Keyframes** by parallax (:mod:`adaptation.keyframes`), unless ``SourceConfig.keyframes``
+   is None.
 1. **Poses** by :class:`PoseMode`: ``given`` (the clip's own camera-to-world poses),
    ``estimated`` (two-view geometry with the metric scale from the road plane and the
    camera height, :mod:`adaptation.pose_estimation`; pairs failing its quality test are
@@ -16,19 +19,15 @@ What a clip goes through, in order:
    clip teaches nothing, or worse collapses the scale.
 3. **Held-out split** per clip: the last ``heldout_fraction`` of the usable targets go to
    the gate, and only targets whose frames all precede the first held-out frame train.
-4. **Road normals** (optional): each target frame's road plane measured from two views
-   with the triplet's metric pose, a per-frame normal reference that does not come from the
-   network (METHOD.md identity 5: the photometric loss cannot see the plane's tilt).
 
 Convention:
     Frames are ``(H, W, 3)`` uint8 RGB at native resolution, ``K`` in pixels of those frames.
     Poses are camera-to-world ``(4, 4)``; batches store target->source transforms
-    ``T = inv(T_w_src) @ T_w_tgt`` (``P_s = R P_t + t``) for the sources ``[t-1, t+1]``.
+    ``T = inv(T_w_src) @ T_w_tgt`` (``P_s = R P_t + t``) for the sources ``[prev, next]``.
 """
 
 from __future__ import annotations
 
-import enum
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -37,12 +36,14 @@ import numpy as np
 import torch
 
 from adaptation.batch import TripletBatch
+from adaptation.pose_mode import PoseMode
 from adaptation.keyframes import KeyframeConfig, select_keyframes
 from adaptation.data.clips import Clip, GroundTruth
-from models.camera import LEVEL_NORMAL, mounting_normal, scale_intrinsics
+from models.camera import mounting_normal, scale_intrinsics
 from models.images import resize_rgb
 from adaptation.pose_estimation import PoseEstimationConfig, estimate_poses
 from models.checks import GeometryInputError
+from models.geometry import LEVEL_NORMAL
 
 __all__ = [
     "ClipFrames",
@@ -55,6 +56,7 @@ __all__ = [
     "TripletSource",
     "TripletSplit",
     "frame_motion",
+    "keyframe_indices",
     "moving_targets",
     "pose_steps",
     "reference_normal",
@@ -68,24 +70,6 @@ _MOTION_SIZE = (64, 32)
 
 class StaticClipError(GeometryInputError):
     """The frames do not move enough (or give no usable poses) to form the triplets adaptation needs."""
-
-
-class PoseMode(str, enum.Enum):
-    """Where the relative poses of the triplets come from: the clips' own (``given``),
-    two-view geometry scaled by the road and the camera height (``estimated``), a PoseNet
-    anchored to the estimated poses (``learned``); ``auto``: given when every clip has poses,
-    else estimated. The one enum of the library, the CLI (``--poses``) and the API (``poses``)."""
-
-    given = "given"
-    estimated = "estimated"
-    learned = "learned"
-    auto = "auto"
-
-    def resolve(self, every_clip_has_poses: bool) -> PoseMode:
-        """The mode a run uses: ``auto`` decided by the clips, any other mode itself."""
-        if self is not PoseMode.auto:
-            return self
-        return PoseMode.given if every_clip_has_poses else PoseMode.estimated
 
 
 @dataclass(frozen=True)
@@ -158,9 +142,19 @@ def moving_targets(frames: Sequence[np.ndarray], poses: np.ndarray | None, cfg: 
     return [t for t in range(1, len(frames) - 1) if moving[t - 1] and moving[t]]
 
 
+def keyframe_indices(frames: Sequence[np.ndarray], cfg: KeyframeConfig | None) -> list[int]:
+    """The frames triplets are built from: ``cfg``'s keyframes, or every frame when None."""
+    return list(range(len(frames))) if cfg is None else select_keyframes(frames, cfg)
+
+
 def require_motion(frames: Sequence[np.ndarray], poses: np.ndarray | None, cfg: MotionConfig,
-                   min_targets: int = 1) -> list[int]:
-    """:func:`moving_targets`, raising :class:`StaticClipError` when fewer than ``min_targets``."""
+                   min_targets: int = 1, keyframes: KeyframeConfig | None = KeyframeConfig()) -> list[int]:
+    """:func:`moving_targets` over the keyframes (the triplet source's default ones), as positions
+    among them, raising :class:`StaticClipError` when fewer than ``min_targets``: the check a
+    clip passes at upload is the one its triplets pass in the worker."""
+    keys = keyframe_indices(frames, keyframes)
+    frames = [frames[i] for i in keys]
+    poses = None if poses is None else np.asarray(poses)[keys]
     targets = moving_targets(frames, poses, cfg)
     if len(targets) < min_targets:
         motion = frame_motion(frames) if len(frames) >= 2 else np.zeros(0)
@@ -304,13 +298,16 @@ class _PreparedClip:
 
 def _prepare(clip: ClipFrames, cfg: SourceConfig, progress: Callable[[int, int], None] | None) -> _PreparedClip:
     n = len(clip.frames)
-    keys = list(range(n)) if cfg.keyframes is None else select_keyframes(clip.frames, cfg.keyframes)
+    keys = keyframe_indices(clip.frames, cfg.keyframes)
     frames = [clip.frames[i] for i in keys]
     report: dict[str, object] = {"name": clip.name, "frames": n, "keyframes": len(keys),
                                  "triplets": max(len(keys) - 2, 0)}
+    if cfg.pose_mode is PoseMode.given and clip.poses is None:
+        raise GeometryInputError(f"poses: mode 'given' but clip {clip.name} has no poses (use 'estimated')")
+    if len(keys) < 3:  # nothing moved (or no texture): no triplet, and no pair to estimate
+        report.update(moving=0, usable=0)
+        return _PreparedClip(frames=clip, keys=keys, poses=None, targets=[], report=report)
     if cfg.pose_mode is PoseMode.given:
-        if clip.poses is None:
-            raise GeometryInputError(f"poses: mode 'given' but clip {clip.name} has no poses (use 'estimated')")
         key_poses = np.asarray(clip.poses, dtype=np.float64)[keys]
         targets = moving_targets(frames, key_poses, cfg.motion)
         report["moving"] = len(targets)

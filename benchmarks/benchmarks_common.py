@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 from pathlib import Path
 
 from adaptation.data.clips import Clip, read_clip
 from adaptation.evaluation.evaluate import EvaluationReport
-from adaptation.synthetic.domains import get_domain, write_domain_clip
+from adaptation.synthetic.domains import write_domain_clip
 
 RESULTS = Path(__file__).resolve().parent / "results"
 KITTI = Path(os.environ.get("GFM_KITTI_DIR")
@@ -19,17 +18,11 @@ beside the clone, where this project keeps it."""
 
 
 def synthetic_clip(root: Path, domain: str, frames: int, seed: int, width: int, height: int) -> Clip:
-    """A rendered clip with its mounting metadata (reference normal), cached by domain, seed, size.
-
-    ``domain`` may name a speed: ``kitti-like@0.1`` is the kitti-like drive at 0.1 m a frame
-    (1 m/s at 10 fps, a car creeping in a queue)."""
+    """A rendered clip with its mounting metadata (reference normal), cached by domain, seed, size
+    (``domain`` may name a speed, :func:`adaptation.synthetic.domains.get_domain`)."""
     path = root / f"{domain}-seed{seed}-{width}x{height}-{frames}f"
     if not (path / "clip.json").exists():
-        name, _, speed = domain.partition("@")
-        config = get_domain(name)
-        if speed:
-            config = dataclasses.replace(config, camera=dataclasses.replace(config.camera, speed=float(speed)))
-        write_domain_clip(path, config, frames, seed, width=width, height=height)
+        write_domain_clip(path, domain, frames, seed, width=width, height=height)
     return read_clip(path)
 
 

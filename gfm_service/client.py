@@ -22,6 +22,7 @@ from typing import Any
 import httpx
 import numpy as np
 
+from adaptation.pose_mode import PoseMode
 from gfm_service.schemas.adaptations import TERMINAL_STATES, JobEvent, JobPublic
 from gfm_service.schemas.cameras import CameraPublic
 from gfm_service.schemas.clips import ClipPublic, ClipUploadPublic
@@ -184,7 +185,7 @@ class GfMClient:
     # --- adaptations --------------------------------------------------------------
     def adapt(self, camera_id: str, clip_ids: list[int] | None = None, source: str = "clips",
               base_version: int | None = None, steps: int | None = None, time_budget_s: float | None = None,
-              poses: str = "auto", promote: bool = False, learning_rate: float | None = None) -> JobPublic:
+              poses: str = PoseMode.auto.value, promote: bool = False, learning_rate: float | None = None) -> JobPublic:
         body = {"camera_id": camera_id, "source": source, "clip_ids": clip_ids or [], "base_version": base_version,
                 "steps": steps, "time_budget_s": time_budget_s, "poses": poses, "promote": promote,
                 "learning_rate": learning_rate}

@@ -88,7 +88,7 @@ def main() -> None:
 
     clip_paths = render_training_clips(args.data, args.clips_per_domain, args.frames, args.width, args.height)
     dataset = TripletSource([ClipFrames.from_clip(read_clip(c)) for c in clip_paths], (args.width, args.height),
-                            SourceConfig(pose_mode=PoseMode.given, heldout_fraction=0.0))
+                            SourceConfig(pose_mode=PoseMode.given, heldout_fraction=0.0, keyframes=None))  # every frame, as trained
     config_cls = GfMConfig if args.arch == "gfm" else DepthNetConfig
     model = build_model(config_cls(encoder=args.encoder, height=args.height, width=args.width),
                         pretrained=args.imagenet)

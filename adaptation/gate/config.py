@@ -38,12 +38,14 @@ class GateConfig:
             tolerance but has lost most of the parent's metric scale.
         plane_normal_tolerance_deg: largest angle (degrees) between that RANSAC plane and the
             normal head. 2.5 degrees: the base is within about 1 degree; a gamma constant 0.05
-            across the road already tilts the plane by 2.9 degrees.
+            across the road already tilts the plane by 2.9 degrees. A parent already over it
+            holds the candidate to its own value instead (not worse than production).
         max_road_gamma_gradient: largest median (over ROI pixels, worst frame) of
             ``max(|dg/du| f_x, |dg/dv| f_y)``: gamma's change per unit of ray slope, i.e. the
             local tilt of the predicted road surface relative to the predicted plane, about in
             radians. 0.18 (about 10 degrees): the base sits near 0.05 from prediction noise at
-            128 and 320 px wide; a 14-degree roll makes it 0.24, a 1.3x height 0.23.
+            128 and 320 px wide; a 14-degree roll makes it 0.24, a 1.3x height 0.23. A parent
+            already over it holds the candidate to its own value instead.
         canary_margin: allowed relative rise of the canary gamma Abs Diff over the parent's
             (limit ``parent * (1 + canary_margin) + floor``). 5.0 (six times the parent's
             error): the canary's cameras are the base's training rigs, not the adapted

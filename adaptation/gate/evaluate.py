@@ -158,6 +158,14 @@ def _no_worse_than(limit: float, parent: float | None) -> float:
     return max(limit, parent) if parent is not None and math.isfinite(parent) else limit
 
 
+def _limit_text(limit: float, configured: float, parent: str, unit: str) -> str:
+    """``max 2.5 deg; parent 0.5570``, or where the parent is over the configured limit
+    ``max 57.7312 deg, the parent's own (over the limit of 2.5)``."""
+    if limit > configured:
+        return f"max {limit:.4f}{unit}, the parent's own (over the limit of {configured})"
+    return f"max {configured}{unit}; parent {parent}"
+
+
 def _fmt(x: float | None, spec: str = ".4f") -> str:
     return "n/a" if x is None or not math.isfinite(x) else format(x, spec)
 
@@ -252,13 +260,12 @@ def evaluate_gate(candidate: torch.nn.Module, parent: torch.nn.Module, heldout: 
         checks.append(_at_most(
             "plane_normal", cg.plane_normal_deg, limit,
             f"RANSAC road plane {_fmt(cg.plane_normal_deg, '.2f')} deg from the normal head, median over frames "
-            f"(max {limit:.2f} deg: {cfg.plane_normal_tolerance_deg}, or the parent's {p('plane_normal_deg')} if over it)"))
+            f"({_limit_text(limit, cfg.plane_normal_tolerance_deg, p('plane_normal_deg'), ' deg')})"))
         limit = _no_worse_than(cfg.max_road_gamma_gradient, None if pg is None else pg.gamma_gradient)
         checks.append(_at_most(
             "road_gamma_flat", cg.gamma_gradient, limit,
             f"road gamma gradient (median of max(|dg/du| fx, |dg/dv| fy) in the road ROI) {_fmt(cg.gamma_gradient)}, "
-            f"median over frames (max {limit:.4f}: {cfg.max_road_gamma_gradient}, or the parent's "
-            f"{p('gamma_gradient')} if over it)"))
+            f"median over frames ({_limit_text(limit, cfg.max_road_gamma_gradient, p('gamma_gradient'), '')})"))
 
     if canary is None:
         for name in ("canary_gamma", "canary_depth"):

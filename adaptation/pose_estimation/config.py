@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -48,7 +48,7 @@ class PoseEstimationConfig:
             discarded and a final normal beyond it -> ``"road_normal"``. 5 degrees, the gate's
             normal limit (``GateConfig.max_normal_deg``): on KITTI 04 it keeps 50 of 50 pairs
             against 46 at 3 degrees with the same errors, and with the mounting pitch stated 4
-            degrees wrong 49 of 50 against 11 (``benchmarks/pose_normal_limit.py``).
+            degrees wrong 50 of 50 against 11 (``benchmarks/pose_normal_limit.py``).
         dense_refine: refine the plane ``m = n / h`` by dense photometric alignment of the
             road trapezoid through the plane homography (coarse to fine, Gauss-Newton, Tukey,
             with a gain/bias brightness model). Uses every textured road pixel instead of the
@@ -58,6 +58,9 @@ class PoseEstimationConfig:
         dense_iterations: Gauss-Newton iterations per level.
         dense_max_width: the finest level used is the first whose width is <= this (px);
             finer levels cost time and, measured on KITTI, add no accuracy.
+        consistent_tilt_deg: free dense fits beyond the normal limit that agree to within this
+            (median angle to their mean, at least 3 of them) see a real tilt, and their pairs
+            are dropped instead of scaled by the mounting normal's plane.
         dense_tukey: Tukey (redescending) instead of Huber weights in the dense alignment. On
             KITTI 04 Tukey keeps 50 of 50 pairs (scale error median 0.041, p90 0.130), Huber 44
             (0.035, 0.101): Huber's pairs are a little better, Tukey's six more pass.
@@ -96,6 +99,7 @@ class PoseEstimationConfig:
     dense_max_width: int = 640
     dense_min_gradient: float = 0.5
     dense_tukey: bool = True
+    consistent_tilt_deg: float = 1.5
     max_speed: float = 6.0
     max_rotation_deg: float = 10.0
     min_image_side: int = 32
@@ -119,11 +123,15 @@ class PairEstimate:
             essential matrix (static pairs) the median over all tracks.
         road_points: road points the plane was fitted to (plane inliers).
         road_normal: ``(3,)`` unit up normal of the road plane in frame k's camera (NaN if none).
-        normal_angle_deg: angle between road_normal and the mounting normal (deg; NaN if none).
+        normal_angle_deg: angle between the fitted road plane and the mounting normal (deg; NaN
+            if none): ``road_normal``'s, or with ``plane_model`` ``"mounting"`` the free fit's
+            that was set aside for being beyond the limit.
         scale: metres per unit of the essential-matrix translation (= |t| in m; NaN if none).
         plane_model: the road plane the scale came from: ``"free"`` or ``"mounting"`` (dense
             alignment, a free tilt or the mounting normal's), ``"sparse"`` (tracks alone), or
             None when no plane was fitted.
+        fitted_normal: ``(3,)`` the fitted (free or sparse) plane's unit normal, NaN if none;
+            equal to ``road_normal`` unless the mounting normal's plane replaced it.
     """
 
     T: np.ndarray
@@ -137,6 +145,7 @@ class PairEstimate:
     normal_angle_deg: float
     scale: float
     plane_model: str | None = None
+    fitted_normal: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
 
     def as_dict(self) -> dict:
         """JSON-friendly dict (NaN becomes None)."""
@@ -209,8 +218,10 @@ _NAN3 = np.full(3, np.nan)
 
 def failed_pair(reason: str, *, T: np.ndarray | None = None, inliers: int = 0, inlier_ratio: float = float("nan"),
           parallax: float = float("nan"), road_points: int = 0, normal: np.ndarray = _NAN3,
-          angle: float = float("nan"), scale: float = float("nan"), plane_model: str | None = None) -> PairEstimate:
+          angle: float = float("nan"), scale: float = float("nan"), plane_model: str | None = None,
+          fitted_normal: np.ndarray = _NAN3) -> PairEstimate:
     return PairEstimate(T=np.eye(4) if T is None else T, ok=False, reason=reason, inliers=int(inliers),
                         inlier_ratio=float(inlier_ratio), parallax_px=float(parallax), road_points=int(road_points),
                         road_normal=np.asarray(normal, dtype=np.float64).copy(), normal_angle_deg=float(angle),
-                        scale=float(scale), plane_model=plane_model)
+                        scale=float(scale), plane_model=plane_model,
+                        fitted_normal=np.asarray(fitted_normal, dtype=np.float64).copy())

@@ -91,19 +91,19 @@ def estimate_pair(
     plane = road_plane(K, R, t, pa[inl], pb[inl], roi, n_ref, cfg, ga, gb)
     if isinstance(plane, str):
         return failed_pair(plane, **common)
-    n, h_unit, road_pts, plane_model = plane
-    angle = angle_deg(n, n_ref)
+    n, h_unit, road_pts, plane_model, fitted = plane
+    angle = angle_deg(fitted, n_ref)  # the fitted plane's (the mounting plane's is 0 by construction)
     scale = camera_height / h_unit
     T = rigid(R, t * scale)
     full = dict(T=T, inliers=n_inl, inlier_ratio=ratio, parallax=parallax, road_points=road_pts, normal=n,
-                angle=angle, scale=scale, plane_model=plane_model)
-    if angle > cfg.max_normal_angle_deg:
+                angle=angle, scale=scale, plane_model=plane_model, fitted_normal=fitted)
+    if angle > cfg.max_normal_angle_deg and plane_model != "mounting":
         return failed_pair("road_normal", **full)
     if scale > cfg.max_speed:
         return failed_pair("implausible_speed", **full)
     return PairEstimate(T=T, ok=True, reason=None, inliers=n_inl, inlier_ratio=float(ratio), parallax_px=parallax,
                         road_points=road_pts, road_normal=n, normal_angle_deg=angle, scale=float(scale),
-                        plane_model=plane_model)
+                        plane_model=plane_model, fitted_normal=np.asarray(fitted, dtype=np.float64))
 
 
 def road_plane_from_pose(
@@ -197,6 +197,7 @@ def estimate_poses(
         pairs.append(estimate_pair(frames[k], frames[k + 1], K, camera_height, normal_ref, cfg))
         if progress is not None:
             progress(k + 1, n - 1)
+    pairs = _drop_consistent_tilts(pairs, normal_ref, cfg)
     ok = np.array([p.ok for p in pairs], dtype=bool)
     rel = []
     for k, p in enumerate(pairs):
@@ -212,3 +213,32 @@ def estimate_poses(
     for k, T in enumerate(rel):
         poses[k + 1] = poses[k] @ np.linalg.inv(T)
     return EstimatedPoses(poses=poses, pairs=pairs, pair_ok=ok)
+
+
+def _drop_consistent_tilts(pairs: list[PairEstimate], normal_ref: np.ndarray,
+                           cfg: PoseEstimationConfig) -> list[PairEstimate]:
+    """Drop the mounting-normal fallbacks of a clip whose free fits agree on one tilt.
+
+    Free fits that wander (a short baseline, weak road texture) scatter by many degrees from
+    pair to pair, and the mounting normal's plane is the better scale. Free fits that agree to
+    within ``cfg.consistent_tilt_deg`` of their mean see one real tilt beyond the limit: a
+    mounting stated wrong, or a long grade. The mounting normal's plane would then bias every
+    scale (KITTI 04 with the pitch stated 4 degrees wrong and a 3-degree limit: scale error
+    0.25 against 0.04), so those pairs are dropped as before, with reason ``"road_normal"``.
+    """
+    idx = [i for i, p in enumerate(pairs) if p.ok and p.plane_model == "mounting"]
+    if len(idx) < 3:
+        return pairs
+    fitted = np.stack([pairs[i].fitted_normal for i in idx])
+    mean = fitted.sum(axis=0) / np.linalg.norm(fitted.sum(axis=0))
+    if float(np.median([angle_deg(f, mean) for f in fitted])) > cfg.consistent_tilt_deg:
+        return pairs
+    out = list(pairs)
+    for i in idx:
+        p = pairs[i]
+        out[i] = failed_pair("road_normal", T=p.T, inliers=p.inliers, inlier_ratio=p.inlier_ratio,
+                             parallax=p.parallax_px, road_points=p.road_points, normal=p.fitted_normal,
+                             angle=p.normal_angle_deg, scale=p.scale, plane_model=p.plane_model,
+                             fitted_normal=p.fitted_normal)
+    return out
+

@@ -4,14 +4,13 @@ through the plane homography; its height gives the pair's metric scale."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from adaptation.pose_estimation.config import PoseEstimationConfig
-from adaptation.pose_estimation.two_view import triangulate
+from adaptation.pose_estimation.two_view import angle_deg, triangulate
 from models.camera import scale_intrinsics
 from models.checks import GeometryInputError
 from models.ransac import fit_road_plane
@@ -177,8 +176,9 @@ def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.nda
         cfg: dense_* settings and ``max_road_depth``.
 
     Return:
-        ``(unit normal (3,), h, model)`` with model ``"free"`` or ``"mounting"``, or None when
-        the alignment has too few pixels or diverges.
+        ``(unit normal (3,), h, model, free_normal (3,))``: model ``"free"`` or ``"mounting"``,
+        and the free plane's unit normal either way; or None when the alignment has too few
+        pixels or diverges.
     """
     t = np.ravel(t)
     levels = _levels(ga, gb, K, roi, cfg)
@@ -188,23 +188,27 @@ def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.nda
     if m0 is None:
         return None
     model, m = "free", _gauss_newton(levels, R, t, m0, np.eye(3), cfg)
-    if m is not None and float(m @ normal_ref) / float(np.linalg.norm(m)) < math.cos(math.radians(cfg.max_normal_angle_deg)):
-        model, m = "mounting", _gauss_newton(levels, R, t, normal_ref * float(m0 @ normal_ref), normal_ref[:, None], cfg)
     if m is None:
         return None
+    free_normal = m / float(np.linalg.norm(m))
+    if angle_deg(free_normal, normal_ref) > cfg.max_normal_angle_deg:
+        model, m = "mounting", _gauss_newton(levels, R, t, normal_ref * float(m0 @ normal_ref), normal_ref[:, None], cfg)
+        if m is None:
+            return None
     nm = float(np.linalg.norm(m))
-    return m / nm, 1.0 / nm, model
+    return m / nm, 1.0 / nm, model, free_normal
 
 
 def road_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb: np.ndarray, roi: np.ndarray,
                 normal_ref: np.ndarray, cfg: PoseEstimationConfig, ga: np.ndarray | None = None,
-                gb: np.ndarray | None = None) -> tuple[np.ndarray, float, int, str] | str:
+                gb: np.ndarray | None = None) -> tuple[np.ndarray, float, int, str, float] | str:
     """Road plane in frame a from matched pixels and a pose (any scale of t).
 
     Return:
-        ``(unit up normal (3,), height in the unit of t, road points, model)`` with model
-        ``"free"`` or ``"mounting"`` (the dense alignment's choice) or ``"sparse"`` (the
-        triangulated tracks alone), or a failure reason.
+        ``(unit up normal (3,), height in the unit of t, road points, model, fitted normal (3,))``
+        with model ``"free"`` or ``"mounting"`` (the dense alignment's choice) or ``"sparse"``
+        (the triangulated tracks alone), and the fitted (free or sparse) plane's normal, or a
+        failure reason.
     """
     h, w = roi.shape
     ui = np.clip(np.round(pa[:, 0]).astype(int), 0, w - 1)
@@ -216,10 +220,10 @@ def road_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb: 
         inits = [] if sparse is None else [(sparse[0], sparse[1])]
         dense = _refine_plane_dense(ga, gb, K, R, t, inits, roi, normal_ref, cfg)
         if dense is not None:
-            return dense[0], dense[1], n_pts, dense[2]
+            return dense[0], dense[1], n_pts, dense[2], dense[3]
     if sparse is None or n_pts < cfg.min_road_points:
         return "few_road_points"
-    return sparse[0], sparse[1], n_pts, "sparse"
+    return sparse[0], sparse[1], n_pts, "sparse", sparse[0]
 
 
 def _sparse_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa_r: np.ndarray, pb_r: np.ndarray, normal_ref: np.ndarray,

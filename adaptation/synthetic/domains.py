@@ -6,21 +6,19 @@ out of base training to test adaptation to an unseen camera/road.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from collections.abc import Callable, Iterator
 from typing import Literal
 
 import numpy as np
-import torch
 
 from adaptation.data.clips import write_clip
-from models.camera import scale_intrinsics
+from models.camera import mounting_normal, scale_intrinsics
 from adaptation.synthetic.camera import CameraConfig, camera_pose
 from adaptation.synthetic.render import RenderSettings, SyntheticFrame, render_frame
 from adaptation.synthetic.world import Appearance, ReliefConfig, RoadLayout, RoadWorld, StructureConfig, WorldConfig
 from models.gamma_map import KITTI_RANGE, LOW_PITCHED_RANGE
-from models.geometry import normal_from_pitch_roll
 
 GAMMA_RANGES = {"kitti": KITTI_RANGE, "low-pitched": LOW_PITCHED_RANGE}
 
@@ -147,12 +145,18 @@ DOMAINS: dict[str, DomainConfig] = {
 
 
 def get_domain(domain: str | DomainConfig) -> DomainConfig:
-    """Look a domain up by name (or pass a DomainConfig through)."""
+    """Look a domain up by name (or pass a DomainConfig through). ``name@speed`` is that domain's
+    drive at ``speed`` metres a frame (``kitti-like@0.1``: 1 m/s at 10 fps, a car creeping in a
+    queue)."""
     if isinstance(domain, DomainConfig):
         return domain
-    if domain not in DOMAINS:
-        raise KeyError(f"unknown synthetic domain {domain!r}; known: {sorted(DOMAINS)}")
-    return DOMAINS[domain]
+    name, _, speed = domain.partition("@")
+    if name not in DOMAINS:
+        raise KeyError(f"unknown synthetic domain {name!r}; known: {sorted(DOMAINS)}")
+    if not speed:
+        return DOMAINS[name]
+    dom = DOMAINS[name]
+    return replace(dom, name=domain, camera=replace(dom.camera, speed=float(speed)))
 
 
 def iter_clip(domain: str | DomainConfig, n_frames: int, seed: int, width: int = 640, height: int = 192,
@@ -195,7 +199,7 @@ def write_domain_clip(path: str | Path, domain: str | DomainConfig, n_frames: in
     """Render a clip and store it in the gfm clip format with ground truth and full metadata.
 
     The clip records the domain's mounting pitch/roll, the reference normal they imply
-    (models.geometry.normal_from_pitch_roll, no suspension motion), the gamma range preset,
+    (models.camera.mounting_normal, no suspension motion), the gamma range preset,
     the per-frame poses and a provenance block (generator, domain, seed, size).
 
     Args:
@@ -218,7 +222,7 @@ def write_domain_clip(path: str | Path, domain: str | DomainConfig, n_frames: in
         if progress is not None:
             progress(len(frames), n_frames)
     cam = dom.camera
-    n_ref = normal_from_pitch_roll(cam.pitch_deg, cam.roll_deg, dtype=torch.float64)[0].numpy()
+    n_ref = mounting_normal(cam.pitch_deg, cam.roll_deg)
     rng = GAMMA_RANGES[dom.gamma_range]
     return write_clip(path, frames, normal_ref=n_ref, pitch_deg=cam.pitch_deg, roll_deg=cam.roll_deg,
                       gamma_range=(rng.min, rng.max), domain=dom.name,

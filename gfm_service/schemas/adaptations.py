@@ -7,7 +7,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field, model_validator
 
-from adaptation.triplets import PoseMode  # the library's one enum; auto resolved in services.jobs
+from adaptation.pose_mode import PoseMode  # the library's one enum; auto resolved in services.jobs
 from gfm_service.schemas.common import MAX_STEPS, DbId, FiniteFloat, Strict
 from gfm_service.schemas.models import GateReport
 from models.adapters import AdaptMode

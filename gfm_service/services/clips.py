@@ -90,7 +90,7 @@ def check_frames(frames: list[np.ndarray], poses: np.ndarray | None, width: int,
                 code="intrinsics_size_mismatch",
             )
     try:
-        return len(require_motion(frames, poses, motion_config(settings), min_targets=1))
+        return len(require_motion(frames, poses, motion_config(settings), min_targets=1))  # over the keyframes
     except StaticClipError as e:
         raise BadInput(str(e), code="static_clip") from e
 

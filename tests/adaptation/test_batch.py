@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from adaptation.batch import SOURCE_OFFSETS, TripletBatch
+from adaptation.batch import TripletBatch
 from models.checks import GeometryInputError
 
 B, H, W = 2, 32, 64  # make_triplet_batch's defaults
@@ -19,7 +19,6 @@ def test_triplet_batch_accessors_and_to(make_triplet_batch) -> None:
     torch.testing.assert_close(batch.target, batch.frames[:, 1])
     torch.testing.assert_close(batch.sources[0], batch.frames[:, 0])
     torch.testing.assert_close(batch.sources[1], batch.frames[:, 2])
-    assert SOURCE_OFFSETS == (-1, 1)
     R, t = batch.source_pose(1)
     assert R.shape == (B, 3, 3) and t.tolist() == [[0.0, 0.0, -0.5]] * B
     assert batch.source_pose(0)[1].tolist() == [[0.0, 0.0, 0.5]] * B

@@ -4,20 +4,16 @@ and the triplets name the clip's own frame indices; at driving speed every frame
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
 from adaptation.keyframes import KeyframeConfig, select_keyframes
-from adaptation.synthetic.domains import get_domain, render_clip
+from adaptation.synthetic.domains import render_clip
 from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, StaticClipError, TripletSource
 
 
 def _clip(speed_m: float, n: int) -> ClipFrames:
-    dom = get_domain("kitti-like")
-    dom = dataclasses.replace(dom, camera=dataclasses.replace(dom.camera, speed=speed_m))
-    frames = render_clip(dom, n, seed=0)
+    frames = render_clip(f"kitti-like@{speed_m}", n, seed=0)
     return ClipFrames(frames=[f.image for f in frames], K=frames[0].K, camera_height=frames[0].camera_height,
                       normal_ref=np.array([0.0, -1.0, 0.0]), poses=np.stack([f.pose for f in frames]),
                       name=f"kitti-like at {speed_m} m a frame")

@@ -50,8 +50,8 @@ def test_split_is_disjoint() -> None:
 
 def test_given_poses_batches_shapes_scaled_K_and_relative_poses(clip: ClipFrames) -> None:
     source = TripletSource([clip], (64, 32), SourceConfig(pose_mode=PoseMode.given))
-    train_frames = {f for r in source.train for f in (r.target - 1, r.target, r.target + 1)}
-    held_frames = {f for r in source.heldout for f in (r.target - 1, r.target, r.target + 1)}
+    train_frames = {f for r in source.train for f in range(r.prev, r.next + 1)}
+    held_frames = {f for r in source.heldout for f in range(r.prev, r.next + 1)}
     assert source.train and source.heldout and not train_frames & held_frames
     b = source.batch([0, 1])
     assert tuple(b.frames.shape) == (2, 3, 3, 32, 64) and tuple(b.poses.shape) == (2, 2, 4, 4)
