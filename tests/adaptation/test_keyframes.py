@@ -4,6 +4,8 @@ and the triplets name the clip's own frame indices; at driving speed every frame
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -69,3 +71,12 @@ def test_given_poses_of_a_creeping_camera_pass_the_motion_gate_between_keyframes
         TripletSource([creeping], (640, 192), SourceConfig(pose_mode=PoseMode.given, keyframes=None))
     source = TripletSource([creeping], (640, 192), SourceConfig(pose_mode=PoseMode.given))
     assert source.report["clips"][0]["moving"] > 0 and source.train and source.heldout
+
+
+def test_a_clip_without_motion_adds_no_triplet_and_does_not_stop_the_others(creeping: ClipFrames) -> None:
+    still = dataclasses.replace(creeping, frames=[creeping.frames[0]] * 6, poses=None, name="still")
+    cfg = SourceConfig(pose_mode=PoseMode.estimated)
+    with pytest.raises(StaticClipError, match="still: 0 triplets"):  # one keyframe: no pair to estimate
+        TripletSource([still], (640, 192), cfg)
+    source = TripletSource([still, creeping], (640, 192), cfg)
+    assert source.report["clips"][0]["keyframes"] == 1 and source.train and all(r.clip == 1 for r in source.train)
