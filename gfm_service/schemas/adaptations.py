@@ -5,7 +5,7 @@ from __future__ import annotations
 from enum import Enum
 from typing import Any
 
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, Field, field_validator, model_validator
 
 from adaptation.pose_mode import PoseMode  # the library's one enum; auto resolved in services.jobs
 from gfm_service.schemas.common import MAX_STEPS, DbId, FiniteFloat, Strict
@@ -101,6 +101,13 @@ class JobSpec(BaseModel):
             data = {k: v for k, v in data.items() if k != "poses_given"}
             data["pose_mode"] = PoseMode.given if given else PoseMode.learned
         return data
+
+    @field_validator("pose_mode")
+    @classmethod
+    def _resolved(cls, mode: PoseMode) -> PoseMode:
+        if mode is PoseMode.auto:  # services.jobs resolves auto against the clips before storing
+            raise ValueError("a job's pose mode is resolved (given, estimated or learned), never auto")
+        return mode
 
     @property
     def poses_given(self) -> bool:

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import pytest
+
 from adaptation.gate import GateConfig
 from adaptation.training import BASE_TRAINING_LR, TrainConfig
 from adaptation.triplets import MotionConfig, PoseMode, SourceConfig
@@ -39,3 +41,15 @@ def test_the_learning_rate_batch_and_seed_are_the_loops_everywhere():
         TrainConfig.lr, TrainConfig.batch_size, TrainConfig.seed, TrainConfig.checkpoint_every)
     assert (train.lr, train.batch_size, train.seed) == (BASE_TRAINING_LR, TrainConfig.batch_size, TrainConfig.seed)
     assert adapt.poses == train.poses == PoseMode.auto.value
+
+
+def test_a_stored_job_spec_never_holds_auto():
+    from pydantic import ValidationError
+
+    from gfm_service.schemas.adaptations import JobSpec
+
+    spec = dict(camera_id="c", source="clips", clip_ids=[1], base_version=1, steps=1, time_budget_s=None,
+                promote=False, learning_rate=1e-4, adapt_mode="adapter")
+    assert JobSpec(**spec, pose_mode="estimated").pose_mode is PoseMode.estimated
+    with pytest.raises(ValidationError, match="never auto"):
+        JobSpec(**spec, pose_mode="auto")
