@@ -198,6 +198,7 @@ def estimate_poses(
         if progress is not None:
             progress(k + 1, n - 1)
     pairs = _drop_consistent_tilts(pairs, normal_ref, cfg)
+    pairs = _drop_inconsistent_speeds(pairs, cfg)
     ok = np.array([p.ok for p in pairs], dtype=bool)
     rel = []
     for k, p in enumerate(pairs):
@@ -240,5 +241,33 @@ def _drop_consistent_tilts(pairs: list[PairEstimate], normal_ref: np.ndarray,
                              parallax=p.parallax_px, road_points=p.road_points, normal=p.fitted_normal,
                              angle=p.normal_angle_deg, scale=p.scale, plane_model=p.plane_model,
                              fitted_normal=p.fitted_normal)
+    return out
+
+
+def _drop_inconsistent_speeds(pairs: list[PairEstimate], cfg: PoseEstimationConfig) -> list[PairEstimate]:
+    """Drop pairs whose metric step disagrees with its neighbours': a car does not change speed
+    by half between consecutive frames, a road plane that locked onto the wrong height does
+    (synthetic kitti-like drives: ratios of 1.6-2.4 to the true step among pairs around 1.0).
+
+    A pair is dropped (reason ``"inconsistent_speed"``) when its scale is more than
+    ``cfg.max_speed_deviation`` (relative) from the median of the ok pairs within
+    ``cfg.speed_window`` pairs of it, itself left out; only with at least 4 such neighbours.
+    """
+    scales = np.array([p.scale if p.ok else np.nan for p in pairs])
+    out = list(pairs)
+    for i, p in enumerate(pairs):
+        if not p.ok:
+            continue
+        lo, hi = max(0, i - cfg.speed_window), min(len(pairs), i + cfg.speed_window + 1)
+        around = np.concatenate([scales[lo:i], scales[i + 1:hi]])
+        around = around[np.isfinite(around)]
+        if around.size < 4:
+            continue
+        ref = float(np.median(around))
+        if abs(p.scale / ref - 1.0) > cfg.max_speed_deviation:
+            out[i] = failed_pair("inconsistent_speed", T=p.T, inliers=p.inliers, inlier_ratio=p.inlier_ratio,
+                                 parallax=p.parallax_px, road_points=p.road_points, normal=p.road_normal,
+                                 angle=p.normal_angle_deg, scale=p.scale, plane_model=p.plane_model,
+                                 fitted_normal=p.fitted_normal)
     return out
 

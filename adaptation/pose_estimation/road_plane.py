@@ -192,9 +192,14 @@ def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.nda
         return None
     free_normal = m / float(np.linalg.norm(m))
     if angle_deg(free_normal, normal_ref) > cfg.max_normal_angle_deg:
-        model, m = "mounting", _gauss_newton(levels, R, t, normal_ref * float(m0 @ normal_ref), normal_ref[:, None], cfg)
-        if m is None:
+        # from the start plane's height and from the free fit's: the better-fitting of the two
+        # (one start alone lands in a wrong minimum now and then: a scale 1.95 x the truth)
+        fin = levels[-1]
+        fits = [f for f in (_gauss_newton(levels, R, t, normal_ref * float(start @ normal_ref), normal_ref[:, None], cfg)
+                            for start in (m0, m)) if f is not None]
+        if not fits:
             return None
+        model, m = "mounting", min(fits, key=lambda f: _photometric_cost(fin.A, fin.B, fin.Ks, R, t, f, fin.r, fin.Ia))
     nm = float(np.linalg.norm(m))
     return m / nm, 1.0 / nm, model, free_normal
 

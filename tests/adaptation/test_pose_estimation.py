@@ -165,3 +165,34 @@ class TestEstimatePoses:
         frames, n_ref = clip
         with pytest.raises(ValueError):
             estimate_poses([frames[0].image], frames[0].K, 2.5, n_ref)
+
+
+def _pair(scale: float, model: str = "free", normal=(0.0, -1.0, 0.0)):  # noqa: ANN001, ANN202
+    from adaptation.pose_estimation.config import PairEstimate
+
+    n = np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
+    return PairEstimate(T=np.eye(4), ok=True, reason=None, inliers=100, inlier_ratio=0.8, parallax_px=3.0,
+                        road_points=20, road_normal=np.array([0.0, -1.0, 0.0]) if model == "mounting" else n,
+                        normal_angle_deg=0.0, scale=scale, plane_model=model, fitted_normal=n)
+
+
+def test_a_step_out_of_line_with_its_neighbours_is_dropped() -> None:
+    from adaptation.pose_estimation.estimate import _drop_inconsistent_speeds
+
+    pairs = [_pair(s) for s in (1.0, 1.02, 0.98, 1.95, 1.01, 0.99, 1.0)]
+    out = _drop_inconsistent_speeds(pairs, PoseEstimationConfig())
+    assert [p.reason for p in out] == [None, None, None, "inconsistent_speed", None, None, None]
+    smooth = [_pair(1.0 + 0.05 * k) for k in range(7)]  # a car speeding up is consistent
+    assert all(p.ok for p in _drop_inconsistent_speeds(smooth, PoseEstimationConfig()))
+
+
+def test_mounting_fallbacks_are_undone_when_the_free_fits_agree_on_one_tilt() -> None:
+    from adaptation.pose_estimation.estimate import _drop_consistent_tilts
+
+    n_ref = np.array([0.0, -1.0, 0.0])
+    tilt = (0.0, -math.cos(math.radians(7)), -math.sin(math.radians(7)))  # one real 7-degree tilt
+    agreeing = [_pair(1.0, "mounting", tilt) for _ in range(4)]
+    assert all(p.reason == "road_normal" for p in _drop_consistent_tilts(agreeing, n_ref, PoseEstimationConfig()))
+    scattered = [_pair(1.0, "mounting", (math.sin(math.radians(a)), -1.0, 0.2 * (-1) ** k))
+                 for k, a in enumerate((6, -9, 14, -20))]
+    assert all(p.ok for p in _drop_consistent_tilts(scattered, n_ref, PoseEstimationConfig()))
