@@ -35,7 +35,10 @@ class KeyframeConfig:
             measured at ``width`` pixels wide) that makes a frame the next keyframe. 1.5: KITTI 04
             moves 2.9-5 px a frame at that width and the kitti-like synthetic drive (1 m a
             frame) 1.8-2.6, so both keep every frame; a drive at 0.25 m a frame keeps every
-            third (1.9 px), one at 0.1 m every sixth.
+            third (1.9 px), one at 0.1 m every sixth. Not yet right for every rig: a camera
+            2.5 m high on a wide lens (high-wide-potholes, 1.2 m a frame, far corners barely
+            move) keeps 17 of 24 frames. At 1.0 px it keeps 21, but the creeping drive's keyframe
+            steps then come out up to 20 % off (against 15 %).
         width: the frames are compared at this width (the aspect kept; smaller frames at their
             own, with the threshold scaled): cheap, and a threshold that means the same at
             every resolution.
