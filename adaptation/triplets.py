@@ -313,7 +313,7 @@ def _prepare(clip: ClipFrames, cfg: SourceConfig, progress: Callable[[int, int],
         report["moving"] = len(targets)
     else:
         estimated = estimate_poses(frames, clip.K, clip.camera_height, clip.normal_ref, cfg.pose_estimation,
-                                   progress=progress)
+                                   progress=progress, frame_gaps=np.diff(keys))
         key_poses = estimated.poses
         usable = set(estimated.usable_targets())
         moving = moving_targets(frames, key_poses, cfg.motion)

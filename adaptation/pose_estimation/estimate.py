@@ -172,6 +172,7 @@ def estimate_poses(
     normal_ref: np.ndarray,
     cfg: PoseEstimationConfig = PoseEstimationConfig(),
     progress: Callable[[int, int], None] | None = None,
+    frame_gaps: Sequence[int] | None = None,
 ) -> EstimatedPoses:
     """Camera-to-world poses of a clip, chained from :func:`estimate_pair` on consecutive frames.
 
@@ -182,6 +183,8 @@ def estimate_poses(
         normal_ref: ``(3,)`` mounting normal (up).
         cfg: thresholds.
         progress: called as ``progress(done_pairs, total_pairs)`` after each pair.
+        frame_gaps: ``(N - 1,)`` frames of the recording each pair spans (keyframes: 1 or more;
+            default 1 each): the speed check compares steps per recorded frame.
 
     Return:
         :class:`EstimatedPoses` (frame 0 is the world frame; failed pairs bridged and flagged).
@@ -198,7 +201,7 @@ def estimate_poses(
         if progress is not None:
             progress(k + 1, n - 1)
     pairs = _drop_consistent_tilts(pairs, normal_ref, cfg)
-    pairs = _drop_inconsistent_speeds(pairs, cfg)
+    pairs = _drop_inconsistent_speeds(pairs, cfg, np.ones(n - 1) if frame_gaps is None else np.asarray(frame_gaps, float))
     ok = np.array([p.ok for p in pairs], dtype=bool)
     rel = []
     for k, p in enumerate(pairs):
@@ -244,16 +247,18 @@ def _drop_consistent_tilts(pairs: list[PairEstimate], normal_ref: np.ndarray,
     return out
 
 
-def _drop_inconsistent_speeds(pairs: list[PairEstimate], cfg: PoseEstimationConfig) -> list[PairEstimate]:
+def _drop_inconsistent_speeds(pairs: list[PairEstimate], cfg: PoseEstimationConfig,
+                              gaps: np.ndarray) -> list[PairEstimate]:
     """Drop pairs whose metric step disagrees with its neighbours': a car does not change speed
     by half between consecutive frames, a road plane that locked onto the wrong height does
     (synthetic kitti-like drives: ratios of 1.6-2.4 to the true step among pairs around 1.0).
 
-    A pair is dropped (reason ``"inconsistent_speed"``) when its scale is more than
+    A pair is dropped (reason ``"inconsistent_speed"``) when its step per recorded frame (its
+    scale over its ``gaps`` entry: keyframe pairs span different numbers of frames) is more than
     ``cfg.max_speed_deviation`` (relative) from the median of the ok pairs within
     ``cfg.speed_window`` pairs of it, itself left out; only with at least 4 such neighbours.
     """
-    scales = np.array([p.scale if p.ok else np.nan for p in pairs])
+    scales = np.array([p.scale if p.ok else np.nan for p in pairs]) / gaps
     out = list(pairs)
     for i, p in enumerate(pairs):
         if not p.ok:
@@ -264,7 +269,7 @@ def _drop_inconsistent_speeds(pairs: list[PairEstimate], cfg: PoseEstimationConf
         if around.size < 4:
             continue
         ref = float(np.median(around))
-        if abs(p.scale / ref - 1.0) > cfg.max_speed_deviation:
+        if abs(scales[i] / ref - 1.0) > cfg.max_speed_deviation:
             out[i] = failed_pair("inconsistent_speed", T=p.T, inliers=p.inliers, inlier_ratio=p.inlier_ratio,
                                  parallax=p.parallax_px, road_points=p.road_points, normal=p.road_normal,
                                  angle=p.normal_angle_deg, scale=p.scale, plane_model=p.plane_model,

@@ -179,11 +179,17 @@ def _pair(scale: float, model: str = "free", normal=(0.0, -1.0, 0.0)):  # noqa: 
 def test_a_step_out_of_line_with_its_neighbours_is_dropped() -> None:
     from adaptation.pose_estimation.estimate import _drop_inconsistent_speeds
 
+    ones = np.ones(7)
     pairs = [_pair(s) for s in (1.0, 1.02, 0.98, 1.95, 1.01, 0.99, 1.0)]
-    out = _drop_inconsistent_speeds(pairs, PoseEstimationConfig())
+    out = _drop_inconsistent_speeds(pairs, PoseEstimationConfig(), ones)
     assert [p.reason for p in out] == [None, None, None, "inconsistent_speed", None, None, None]
     smooth = [_pair(1.0 + 0.05 * k) for k in range(7)]  # a car speeding up is consistent
-    assert all(p.ok for p in _drop_inconsistent_speeds(smooth, PoseEstimationConfig()))
+    assert all(p.ok for p in _drop_inconsistent_speeds(smooth, PoseEstimationConfig(), ones))
+    # keyframe pairs spanning 2 and 4 frames of a steady creep: consistent per recorded frame
+    gaps = np.array([2, 4, 2, 4, 2, 4, 2.0])
+    creep = [_pair(0.1 * g) for g in gaps]
+    assert all(p.ok for p in _drop_inconsistent_speeds(creep, PoseEstimationConfig(), gaps))
+    assert not all(p.ok for p in _drop_inconsistent_speeds(creep, PoseEstimationConfig(), ones))
 
 
 def test_mounting_fallbacks_are_undone_when_the_free_fits_agree_on_one_tilt() -> None:
