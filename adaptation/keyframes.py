@@ -23,7 +23,7 @@ import numpy as np
 
 from adaptation.pose_estimation.tracking import gray
 
-__all__ = ["KeyframeConfig", "select_keyframes", "median_displacement"]
+__all__ = ["KeyframeConfig", "select_keyframes"]
 
 
 @dataclass(frozen=True)
@@ -64,7 +64,7 @@ def _grey(frame: np.ndarray, width: int) -> np.ndarray:
     return cv2.resize(gray(frame), (width, max(1, round(h * width / w))), interpolation=cv2.INTER_AREA)
 
 
-def median_displacement(corners: np.ndarray | None, ga: np.ndarray, gb: np.ndarray) -> float:
+def _median_displacement(corners: np.ndarray | None, ga: np.ndarray, gb: np.ndarray) -> float:
     """Median KLT displacement (px) of ``corners`` ``(M, 1, 2)`` float32 of ``ga`` tracked into
     ``gb``; 0 when there is nothing to track (no texture reads as no motion)."""
     if corners is None or len(corners) == 0:
@@ -93,7 +93,7 @@ def select_keyframes(frames: Sequence[np.ndarray], cfg: KeyframeConfig = Keyfram
     corners = cv2.goodFeaturesToTrack(last, **_CORNERS)
     for j in range(1, len(frames)):
         grey = _grey(frames[j], width)
-        if j - keys[-1] >= cfg.max_gap or median_displacement(corners, last, grey) >= threshold:
+        if j - keys[-1] >= cfg.max_gap or _median_displacement(corners, last, grey) >= threshold:
             keys.append(j)
             last, corners = grey, cv2.goodFeaturesToTrack(grey, **_CORNERS)
     return keys

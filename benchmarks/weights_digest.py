@@ -23,6 +23,9 @@ import numpy as np
 import torch
 from safetensors.numpy import load as load_safetensors
 
+from gfm_service.schemas.cameras import Intrinsics
+from models.camera import PinholeCamera
+
 STEPS = 4
 SEED = 0
 
@@ -67,10 +70,9 @@ def _clip_zip(clip: Path) -> tuple[bytes, dict]:
 
 
 def _camera_body(meta: dict) -> dict:
-    K = meta["K"]
-    return {"intrinsics": {"fx": K[0][0], "fy": K[1][1], "cx": K[0][2], "cy": K[1][2], "width": meta["width"],
-                           "height": meta["height"]},
-            "camera_height": meta["camera_height"], "mounting": {"normal": meta["normal_ref"]}}
+    camera = PinholeCamera.from_matrix(meta["K"], meta["width"], meta["height"], meta["camera_height"])
+    return {"intrinsics": Intrinsics.from_camera(camera).model_dump(), "camera_height": meta["camera_height"],
+            "mounting": {"normal": meta["normal_ref"]}}
 
 
 def service_digests(clip: Path, work: Path) -> dict[str, str]:

@@ -18,7 +18,9 @@ import cv2
 import numpy as np
 import torch
 
+from gfm_service.schemas.cameras import Intrinsics
 from gfm_service.settings import Settings
+from models.camera import PinholeCamera
 from models.geometry import pixel_rays
 
 W, H = 128, 64
@@ -33,12 +35,15 @@ class SyntheticClip:
     normal: list[float]
 
     def camera_body(self) -> dict:
-        K = self.K
-        return {
-            "intrinsics": {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": W, "height": H},
-            "camera_height": self.camera_height,
-            "mounting": {"normal": self.normal},
-        }
+        return camera_body(self.K, W, H, self.camera_height, {"normal": self.normal})
+
+
+def camera_body(K: np.ndarray, width: int, height: int, camera_height: float, mounting: dict | None = None) -> dict:
+    """The body of ``PUT /v1/cameras/{id}`` for intrinsics ``K`` stated at ``width x height``,
+    through the schema's own conversion (``Intrinsics.from_camera``); a level mounting by default."""
+    intrinsics = Intrinsics.from_camera(PinholeCamera.from_matrix(K, width, height, camera_height))
+    return {"intrinsics": intrinsics.model_dump(), "camera_height": float(camera_height),
+            "mounting": mounting if mounting is not None else {"pitch_deg": 0.0, "roll_deg": 0.0}}
 
 
 def png(img: np.ndarray) -> bytes:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -91,9 +92,9 @@ def estimate_pair(
     plane = road_plane(K, R, t, pa[inl], pb[inl], roi, n_ref, cfg, ga, gb)
     if isinstance(plane, str):
         return failed_pair(plane, **common)
-    n, h_unit, road_pts, plane_model, fitted = plane
+    n, road_pts, plane_model, fitted = plane.normal, plane.road_points, plane.model, plane.fitted_normal
     angle = angle_deg(fitted, n_ref)  # the fitted plane's (the mounting plane's is 0 by construction)
-    scale = camera_height / h_unit
+    scale = camera_height / plane.height
     T = rigid(R, t * scale)
     full = dict(T=T, inliers=n_inl, inlier_ratio=ratio, parallax=parallax, road_points=road_pts, normal=n,
                 angle=angle, scale=scale, plane_model=plane_model, fitted_normal=fitted)
@@ -161,8 +162,7 @@ def road_plane_from_pose(
     plane = road_plane(K, R, tu, pa[keep], pb[keep], roi, n_ref, cfg, ga, gb)
     if isinstance(plane, str):
         return None
-    n, h_unit = plane[0], plane[1]
-    return n, float(h_unit * tn)
+    return plane.normal, float(plane.height * tn)
 
 
 def estimate_poses(
@@ -239,11 +239,7 @@ def _drop_consistent_tilts(pairs: list[PairEstimate], normal_ref: np.ndarray,
         return pairs
     out = list(pairs)
     for i in idx:
-        p = pairs[i]
-        out[i] = failed_pair("road_normal", T=p.T, inliers=p.inliers, inlier_ratio=p.inlier_ratio,
-                             parallax=p.parallax_px, road_points=p.road_points, normal=p.fitted_normal,
-                             angle=p.normal_angle_deg, scale=p.scale, plane_model=p.plane_model,
-                             fitted_normal=p.fitted_normal)
+        out[i] = replace(pairs[i], ok=False, reason="road_normal", road_normal=pairs[i].fitted_normal)
     return out
 
 
@@ -270,9 +266,6 @@ def _drop_inconsistent_speeds(pairs: list[PairEstimate], cfg: PoseEstimationConf
             continue
         ref = float(np.median(around))
         if abs(scales[i] / ref - 1.0) > cfg.max_speed_deviation:
-            out[i] = failed_pair("inconsistent_speed", T=p.T, inliers=p.inliers, inlier_ratio=p.inlier_ratio,
-                                 parallax=p.parallax_px, road_points=p.road_points, normal=p.road_normal,
-                                 angle=p.normal_angle_deg, scale=p.scale, plane_model=p.plane_model,
-                                 fitted_normal=p.fitted_normal)
+            out[i] = replace(p, ok=False, reason="inconsistent_speed")
     return out
 

@@ -5,6 +5,7 @@ through the plane homography; its height gives the pair's metric scale."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -15,7 +16,26 @@ from models.camera import scale_intrinsics
 from models.checks import GeometryInputError
 from models.ransac import fit_road_plane
 
-__all__ = ["road_plane"]
+__all__ = ["RoadPlane", "road_plane"]
+
+
+class RoadPlane(NamedTuple):
+    """A pair's road plane in frame a, in the unit of ``t``.
+
+    Attributes:
+        normal: ``(3,)`` unit up normal the scale is computed with.
+        height: the camera's height above the plane (unit of ``t``).
+        road_points: triangulated road tracks the sparse fit kept (0 without one).
+        model: ``"free"`` or ``"mounting"`` (the dense alignment's choice), or ``"sparse"``.
+        fitted_normal: ``(3,)`` the fitted (free or sparse) plane's normal; ``normal`` unless
+            the mounting normal's plane replaced it.
+    """
+
+    normal: np.ndarray
+    height: float
+    road_points: int
+    model: str
+    fitted_normal: np.ndarray
 
 
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -206,15 +226,9 @@ def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.nda
 
 def road_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb: np.ndarray, roi: np.ndarray,
                 normal_ref: np.ndarray, cfg: PoseEstimationConfig, ga: np.ndarray | None = None,
-                gb: np.ndarray | None = None) -> tuple[np.ndarray, float, int, str, float] | str:
-    """Road plane in frame a from matched pixels and a pose (any scale of t).
-
-    Return:
-        ``(unit up normal (3,), height in the unit of t, road points, model, fitted normal (3,))``
-        with model ``"free"`` or ``"mounting"`` (the dense alignment's choice) or ``"sparse"``
-        (the triangulated tracks alone), and the fitted (free or sparse) plane's normal, or a
-        failure reason.
-    """
+                gb: np.ndarray | None = None) -> RoadPlane | str:
+    """Road plane in frame a from matched pixels and a pose (any scale of t): a
+    :class:`RoadPlane`, or a failure reason."""
     h, w = roi.shape
     ui = np.clip(np.round(pa[:, 0]).astype(int), 0, w - 1)
     vi = np.clip(np.round(pa[:, 1]).astype(int), 0, h - 1)
@@ -225,10 +239,10 @@ def road_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb: 
         inits = [] if sparse is None else [(sparse[0], sparse[1])]
         dense = _refine_plane_dense(ga, gb, K, R, t, inits, roi, normal_ref, cfg)
         if dense is not None:
-            return dense[0], dense[1], n_pts, dense[2], dense[3]
+            return RoadPlane(dense[0], dense[1], n_pts, dense[2], dense[3])
     if sparse is None or n_pts < cfg.min_road_points:
         return "few_road_points"
-    return sparse[0], sparse[1], n_pts, "sparse", sparse[0]
+    return RoadPlane(sparse[0], sparse[1], n_pts, "sparse", sparse[0])
 
 
 def _sparse_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa_r: np.ndarray, pb_r: np.ndarray, normal_ref: np.ndarray,

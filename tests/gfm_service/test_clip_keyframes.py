@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 from adaptation.synthetic.domains import render_clip
 from adaptation.triplets import MotionConfig, StaticClipError, require_motion
 from gfm_service.app import create_app
-from service_support import make_settings, zip_bytes
+from service_support import camera_body, make_settings, zip_bytes
 
 
 def test_a_creeping_clip_is_accepted_with_its_keyframe_triplets(tmp_path: Path) -> None:
@@ -20,11 +20,9 @@ def test_a_creeping_clip_is_accepted_with_its_keyframe_triplets(tmp_path: Path) 
     images, poses = [f.image for f in frames], np.stack([f.pose for f in frames])
     with pytest.raises(StaticClipError):  # frame by frame: static
         require_motion(images, poses, MotionConfig(), keyframes=None)
-    K = frames[0].K
     settings = make_settings(tmp_path)
     with TestClient(create_app(settings, start_runner=False)) as client:
-        body = {"intrinsics": {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": 640, "height": 192},
-                "camera_height": frames[0].camera_height, "mounting": {"pitch_deg": 0.0, "roll_deg": 0.0}}
+        body = camera_body(frames[0].K, 640, 192, frames[0].camera_height)
         assert client.put("/v1/cameras/cam", json=body).status_code == 201
         r = client.post("/v1/clips", files={"file": ("c.zip", zip_bytes(images, poses.tolist()))},
                         data={"camera_id": "cam"})

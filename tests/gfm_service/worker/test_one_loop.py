@@ -25,7 +25,7 @@ from gfm_service.schemas.adaptations import JobState
 from gfm_service.services import jobs as job_states
 from gfm_service.worker.process import run_job
 from models.registry import default_weights_path
-from service_support import RELAXED_GATE, make_settings, zip_bytes
+from service_support import RELAXED_GATE, camera_body, make_settings, zip_bytes
 
 
 
@@ -42,11 +42,8 @@ def _client(tmp_path: Path, clip_dir: Path, *, with_poses: bool, **overrides: ob
     settings = make_settings(tmp_path, **overrides)
     client = TestClient(create_app(settings, start_runner=False))
     client.__enter__()
-    K = clip.K
-    body = {"intrinsics": {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2],
-                           "width": clip.width, "height": clip.height},
-            "camera_height": clip.camera_height,
-            "mounting": {"pitch_deg": clip.pitch_deg or 0.0, "roll_deg": clip.roll_deg or 0.0}}
+    body = camera_body(clip.K, clip.width, clip.height, clip.camera_height,
+                       {"pitch_deg": clip.pitch_deg or 0.0, "roll_deg": clip.roll_deg or 0.0})
     assert client.put("/v1/cameras/cam", json=body).status_code == 201
     images = [clip.load_image(i) for i in range(len(clip))]
     poses = clip.poses.tolist() if with_poses else None

@@ -16,7 +16,7 @@ from gfm_service.app import create_app
 from gfm_service.schemas.adaptations import JobState
 from gfm_service.services import jobs as job_states
 from gfm_service.worker.process import run_job
-from service_support import make_settings, png, zip_bytes
+from service_support import camera_body, make_settings, png, zip_bytes
 
 KITTI = Path(os.environ.get("GFM_KITTI_DIR") or Path(__file__).resolve().parents[4] / "shared" / "data"
              / "kitti-odometry-04")
@@ -25,13 +25,10 @@ pytestmark = pytest.mark.skipif(not (KITTI / "calib.txt").exists(), reason=f"KIT
 
 def test_a_real_gate_accepts_kitti_adaptation_and_the_service_serves_it(tmp_path: Path) -> None:
     clip = read_clip(KITTI).frames(0, 41)
-    K = clip.K
     # the checkpoint's own input size and the default gate: nothing relaxed
     settings = make_settings(tmp_path, model_width=None, model_height=None, max_upload_bytes=256 * 1024 * 1024)
     with TestClient(create_app(settings, start_runner=False)) as client:
-        body = {"intrinsics": {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2],
-                               "width": clip.width, "height": clip.height},
-                "camera_height": clip.camera_height, "mounting": {"pitch_deg": 0.0, "roll_deg": 0.0}}
+        body = camera_body(clip.K, clip.width, clip.height, clip.camera_height)
         assert client.put("/v1/cameras/kitti", json=body).status_code == 201
         images = [clip.load_image(i) for i in range(len(clip))]
         r = client.post("/v1/clips", files={"file": ("c.zip", zip_bytes(images, clip.poses.tolist()))},
