@@ -33,6 +33,7 @@ import tempfile
 import threading
 import time
 import zipfile
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -221,8 +222,7 @@ def main() -> None:
         "samples": samples,
         "counts": load.counts, "errors": load.errors,
         "jobs": {state: sum(1 for j in jobs if j["state"] == state) for state in {j["state"] for j in jobs}},
-        "job_errors": {e: sum(1 for j in jobs if (j["error"] or "")[:90] == e)
-                       for e in {(j["error"] or "")[:90] for j in jobs if j["state"] == "failed"}},
+        "job_errors": dict(Counter((j["error"] or "")[:90] for j in jobs if j["state"] == "failed")),
         "versions_left": len(versions),
         "second_half": {"data_dir_slope_bytes_per_min": slope_per_min(t, size), "min_bytes": min(size),
                         "max_bytes": max(size), "posted_bytes_per_min": posted_per_min},

@@ -79,11 +79,12 @@ class Caller:
 
     def require_version(self, version_id: int, status: str, camera_id: str | None) -> None:
         """403 unless :meth:`sees_version` (``insufficient_scope``, or ``camera_not_allowed``)."""
-        if status != "accepted" and not self.has(Scope.read):
+        if self.sees_version(status, camera_id):
+            return
+        if status != "accepted":
             raise Forbidden(f"model version {version_id} is {status}: its record and weights need the 'read' scope",
                             code="insufficient_scope")
-        if camera_id is not None and not self.has(Scope.read):
-            self.require_camera(camera_id)
+        self.require_camera(camera_id)
 
 
 ANYONE = Caller(_ADMIN)
@@ -121,12 +122,11 @@ class TokenTable:
         return caller
 
 
-def authorize(caller: Caller, any_of: frozenset[Scope], camera_id: str | None = None,
-              names_camera: bool = False) -> None:
+def authorize(caller: Caller, any_of: frozenset[Scope], camera_id: str | None = None) -> None:
     """403 ``insufficient_scope`` unless ``caller`` holds one of the scopes ``any_of``, and for a
-    route whose path ``names_camera``, 403 ``camera_not_allowed`` unless it may act on ``camera_id``."""
+    route whose path names a ``camera_id``, 403 ``camera_not_allowed`` unless it may act on it."""
     if not caller.scopes & any_of:
         wanted = " or ".join(sorted(repr(s.value) for s in any_of))
         raise Forbidden(f"this token lacks the {wanted} scope", code="insufficient_scope")
-    if names_camera:
+    if camera_id is not None:
         caller.require_camera(camera_id)

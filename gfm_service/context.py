@@ -14,7 +14,7 @@ from gfm_service.services.jobs import JobService
 from gfm_service.services.model_cache import ModelCache
 from gfm_service.services.readiness import WriteProbe
 from gfm_service.services.registry import ModelRegistry
-from gfm_service.services.runtimes import onnx_exports
+from gfm_service.services.runtimes import onnx_directory, onnx_exports
 from gfm_service.services.storage import StorageService
 from gfm_service.services.streams import StreamService
 from gfm_service.services.sweep import Sweeper
@@ -59,8 +59,8 @@ def build_context(settings: Settings) -> AppContext:
     jobs = JobService(store.db, cameras, clips, streams, registry, settings)
     heldout = HeldoutRenderer(registry, cache, clips, cameras, settings.model_width, settings.model_height)
     runner = make_runner(store.db, settings)
-    sweeper = Sweeper(store, settings, settings.onnx_dir or settings.data_dir / "onnx")
+    sweeper = Sweeper(store, settings, onnx_directory(settings))
     return AppContext(settings=settings, store=store, cameras=cameras, registry=registry, cache=cache,
                       engine=engine, clips=clips, jobs=jobs, streams=streams, heldout=heldout, runner=runner,
-                      sweeper=sweeper, storage=StorageService(store, sweeper, settings),
+                      sweeper=sweeper, storage=StorageService(store, sweeper),
                       write_probe=WriteProbe(store, settings.ready_probe_interval_s), metrics=ServiceMetrics())

@@ -103,8 +103,7 @@ class Requires:
 
     async def __call__(self, request: Request,
                        authorization: Annotated[str | None, Header()] = None) -> None:  # the OpenAPI's bearer header
-        authorize(_caller_of(request), self.scopes, request.path_params.get("camera_id"),
-                  names_camera="camera_id" in request.path_params)
+        authorize(_caller_of(request), self.scopes, request.path_params.get("camera_id"))
 
 
 require_infer = Requires(Scope.infer)

@@ -199,7 +199,7 @@ class ServiceMiddleware:
             try:
                 caller = self.tokens.identify(headers.get("authorization"))  # once: the routes read it from the state
                 for any_of in policy.scopes:
-                    authorize(caller, any_of, params.get("camera_id"), names_camera="camera_id" in params)
+                    authorize(caller, any_of, params.get("camera_id"))
             except ServiceError as e:
                 extra = [(b"www-authenticate", b"Bearer")] if e.status == 401 else []
                 await _send_json(send, e.status, e.code, e.message, extra)

@@ -37,7 +37,8 @@ from models.onnx_runtime import OnnxRuntime, cached_onnx, onnx_file_name
 from models.predict import for_inference
 from models.runtime import GfmRuntime
 
-__all__ = ["ONNX_FASTER_ENCODERS", "OnnxExports", "export_encoders", "export_for_registration", "onnx_exports", "use_onnx"]
+__all__ = ["ONNX_FASTER_ENCODERS", "OnnxExports", "export_encoders", "export_for_registration", "onnx_directory", "onnx_exports",
+           "use_onnx"]
 
 log = logging.getLogger("gfm.runtimes")
 T = TypeVar("T")
@@ -161,13 +162,17 @@ class OnnxExports:
         self._jobs.put(job)
 
 
+def onnx_directory(settings: Settings) -> Path:
+    """Where this replica's ONNX exports live: ``onnx_dir``, else ``<data_dir>/onnx``."""
+    return settings.onnx_dir or settings.data_dir / "onnx"
+
+
 def onnx_exports(settings: Settings) -> OnnxExports | None:
-    """The exports ``settings`` serve with (``<data_dir>/onnx`` unless ``onnx_dir`` is set), or
-    None when versions serve with torch only."""
+    """The exports ``settings`` serve with (:func:`onnx_directory`), or None when versions serve
+    with torch only."""
     if not use_onnx(settings.runtime):
         return None
-    return OnnxExports(settings.onnx_dir or settings.data_dir / "onnx", settings.api_torch_threads,
-                       export_encoders(settings.runtime))
+    return OnnxExports(onnx_directory(settings), settings.api_torch_threads, export_encoders(settings.runtime))
 
 
 def export_for_registration(settings: Settings, model: GfM, sha256: str, adapter_graph: bool = False) -> Path | None:

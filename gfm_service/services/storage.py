@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections import defaultdict
 
 from gfm_service.errors import Conflict
@@ -14,7 +15,6 @@ from gfm_service.schemas.storage import (
     SweepPublic,
 )
 from gfm_service.services.sweep import Sweeper
-from gfm_service.settings import Settings
 from gfm_service.store import DataStore
 from gfm_service.store.repositories import StorageRepository
 
@@ -22,10 +22,9 @@ __all__ = ["StorageService"]
 
 
 class StorageService:
-    def __init__(self, store: DataStore, sweeper: Sweeper, settings: Settings) -> None:
+    def __init__(self, store: DataStore, sweeper: Sweeper) -> None:
         self.repo = StorageRepository(store.db)
-        self.sweeper = sweeper
-        self.settings = settings
+        self.sweeper = sweeper  # also holds the policy in force
 
     def usage(self) -> StoragePublic:
         rows: dict[tuple[str, str | None], int] = {(r["kind"], r["camera_id"]): int(r["n"]) for r in self.repo.rows()}
@@ -47,7 +46,6 @@ class StorageService:
             versions=usage(rows.get(("version", cam), 0), blobs.get(("version", cam))),
             total=totals.get(cam, BlobUsage(blobs=0, bytes=0))) for cam in cameras]
         total, unreferenced = self.repo.totals(), self.repo.unreferenced()
-        s = self.settings
         return StoragePublic(
             total=BlobUsage(blobs=int(total["blobs"]), bytes=int(total["bytes"])), unsized_blobs=int(total["unsized"]),
             unreferenced=BlobUsage(blobs=int(unreferenced["blobs"]), bytes=int(unreferenced["bytes"])),
@@ -55,9 +53,8 @@ class StorageService:
             clips=usage(rows_of_kind["clip"], kinds.get("clip")),
             versions=usage(rows_of_kind["version"], kinds.get("version")),
             cameras=per_camera,
-            retention=RetentionPublic(candidates=s.retain_candidates, rejected_days=s.retain_rejected_days,
-                                      clips_days=s.retain_clips_days, blob_grace_s=s.blob_grace_s,
-                                      sweep_interval_s=s.blob_sweep_interval_s))
+            retention=RetentionPublic(**dataclasses.asdict(self.sweeper.policy), blob_grace_s=self.sweeper.grace_s,
+                                      sweep_interval_s=self.sweeper.interval_s))
 
     def sweep_now(self) -> SweepPublic:
         """One pass of the background sweep, now (409 ``sweep_busy`` while another replica holds its lease)."""

@@ -1,7 +1,8 @@
 """Each default is written once (issue 22): the service's settings and the CLI take the gate's,
 the motion gate's, the held-out split's and the loop's (learning rate, batch, seed) defaults from
 the library's configs, so a change to a config reaches every entry point. This test fails when
-one of them writes its own number."""
+one of them writes its own number that differs from the config's (one equal to it, or a setting
+that ``gate_config()`` forgets to pass on, goes unseen here)."""
 
 from __future__ import annotations
 

@@ -70,13 +70,13 @@ def client(tmp_path_factory, synthetic_clip):  # noqa: ANN001, ANN201
         yield c
 
 
-def _path(template: str, ids: dict[str, int], camera: str) -> str:
+def _path(method: str, template: str, ids: dict[str, int], camera: str) -> str:
     """A concrete path: real ids for reads; ids that do not exist for deletes (an allowed delete is
     then a 404, not a deletion that later requests would miss)."""
-    destructive = template.endswith("}") and template.startswith(("/v1/clips/", "/v1/models/"))
+    if method == "DELETE":
+        return template.format(camera_id=camera, clip_id=999_999, version=999_999)
     return template.format(camera_id=camera, frame_id=ids[f"frame-{camera}"], clip_id=ids["clip"],
-                           job_id=ids["job"], version=ids["base"]) if not destructive else template.format(
-        clip_id=999_999, version=999_999)
+                           job_id=ids["job"], version=ids["base"])
 
 
 def test_the_table_lists_every_route_of_the_app(client):
@@ -90,7 +90,7 @@ def test_every_route_answers_each_token_as_the_table_says(client, kind):
         cell = cells[kind]
         cameras = ["cam-a", "cam-b"] if "{camera_id}" in template else ["cam-a"]
         for camera in cameras:
-            path = _path(template, client.ids, camera)
+            path = _path(method, template, client.ids, camera)
             r = client.request(method, path, headers=_h(kind))
             allowed = cell in ("yes", "accepted", "accepted, own") or (cell == "own" and camera == "cam-a")
             where = f"{kind} token, {method} {path} ({cell})"
@@ -100,7 +100,7 @@ def test_every_route_answers_each_token_as_the_table_says(client, kind):
                 assert r.status_code == 403, f"{where}: {r.status_code} {r.text}"
                 want = "camera_not_allowed" if cell == "own" else "insufficient_scope"
                 assert r.json()["error"]["code"] == want, where
-        r = client.request(method, _path(template, client.ids, "cam-a"))
+        r = client.request(method, _path(method, template, client.ids, "cam-a"))
         assert_error(r, 401, "missing_token")
 
 
