@@ -56,9 +56,13 @@ class SweepPass:
 
 
 def _drop_exports(exports_dir: Path, digests: list[str]) -> None:
-    """Remove the ONNX exports of deleted weights (named ``<sha256>-...onnx``, models/onnx_runtime.py)."""
-    for sha in digests:
-        for path in exports_dir.glob(f"{sha}-*.onnx"):
+    """Remove the ONNX exports of deleted weights (named ``<sha256>-...onnx``, models/onnx_runtime.py):
+    one listing of the folder, however many blobs went (most are frames, with no export)."""
+    gone = set(digests)
+    if not gone:
+        return
+    for path in exports_dir.glob("*-*.onnx"):
+        if path.name.split("-", 1)[0] in gone:
             path.unlink(missing_ok=True)
 
 

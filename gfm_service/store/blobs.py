@@ -194,17 +194,21 @@ class BlobStore:
         """Remove a blob if present (callers make sure nothing references it)."""
         self.path(sha256).unlink(missing_ok=True)
 
+    def _files(self) -> Iterator[Path]:
+        """The stored blobs' files (temp and probe files are not blobs)."""
+        return (p for p in self.root.glob("??/??/*") if _SHA_RE.match(p.name))
+
     def inventory(self) -> Iterator[tuple[str, int]]:
-        """Every stored blob as ``(digest, bytes)`` (temp and probe files are not blobs)."""
-        for p in self.root.glob("??/??/*"):
-            if _SHA_RE.match(p.name):
-                try:
-                    yield p.name, p.stat().st_size
-                except FileNotFoundError:  # deleted since the listing
-                    continue
+        """Every stored blob as ``(digest, bytes)``."""
+        for p in self._files():
+            try:
+                yield p.name, p.stat().st_size
+            except FileNotFoundError:  # deleted since the listing
+                continue
 
     def digests(self) -> Iterator[str]:
-        return (sha for sha, _ in self.inventory())
+        """Every stored blob's digest (a listing, no stat: the S3 cache stats its files itself)."""
+        return (p.name for p in self._files())
 
     def writable(self) -> bool:
         """Whether a write really lands: 4 KiB written and fsynced to a temp file in the
