@@ -34,8 +34,8 @@ from models.config import input_size
 
 
 def _score(model: torch.nn.Module, clip) -> dict:  # noqa: ANN001
-    s = summarise(evaluate_model(model, [clip], EvalConfig(), name="production"))["le80m"]
-    return {k: s[k] for k in ("depth_abs_rel", "gamma_abs_diff")}
+    s = summarise(evaluate_model(model, [clip], EvalConfig(), name="production"))
+    return {**{k: s["le80m"][k] for k in ("depth_abs_rel", "gamma_abs_diff")}, "normal_error_deg": s["normal_error_deg"]}
 
 
 def _job(parent: torch.nn.Module, start: AdapterStart | None, clips: list[ClipFrames], size: tuple[int, int],

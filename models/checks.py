@@ -4,8 +4,9 @@ Every guard raises :class:`GeometryInputError` (a ``ValueError``) whose message 
 argument and the problem, e.g. ``"K: expected shape (B, 3, 3), got (3, 3)"``.
 
 The guards are always on: they cost nothing measurable next to a forward pass (``gfm predict``
-at 640x192, one thread: 28.7 ms with them against 28.4 ms without, within run-to-run noise),
-and the service relies on them to answer bad geometry with a 4xx instead of a NaN.
+at 640x192, one thread, medians of 3 x 20 calls: 28.7 ms with them against 28.4 ms without, the
+repeats spanning 25-36 ms), and the service relies on them to answer bad geometry with a 4xx
+instead of a NaN.
 
 Example:
     >>> import torch

@@ -181,7 +181,7 @@ def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.nda
     lies beyond ``cfg.max_normal_angle_deg`` of the mounting normal, the mounting normal's plane
     (its height alone) instead. Such a free fit is far more often a fit that wandered than a road
     that steep: on synthetic kitti-like drives whose road stays within 0.15 degrees of the
-    mounting normal, free fits land 5 to 28 degrees off, while KITTI 04's 50 pairs all stay
+    mounting normal, free fits land 5 to 41 degrees off, while KITTI 04's 50 pairs all stay
     within the limit (median 0.9 degrees from the LiDAR plane) and are unchanged.
 
     Args:
