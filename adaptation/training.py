@@ -20,6 +20,7 @@ import torch
 import torch.nn.functional as F
 from safetensors.torch import load_file, save
 
+from adaptation.augment import base_training_augment
 from adaptation.losses import LossConfig
 from adaptation.step import StepResult, adaptation_step, apply_update, train_mode
 from adaptation.triplets import SupervisedTargets, TripletSource
@@ -161,22 +162,6 @@ def supervised_loss(
             "gamma_l1": torch.stack(l1_terms).mean().detach(), "normal": normal_loss}
 
 
-def colour_jitter(images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-    """Monodepth2-style photometric augmentation of ``(B, 3, H, W)`` images in [0, 1]:
-    brightness, contrast and saturation factors in [0.8, 1.2], per sample."""
-    b = images.shape[0]
-
-    def factor() -> torch.Tensor:
-        return (0.8 + 0.4 * torch.rand(b, 1, 1, 1, generator=generator)).to(images)
-
-    out = images * factor()
-    mean = out.mean(dim=(1, 2, 3), keepdim=True)
-    out = (out - mean) * factor() + mean
-    grey = out.mean(dim=1, keepdim=True)
-    out = (out - grey) * factor() + grey
-    return out.clamp(0.0, 1.0)
-
-
 StepFn = Callable[[TripletSource, list[int], torch.optim.Optimizer, torch.Generator, TrainConfig], StepResult]
 """One update on the training triplets ``indices`` of a source."""
 
@@ -189,7 +174,7 @@ def supervised_gfm_step(model: torch.nn.Module) -> StepFn:
     def step(data: TripletSource, indices: list[int], optimizer: torch.optim.Optimizer,
              generator: torch.Generator, cfg: TrainConfig) -> StepResult:
         train_mode(model, cfg.freeze_batchnorm)
-        images = colour_jitter(data.target_images(indices), generator)
+        images = base_training_augment(data.target_images(indices), generator)
         out = model(images)
         terms = supervised_loss(out.logits, out.normal, data.targets(indices), gamma_range, mcfg.alpha)
         return apply_update(terms["total"], optimizer, cfg.max_grad_norm, {k: float(v.detach()) for k, v in terms.items()})
@@ -203,7 +188,7 @@ def supervised_depth_step(model: torch.nn.Module) -> StepFn:
     def step(data: TripletSource, indices: list[int], optimizer: torch.optim.Optimizer,
              generator: torch.Generator, cfg: TrainConfig) -> StepResult:
         train_mode(model, cfg.freeze_batchnorm)
-        images = colour_jitter(data.target_images(indices), generator)
+        images = base_training_augment(data.target_images(indices), generator)
         targets = data.targets(indices)
         out = model(images)
         valid = targets.valid & (targets.depth > 0)

@@ -1,7 +1,17 @@
 """Procedural synthetic road world with exact ground truth (gamma, depth, height, normal)."""
 
 from adaptation.synthetic.camera import CameraConfig, CameraPose, camera_pose
-from adaptation.synthetic.domains import DOMAINS, GAMMA_RANGES, DomainConfig, get_domain, iter_clip, render_clip, write_domain_clip
+from adaptation.synthetic.domains import (
+    DOMAINS,
+    GAMMA_RANGES,
+    HELD_OUT_DOMAINS,
+    TRAINING_DOMAINS,
+    DomainConfig,
+    get_domain,
+    iter_clip,
+    render_clip,
+    write_domain_clip,
+)
 from adaptation.synthetic.render import RenderSettings, SyntheticFrame, render_frame
 from adaptation.synthetic.world import (
     Appearance,
@@ -9,6 +19,8 @@ from adaptation.synthetic.world import (
     RoadLayout,
     RoadWorld,
     StructureConfig,
+    TrafficConfig,
+    VehicleType,
     WorldConfig,
 )
 
@@ -19,12 +31,16 @@ __all__ = [
     "DOMAINS",
     "DomainConfig",
     "GAMMA_RANGES",
+    "HELD_OUT_DOMAINS",
     "ReliefConfig",
     "RenderSettings",
     "RoadLayout",
     "RoadWorld",
     "StructureConfig",
     "SyntheticFrame",
+    "TRAINING_DOMAINS",
+    "TrafficConfig",
+    "VehicleType",
     "WorldConfig",
     "camera_pose",
     "get_domain",

@@ -17,7 +17,8 @@ from adaptation.data.clips import write_clip
 from models.camera import mounting_normal, scale_intrinsics
 from adaptation.synthetic.camera import CameraConfig, camera_pose
 from adaptation.synthetic.render import RenderSettings, SyntheticFrame, render_frame
-from adaptation.synthetic.world import Appearance, ReliefConfig, RoadLayout, RoadWorld, StructureConfig, WorldConfig
+from adaptation.synthetic.world import (Appearance, ReliefConfig, RoadLayout, RoadWorld, StructureConfig,
+                                        TrafficConfig, WorldConfig)
 from models.gamma_map import KITTI_RANGE, LOW_PITCHED_RANGE
 
 GAMMA_RANGES = {"kitti": KITTI_RANGE, "low-pitched": LOW_PITCHED_RANGE}
@@ -140,8 +141,60 @@ DOMAINS: dict[str, DomainConfig] = {
             gamma_range="low-pitched",
             description="rural lane, camera 1.1 m pitched 8 deg down, rough, bumps and potholes",
         ),
+        DomainConfig(
+            name="urban-traffic",
+            camera=CameraConfig(fx=420.0, fy=420.0, cx=318.0, cy=97.0, ref_width=640, ref_height=192,
+                                height=1.5, pitch_deg=1.5, speed=0.7, suspension_amp_deg=0.2),
+            world=WorldConfig(
+                layout=RoadLayout(lane_width=3.3, lanes_left=1, camber=0.02, sidewalk_width=2.5, curb_height=0.14,
+                                  parking_lane=2.2),
+                relief=ReliefConfig(bump_spacing=(50.0, 100.0), bump_height=(0.05, 0.09), roughness=0.002),
+                structures=StructureConfig(building_prob=0.8, building_height=(6.0, 18.0), setback=0.0,
+                                           pole_spacing=(15.0, 35.0)),
+                appearance=Appearance(sun=(0.3, -0.8, 0.5), ambient=0.4),
+                traffic=TrafficConfig(ego_queue_gap=(1.5, 10.0), lane_gap=(2.0, 15.0), parked_prob=0.6),
+            ),
+            gamma_range="kitti",
+            description="city street in traffic: a queue ahead, vans, trucks and buses passing and parked",
+        ),
+        DomainConfig(
+            name="arterial-trucks",
+            camera=replace(_kitti_camera(), height=1.7, pitch_deg=0.5, speed=1.3),
+            world=WorldConfig(
+                layout=RoadLayout(lane_width=3.6, lanes_left=2, lanes_right=1, camber=0.015, sidewalk_width=0.0),
+                relief=ReliefConfig(pothole_prob=0.02, pothole_depth=(0.02, 0.05), roughness=0.002,
+                                    grade_change_spacing=(80.0, 160.0), grade_change=0.02),
+                structures=StructureConfig(building_prob=0.2, wall_prob=0.4, setback=3.0),
+                traffic=TrafficConfig(mix=(0.35, 0.2, 0.3, 0.15), ego_queue_gap=(4.0, 30.0),
+                                      ego_queue_start=(8.0, 40.0), lane_gap=(3.0, 30.0)),
+            ),
+            gamma_range="kitti",
+            description="multi-lane arterial road with trucks and buses ahead and alongside",
+        ),
+        DomainConfig(
+            name="queued-traffic",
+            camera=CameraConfig(fx=400.0, fy=400.0, cx=320.0, cy=100.0, ref_width=640, ref_height=192,
+                                height=1.3, pitch_deg=3.0, speed=0.1, suspension_amp_deg=0.1, suspension_period=20.0),
+            world=WorldConfig(
+                layout=RoadLayout(lane_width=3.2, lanes_left=2, camber=0.015, sidewalk_width=2.0, curb_height=0.13),
+                relief=ReliefConfig(pothole_prob=0.03, pothole_depth=(0.02, 0.05), roughness=0.003),
+                structures=StructureConfig(building_prob=0.6, building_height=(5.0, 15.0), setback=1.0),
+                appearance=Appearance(asphalt=(0.31, 0.31, 0.32), sun=(-0.5, -0.75, 0.3), ambient=0.45),
+                traffic=TrafficConfig(mix=(0.4, 0.25, 0.25, 0.1), ego_queue_gap=(1.0, 3.0),
+                                      ego_queue_start=(4.0, 9.0), lane_gap=(1.0, 4.0), parked_prob=0.0),
+            ),
+            gamma_range="kitti",
+            description="slow queued traffic: creeping at 1 m/s (0.1 m a frame) behind vans and trucks",
+        ),
     )
 }
+
+TRAINING_DOMAINS = ("kitti-like", "urban-curbs", "suburban-slopes", "rural-rough-pitched", "urban-traffic",
+                    "arterial-trucks")
+"""Domains base training renders (world seeds 1000+); every other domain is held out."""
+
+HELD_OUT_DOMAINS = tuple(name for name in DOMAINS if name not in TRAINING_DOMAINS)
+"""Domains no base model has seen: a new camera and road for adaptation, and the base's transfer test."""
 
 
 def get_domain(domain: str | DomainConfig) -> DomainConfig:
@@ -176,7 +229,8 @@ def iter_clip(domain: str | DomainConfig, n_frames: int, seed: int, width: int =
     if n_frames < 1:
         raise ValueError(f"n_frames must be >= 1, got {n_frames}")
     cam = dom.camera
-    world = RoadWorld(dom.world, seed, z_min=z_start - 50.0, z_max=z_start + n_frames * cam.speed + 50.0)
+    drive_end = z_start + (n_frames - 1) * cam.speed
+    world = RoadWorld(dom.world, seed, z_min=z_start - 50.0, z_max=drive_end + cam.speed + 50.0, drive_end=drive_end)
     K = scale_intrinsics(cam.K, (cam.ref_width, cam.ref_height), (width, height))
     s = settings if settings is not None else dom.render
     phase = float(np.random.default_rng(seed).uniform(0, 2 * np.pi))

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from adaptation.synthetic.camera import CameraPose
-from adaptation.synthetic.world import RoadWorld
+from adaptation.synthetic.world import VEHICLE_KINDS, RoadWorld
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,7 @@ class SyntheticFrame:
         gamma: (H, W) float32 height / depth (n . r where not valid).
         valid: (H, W) bool, finite geometry (no sky, depth <= max_depth).
         road: (H, W) bool, the ray hit the road surface between the road edges.
+        vehicle: (H, W) bool, the ray hit a vehicle (body or wheel) within max_depth.
         normal: (3,) float64 unit road-plane normal, camera frame, pointing up.
         camera_height: h_c, metres.
         pose: (4, 4) float64 camera-to-world.
@@ -62,6 +63,7 @@ class SyntheticFrame:
     gamma: np.ndarray
     valid: np.ndarray
     road: np.ndarray
+    vehicle: np.ndarray
     normal: np.ndarray
     camera_height: float
     pose: np.ndarray
@@ -279,6 +281,8 @@ def render_frame(world: RoadWorld, pose: CameraPose, K: np.ndarray, width: int, 
     lay = world.config.layout
     road = is_road & valid & (P[:, 0] > lay.x_left) & (P[:, 0] < lay.x_right)
     shape = (height, width)
+    vehicle = np.zeros(n_pix, bool)
+    vehicle[is_box] = np.isin(world.boxes.kind[box_idx.reshape(-1)[is_box]], VEHICLE_KINDS)
     return SyntheticFrame(
         image=image,
         depth=np.where(valid, t, 0.0).reshape(shape).astype(np.float32),
@@ -286,6 +290,7 @@ def render_frame(world: RoadWorld, pose: CameraPose, K: np.ndarray, width: int, 
         gamma=gamma.reshape(shape).astype(np.float32),
         valid=valid.reshape(shape),
         road=road.reshape(shape),
+        vehicle=(vehicle & valid).reshape(shape),
         normal=pose.normal_cam.copy(),
         camera_height=pose.camera_height,
         pose=pose.T_world_cam.copy(),

@@ -8,6 +8,8 @@ Convention:
     changes along Z and a crowned cross-section); relief is everything a road plane does
     not explain (speed bumps, potholes, curbs and sidewalks, roughness).
     Vertical structures (buildings, walls, poles, vehicles) are world-axis-aligned boxes.
+    Vehicles of :class:`TrafficConfig` stand on wheels with their body above the road
+    (ground clearance) and shade the road beneath them.
 
 The world is a pure function of (WorldConfig, seed): same inputs, same world.
 """
@@ -113,6 +115,49 @@ class StructureConfig:
 
 
 @dataclass(frozen=True)
+class VehicleType:
+    """Proportions of one class of vehicle (metres; ranges are (min, max)).
+
+    Attributes:
+        kind: box kind of the body (CAR, VAN, TRUCK, BUS), for its texture.
+        length, height: body length and overall height (roof above the road).
+        width: body width.
+        clearance: height of the body's underside above the road.
+        wheel_diameter: wheel diameter (the wheels fill the gap under the body).
+    """
+
+    kind: int
+    length: tuple[float, float]
+    height: tuple[float, float]
+    width: float
+    clearance: float
+    wheel_diameter: float
+
+
+@dataclass(frozen=True)
+class TrafficConfig:
+    """Vehicles of real proportions: queued ahead in the camera's lane, in the other lanes
+    and parked. Drawn from a random stream of their own, so a world without traffic is
+    exactly the world it was before traffic existed.
+
+    Attributes:
+        mix: probabilities of car, van, truck and bus (:data:`VEHICLE_TYPES` order).
+        ego_queue_gap: gap between queued vehicles in the camera's lane (bumper to
+            bumper); None = the camera's lane is free.
+        ego_queue_start: distance from the camera's last position in the drive to the
+            first queued vehicle's rear (the queue stands still; the camera approaches it).
+        lane_gap: gap between vehicles in the left lanes; None = none.
+        parked_prob: chance per slot of a parked vehicle along the right edge.
+    """
+
+    mix: tuple[float, float, float, float] = (0.55, 0.2, 0.15, 0.1)
+    ego_queue_gap: tuple[float, float] | None = None
+    ego_queue_start: tuple[float, float] = (5.0, 25.0)
+    lane_gap: tuple[float, float] | None = (3.0, 25.0)
+    parked_prob: float = 0.0
+
+
+@dataclass(frozen=True)
 class Appearance:
     """Colours (linear RGB in [0, 1]) and lighting.
 
@@ -146,20 +191,39 @@ class WorldConfig:
     relief: ReliefConfig = field(default_factory=ReliefConfig)
     structures: StructureConfig = field(default_factory=StructureConfig)
     appearance: Appearance = field(default_factory=Appearance)
+    traffic: TrafficConfig | None = None
 
 
 _TAB_STEP = 0.1  # metres, sampling of the grade-profile table
 
 # Box kinds (index into the per-kind texture logic).
-BUILDING, WALL, POLE, CAR = 0, 1, 2, 3
+BUILDING, WALL, POLE, CAR, VAN, TRUCK, BUS, WHEEL = range(8)
+VEHICLE_KINDS = (CAR, VAN, TRUCK, BUS, WHEEL)
+_BODY_KINDS = (CAR, VAN, TRUCK, BUS)
+
+VEHICLE_TYPES = (
+    VehicleType(CAR, length=(3.9, 4.9), height=(1.40, 1.65), width=1.8, clearance=0.16, wheel_diameter=0.64),
+    VehicleType(VAN, length=(4.8, 6.0), height=(1.9, 2.6), width=2.0, clearance=0.20, wheel_diameter=0.70),
+    VehicleType(TRUCK, length=(7.0, 12.0), height=(3.2, 4.0), width=2.5, clearance=0.55, wheel_diameter=1.0),
+    VehicleType(BUS, length=(10.5, 12.5), height=(2.9, 3.3), width=2.55, clearance=0.30, wheel_diameter=0.95),
+)
+"""Car, van, truck and bus, in :attr:`TrafficConfig.mix` order (typical EU dimensions)."""
 
 
 _CAR_PALETTE = np.array([[0.8, 0.8, 0.8], [0.1, 0.1, 0.11], [0.45, 0.46, 0.48], [0.6, 0.1, 0.08],
                          [0.12, 0.2, 0.45], [0.7, 0.7, 0.72], [0.25, 0.3, 0.25], [0.75, 0.6, 0.2]])
+_WHEEL_COLOUR = np.array([0.05, 0.05, 0.055])
 
 
 def _car_colour(rng: np.random.Generator) -> np.ndarray:
     return _CAR_PALETTE[rng.integers(len(_CAR_PALETTE))] * rng.uniform(0.85, 1.1)
+
+
+def _fleet_colour(rng: np.random.Generator, kind: int) -> np.ndarray:
+    """Vans, trucks and buses are mostly white or grey (road-like: the hard case)."""
+    if kind != CAR and rng.uniform() < 0.6:
+        return np.full(3, rng.uniform(0.55, 0.9)) * (1.0 + rng.uniform(-0.03, 0.03, size=3))
+    return _car_colour(rng)
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:
@@ -177,6 +241,15 @@ class Boxes:
     kind: np.ndarray
 
 
+def _no_boxes() -> Boxes:
+    return Boxes(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0,), int))
+
+
+def _concat(a: Boxes, b: Boxes) -> Boxes:
+    return Boxes(np.concatenate([a.lo, b.lo]), np.concatenate([a.hi, b.hi]), np.concatenate([a.colour, b.colour]),
+                 np.concatenate([a.kind, b.kind]))
+
+
 class RoadWorld:
     """A deterministic road world along Z in [z_min, z_max] (metres).
 
@@ -184,9 +257,12 @@ class RoadWorld:
         config: the world description.
         seed: random seed.
         z_min, z_max: extent along the road that must be populated.
+        drive_end: the camera's farthest Z in the drive; a queue in the camera's lane
+            starts beyond it (default: ``z_max - 50``).
     """
 
-    def __init__(self, config: WorldConfig, seed: int, z_min: float = -50.0, z_max: float = 400.0) -> None:
+    def __init__(self, config: WorldConfig, seed: int, z_min: float = -50.0, z_max: float = 400.0,
+                 drive_end: float | None = None) -> None:
         self.config = config
         self.seed = int(seed)
         rng = np.random.default_rng(self.seed)
@@ -195,6 +271,14 @@ class RoadWorld:
         self._profile_tables(z_min, z_max)
         self._bump_z, self._bump_h, self._bump_len = self._draw_bumps(rng, rel, z_min, z_max)
         self.boxes = self._draw_boxes(rng, z_min, z_max)
+        # Boxes from here on are TrafficConfig's vehicles; only they have shadows and lights
+        # (the older parked and passing cars keep their look, so older worlds render as before).
+        self._first_traffic = self.boxes.kind.size
+        if config.traffic is not None:
+            end = z_max - 50.0 if drive_end is None else drive_end
+            self.boxes = _concat(self.boxes, self._draw_traffic(np.random.default_rng([self.seed, 7]), z_min, z_max, end))
+        body = np.isin(self.boxes.kind, _BODY_KINDS) & (np.arange(self.boxes.kind.size) >= self._first_traffic)
+        self._shadow_lo, self._shadow_hi = self.boxes.lo[body], self.boxes.hi[body]
         self._pot = self._draw_potholes(rng, z_min, z_max)
         s = self.seed * 31
         self._rough = Fbm((0.07, 0.22, 0.7), (0.25, 0.35, 0.4), seed=s + 1)
@@ -292,6 +376,49 @@ class RoadWorld:
                 z += rng.uniform(*st.traffic_spacing)
         if not lo:
             return Boxes(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0,), int))
+        return Boxes(np.array(lo, float), np.array(hi, float), np.array(col, float), np.array(kind, int))
+
+    def _draw_traffic(self, rng: np.random.Generator, z_min: float, z_max: float, drive_end: float) -> Boxes:
+        """Vehicles of :class:`TrafficConfig`: body boxes on four wheel boxes each."""
+        tr, lay = self.config.traffic, self.config.layout
+        lo, hi, col, kind = [], [], [], []
+
+        def vehicle(xc: float, z0: float) -> float:
+            """Add a vehicle of a random type whose rear is at ``z0``; returns its length."""
+            vt = VEHICLE_TYPES[rng.choice(len(VEHICLE_TYPES), p=np.asarray(tr.mix) / np.sum(tr.mix))]
+            length, height = rng.uniform(*vt.length), rng.uniform(*vt.height)
+            e = self.nominal(np.array([xc]), np.array([z0 + length / 2]))[0]
+            x0, x1 = xc - vt.width / 2, xc + vt.width / 2
+            lo.append((x0, -(e + height), z0))
+            hi.append((x1, -(e + vt.clearance), z0 + length))
+            col.append(_fleet_colour(rng, vt.kind))
+            kind.append(vt.kind)
+            r = vt.wheel_diameter / 2
+            overhang = min(0.9, 0.2 * length)
+            for za in (z0 + overhang + r, z0 + length - overhang - r):
+                for wx0 in (x0 + 0.05, x1 - 0.35):
+                    lo.append((wx0, -(e + vt.clearance + 0.1), za - r))
+                    hi.append((wx0 + 0.3, -(e - 0.5), za + r))
+                    col.append(_WHEEL_COLOUR)
+                    kind.append(WHEEL)
+            return length
+
+        if tr.ego_queue_gap is not None:
+            z = drive_end + rng.uniform(*tr.ego_queue_start)
+            while z < z_max + 150.0:
+                z += vehicle(rng.uniform(-0.3, 0.3), z) + rng.uniform(*tr.ego_queue_gap)
+        if tr.lane_gap is not None:
+            for lane in range(1, lay.lanes_left + 1):
+                z = z_min + rng.uniform(0.0, 20.0)
+                while z < z_max + 150.0:
+                    z += vehicle(-lane * lay.lane_width + rng.uniform(-0.3, 0.3), z) + rng.uniform(*tr.lane_gap)
+        if tr.parked_prob > 0:
+            xc = lay.x_right - 0.5 * lay.parking_lane if lay.parking_lane > 0 else lay.x_right + 0.8
+            z = z_min
+            while z < z_max + 150.0:
+                z += (vehicle(xc, z) if rng.uniform() < tr.parked_prob else 5.0) + rng.uniform(0.8, 3.0)
+        if not lo:
+            return _no_boxes()
         return Boxes(np.array(lo, float), np.array(hi, float), np.array(col, float), np.array(kind, int))
 
     def _relief_bounds(self) -> tuple[float, float]:
@@ -457,6 +584,7 @@ class RoadWorld:
             rho, depth = self._pothole_param(x, z)
             inside = (depth > 0) * (1.0 - _smoothstep((rho - 0.7) / 0.4))
             col = col * (1.0 - 0.45 * inside)[:, None]
+        col = col * self._vehicle_shadow(x, z)[:, None]
         # Off-road: sidewalk concrete with joints, or grass.
         out_r = x > lay.x_right
         out_l = x < lay.x_left
@@ -480,6 +608,20 @@ class RoadWorld:
                 side_col[grass_far] = np.array([0.2, 0.33, 0.12])[None, :] * (1.0 + 1.2 * g)[:, None]
             col[outside] = side_col
         return np.clip(col, 0.0, 1.0)
+
+    def _vehicle_shadow(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Light left on the surface at (X, Z) under and around vehicle bodies, in (0, 1]:
+        the sky is hidden under a body (ambient occlusion), with a soft 0.3 m fringe."""
+        out = np.ones(np.shape(x))
+        if self._shadow_lo.shape[0] == 0 or x.size == 0:
+            return out
+        near = (self._shadow_hi[:, 2] > z.min() - 1.0) & (self._shadow_lo[:, 2] < z.max() + 1.0)
+        for lo, hi in zip(self._shadow_lo[near], self._shadow_hi[near]):
+            dx = np.maximum(np.maximum(lo[0] - x, x - hi[0]), 0.0)
+            dz = np.maximum(np.maximum(lo[2] - z, z - hi[2]), 0.0)
+            cover = 1.0 - _smoothstep(np.hypot(dx, dz) / 0.3)
+            out = np.minimum(out, 1.0 - 0.7 * cover)
+        return out
 
     def _markings(self, x: np.ndarray, z: np.ndarray, fp: np.ndarray) -> np.ndarray:
         """Paint coverage in [0, 1]: edge lines (solid), centre and lane lines (dashed)."""
@@ -526,4 +668,39 @@ class RoadWorld:
             rel_h = (p[car, 1] - top) / np.maximum(b.hi[idx[car], 1] - top, 1e-6)  # 0 at roof, 1 at bottom
             band = _smoothstep((rel_h - 0.12) / 0.05) * _smoothstep((0.42 - rel_h) / 0.05) * (axis[car] != 1)
             shade[car] = shade[car] * (1.0 - 0.7 * band)
+        base = base.copy()
+        fleet = np.isin(kind, (VAN, TRUCK, BUS)) & (axis != 1)
+        if np.any(fleet):
+            shade[fleet] = shade[fleet] * self._fleet_shade(idx[fleet], p[fleet], axis[fleet], fp[fleet])
+        lights = np.isin(kind, _BODY_KINDS) & (axis == 2) & (idx >= self._first_traffic)
+        if np.any(lights):
+            base[lights] = self._rear_lights(idx[lights], p[lights], base[lights], fp[lights])
         return np.clip(base * shade[:, None], 0.0, 1.0)
+
+    def _fleet_shade(self, idx: np.ndarray, p: np.ndarray, axis: np.ndarray, fp: np.ndarray) -> np.ndarray:
+        """Vans and buses: a window band (a bus's runs along its sides); trucks: the rear
+        doors' seam and a dark bumper. Multiplies the shade of vertical faces."""
+        b = self.boxes
+        top, bottom = b.lo[idx, 1], b.hi[idx, 1]
+        rel_h = (p[:, 1] - top) / np.maximum(bottom - top, 1e-6)  # 0 at roof, 1 at the underside
+        soft = np.maximum(fp, 0.02) / np.maximum(bottom - top, 1e-6)
+        kind = b.kind[idx]
+        band_lo = np.where(kind == VAN, 0.08, 0.1)
+        band_hi = np.where(kind == VAN, 0.38, 0.45)
+        band = _smoothstep((rel_h - band_lo) / soft) * _smoothstep((band_hi - rel_h) / soft)
+        band = band * ((kind == BUS) | ((kind == VAN) & (axis == 2)))
+        centre = 0.5 * (b.lo[idx, 0] + b.hi[idx, 0])
+        seam = (kind == TRUCK) & (axis == 2) & (np.abs(p[:, 0] - centre) < np.maximum(fp, 0.03))
+        bumper = (kind == TRUCK) & (rel_h > 0.9)
+        return (1.0 - 0.7 * band) * (1.0 - 0.5 * seam) * (1.0 - 0.6 * bumper)
+
+    def _rear_lights(self, idx: np.ndarray, p: np.ndarray, base: np.ndarray, fp: np.ndarray) -> np.ndarray:
+        """Red tail lights in the outer lower corners of the rear/front faces."""
+        b = self.boxes
+        top, bottom = b.lo[idx, 1], b.hi[idx, 1]
+        above_bottom = bottom - p[:, 1]
+        edge = np.minimum(p[:, 0] - b.lo[idx, 0], b.hi[idx, 0] - p[:, 0])
+        soft = np.maximum(fp, 0.02)
+        lamp = (_smoothstep((0.3 - edge) / soft) * _smoothstep((above_bottom - 0.35) / soft)
+                * _smoothstep((0.65 - above_bottom) / soft) * (bottom - top > 0.8))
+        return base * (1.0 - lamp)[:, None] + lamp[:, None] * np.array([0.75, 0.08, 0.05])[None, :]
