@@ -40,13 +40,13 @@ from adaptation.adapt import AdaptConfig, AdaptMode, adapt
 from adaptation.data.clips import Clip, read_clip
 from adaptation.evaluation.evaluate import EvalConfig, evaluate_model
 from adaptation.losses import LossConfig
+from adaptation.synthetic.domains import HELD_OUT_DOMAINS
 from adaptation.training import TrainConfig, self_supervised_step, train
 from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, TripletSource
 from models.adapters import adapter_bytes
 from models.checkpoint import checkpoint_bytes, load_checkpoint, save_checkpoint
 from models.config import input_size
 
-HELD_OUT = ("low-pitched-bumpy", "high-wide-potholes")
 NOISE = 0.02
 """A ground-truth metric moving by less than 2 % is 'unchanged' (the run-to-run spread)."""
 
@@ -147,7 +147,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--gfm", type=Path, default=Path("models/weights/gfm-effnet-lite0.safetensors"))
     p.add_argument("--baseline", type=Path, default=None, help="depth-only checkpoint to adapt on KITTI too")
-    p.add_argument("--targets", nargs="+", default=[*HELD_OUT, "kitti"])
+    p.add_argument("--targets", nargs="+", default=[*HELD_OUT_DOMAINS, "kitti"])
     p.add_argument("--modes", nargs="+", default=["given", "estimated", "learned"], choices=[m.value for m in PoseMode if m is not PoseMode.auto])
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--steps", type=int, default=150)

@@ -28,10 +28,9 @@ from benchmarks_common import KITTI, RESULTS, summarise, synthetic_clip, write_j
 
 from adaptation.data.clips import read_clip
 from adaptation.evaluation.evaluate import EvalConfig, evaluate_model
-from adaptation.synthetic.domains import DOMAINS
+from adaptation.synthetic.domains import DOMAINS, HELD_OUT_DOMAINS
 from models.checkpoint import load_checkpoint
 
-HELD_OUT = ("low-pitched-bumpy", "high-wide-potholes")
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -50,7 +49,7 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=RESULTS / "base_models.json")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    results: dict[str, object] = {"held_out_domains": list(HELD_OUT), "models": {}}
+    results: dict[str, object] = {"held_out_domains": list(HELD_OUT_DOMAINS), "models": {}}
     for ckpt in args.checkpoints:
         loaded = load_checkpoint(ckpt)
         size = args.eval_size or (loaded.config.width, loaded.config.height)

@@ -176,15 +176,15 @@ DOMAINS: dict[str, DomainConfig] = {
             camera=CameraConfig(fx=400.0, fy=400.0, cx=320.0, cy=100.0, ref_width=640, ref_height=192,
                                 height=1.3, pitch_deg=3.0, speed=0.1, suspension_amp_deg=0.1, suspension_period=20.0),
             world=WorldConfig(
-                layout=RoadLayout(lane_width=3.2, lanes_left=2, camber=0.015, sidewalk_width=2.0, curb_height=0.13),
+                layout=RoadLayout(lane_width=3.2, lanes_left=2, camber=0.01, sidewalk_width=2.0, curb_height=0.13),
                 relief=ReliefConfig(pothole_prob=0.03, pothole_depth=(0.02, 0.05), roughness=0.003),
                 structures=StructureConfig(building_prob=0.6, building_height=(5.0, 15.0), setback=1.0),
                 appearance=Appearance(asphalt=(0.31, 0.31, 0.32), sun=(-0.5, -0.75, 0.3), ambient=0.45),
                 traffic=TrafficConfig(mix=(0.4, 0.25, 0.25, 0.1), ego_queue_gap=(1.0, 3.0),
-                                      ego_queue_start=(4.0, 9.0), lane_gap=(1.0, 4.0), parked_prob=0.0),
+                                      ego_queue_start=(2.0, 6.0), lane_gap=(1.0, 4.0), queue_speed=0.08),
             ),
             gamma_range="kitti",
-            description="slow queued traffic: creeping at 1 m/s (0.1 m a frame) behind vans and trucks",
+            description="slow queued traffic: creeping at 1 m/s (0.1 m a frame) behind vans and trucks that move too",
         ),
     )
 }
@@ -237,7 +237,7 @@ def iter_clip(domain: str | DomainConfig, n_frames: int, seed: int, width: int =
     noise_rng = np.random.default_rng([seed, 1])
     for i in range(n_frames):
         pose = camera_pose(world, cam, i, z_start=z_start, phase=phase)
-        yield render_frame(world, pose, K, width, height, s, index=i, rng=noise_rng)
+        yield render_frame(world.at_frame(i), pose, K, width, height, s, index=i, rng=noise_rng)
 
 
 def render_clip(domain: str | DomainConfig, n_frames: int, seed: int, width: int = 640, height: int = 192,

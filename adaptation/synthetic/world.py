@@ -16,7 +16,8 @@ The world is a pure function of (WorldConfig, seed): same inputs, same world.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import copy
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -148,6 +149,9 @@ class TrafficConfig:
             first queued vehicle's rear (the queue stands still; the camera approaches it).
         lane_gap: gap between vehicles in the left lanes; None = none.
         parked_prob: chance per slot of a parked vehicle along the right edge.
+        queue_speed: metres a frame the camera's-lane queue moves forward (0: it stands; a
+            moving queue breaks the static-world assumption of self-supervision, as real
+            traffic does). ``ego_queue_start`` places it at frame 0.
     """
 
     mix: tuple[float, float, float, float] = (0.55, 0.2, 0.15, 0.1)
@@ -155,6 +159,7 @@ class TrafficConfig:
     ego_queue_start: tuple[float, float] = (5.0, 25.0)
     lane_gap: tuple[float, float] | None = (3.0, 25.0)
     parked_prob: float = 0.0
+    queue_speed: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -274,11 +279,13 @@ class RoadWorld:
         # Boxes from here on are TrafficConfig's vehicles; only they have shadows and lights
         # (the older parked and passing cars keep their look, so older worlds render as before).
         self._first_traffic = self.boxes.kind.size
+        self._queue = np.zeros(self._first_traffic, bool)  # boxes of the camera's-lane queue
         if config.traffic is not None:
             end = z_max - 50.0 if drive_end is None else drive_end
-            self.boxes = _concat(self.boxes, self._draw_traffic(np.random.default_rng([self.seed, 7]), z_min, z_max, end))
-        body = np.isin(self.boxes.kind, _BODY_KINDS) & (np.arange(self.boxes.kind.size) >= self._first_traffic)
-        self._shadow_lo, self._shadow_hi = self.boxes.lo[body], self.boxes.hi[body]
+            traffic, queue = self._draw_traffic(np.random.default_rng([self.seed, 7]), z_min, z_max, end)
+            self.boxes = _concat(self.boxes, traffic)
+            self._queue = np.concatenate([self._queue, queue])
+        self._set_shadows()
         self._pot = self._draw_potholes(rng, z_min, z_max)
         s = self.seed * 31
         self._rough = Fbm((0.07, 0.22, 0.7), (0.25, 0.35, 0.4), seed=s + 1)
@@ -378,8 +385,35 @@ class RoadWorld:
             return Boxes(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0,), int))
         return Boxes(np.array(lo, float), np.array(hi, float), np.array(col, float), np.array(kind, int))
 
-    def _draw_traffic(self, rng: np.random.Generator, z_min: float, z_max: float, drive_end: float) -> Boxes:
-        """Vehicles of :class:`TrafficConfig`: body boxes on four wheel boxes each."""
+    def _set_shadows(self) -> None:
+        body = np.isin(self.boxes.kind, _BODY_KINDS) & (np.arange(self.boxes.kind.size) >= self._first_traffic)
+        self._shadow_lo, self._shadow_hi = self.boxes.lo[body], self.boxes.hi[body]
+
+    def at_frame(self, frame: int) -> RoadWorld:
+        """The world at frame ``frame`` of a drive: the camera's-lane queue moved forward by
+        ``frame * queue_speed`` along the road (on its surface), everything else as it is.
+        ``self`` when nothing moves."""
+        speed = self.config.traffic.queue_speed if self.config.traffic is not None else 0.0
+        if speed == 0.0 or not self._queue.any():
+            return self
+        moved = copy.copy(self)
+        lo, hi = self.boxes.lo.copy(), self.boxes.hi.copy()
+        q = self._queue
+        x = 0.5 * (lo[q, 0] + hi[q, 0])
+        z = 0.5 * (lo[q, 2] + hi[q, 2])
+        dz = frame * speed
+        de = self.nominal(x, z + dz) - self.nominal(x, z)  # up; Y is down
+        for corner in (lo, hi):
+            corner[q, 2] += dz
+            corner[q, 1] -= de
+        moved.boxes = replace(self.boxes, lo=lo, hi=hi)
+        moved._set_shadows()
+        return moved
+
+    def _draw_traffic(self, rng: np.random.Generator, z_min: float, z_max: float,
+                      drive_end: float) -> tuple[Boxes, np.ndarray]:
+        """Vehicles of :class:`TrafficConfig`: body boxes on four wheel boxes each; and which
+        boxes are the camera's-lane queue."""
         tr, lay = self.config.traffic, self.config.layout
         lo, hi, col, kind = [], [], [], []
 
@@ -407,6 +441,7 @@ class RoadWorld:
             z = drive_end + rng.uniform(*tr.ego_queue_start)
             while z < z_max + 150.0:
                 z += vehicle(rng.uniform(-0.3, 0.3), z) + rng.uniform(*tr.ego_queue_gap)
+        n_queue = len(lo)
         if tr.lane_gap is not None:
             for lane in range(1, lay.lanes_left + 1):
                 z = z_min + rng.uniform(0.0, 20.0)
@@ -417,9 +452,10 @@ class RoadWorld:
             z = z_min
             while z < z_max + 150.0:
                 z += (vehicle(xc, z) if rng.uniform() < tr.parked_prob else 5.0) + rng.uniform(0.8, 3.0)
+        queue = np.arange(len(lo)) < n_queue
         if not lo:
-            return _no_boxes()
-        return Boxes(np.array(lo, float), np.array(hi, float), np.array(col, float), np.array(kind, int))
+            return _no_boxes(), queue
+        return Boxes(np.array(lo, float), np.array(hi, float), np.array(col, float), np.array(kind, int)), queue
 
     def _relief_bounds(self) -> tuple[float, float]:
         """(min, max) of the relief over the whole world, metres, with a margin."""

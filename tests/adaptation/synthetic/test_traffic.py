@@ -84,6 +84,31 @@ class TestVehicles:
 TRUCK_CLEARANCE = VEHICLE_TYPES[2].clearance
 
 
+class TestMovingQueue:
+    def test_the_queue_moves_along_the_road_and_nothing_else_does(self):
+        world = _queue_world(queue_speed=0.25, parked_prob=0.5)
+        later = world.at_frame(8)
+        queue = world._queue
+        assert queue.any() and not queue.all()
+        np.testing.assert_allclose(later.boxes.lo[queue, 2] - world.boxes.lo[queue, 2], 2.0)
+        np.testing.assert_array_equal(later.boxes.lo[~queue], world.boxes.lo[~queue])
+        # its shadow went with it
+        np.testing.assert_allclose(later._shadow_lo[:, 2] - world._shadow_lo[:, 2], 2.0)
+        assert world.at_frame(0).boxes.lo[queue, 2].tolist() == world.boxes.lo[queue, 2].tolist()
+
+    def test_a_standing_queue_is_the_world_itself(self):
+        world = _queue_world()
+        assert world.at_frame(5) is world
+
+    def test_a_queue_keeps_to_the_road_surface_on_a_grade(self):
+        cfg = WorldConfig(layout=RoadLayout(camber=0.0, lanes_left=0), relief=ReliefConfig(grade=0.05, roughness=0.0),
+                          structures=EMPTY, traffic=TrafficConfig(ego_queue_gap=(2.0, 2.0), lane_gap=None, queue_speed=1.0))
+        world = RoadWorld(cfg, seed=1, z_min=-20, z_max=60, drive_end=0.0)
+        later = world.at_frame(10)
+        q = world._queue
+        np.testing.assert_allclose(-(later.boxes.lo[q, 1] - world.boxes.lo[q, 1]), 0.05 * 10.0, atol=1e-6)
+
+
 class TestWorldsWithoutTraffic:
     def test_adding_traffic_leaves_the_rest_of_the_world_as_it_was(self):
         dom = DOMAINS["kitti-like"]
