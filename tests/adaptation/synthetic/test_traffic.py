@@ -92,8 +92,11 @@ class TestMovingQueue:
         assert queue.any() and not queue.all()
         np.testing.assert_allclose(later.boxes.lo[queue, 2] - world.boxes.lo[queue, 2], 2.0)
         np.testing.assert_array_equal(later.boxes.lo[~queue], world.boxes.lo[~queue])
-        # its shadow went with it
-        np.testing.assert_allclose(later._shadow_lo[:, 2] - world._shadow_lo[:, 2], 2.0)
+        # its shadows went with it (the queue is drawn first), the parked vehicles' stayed
+        n = int((world.boxes.kind[queue] != WHEEL).sum())
+        np.testing.assert_allclose(later._shadow_lo[:n, 2] - world._shadow_lo[:n, 2], 2.0)
+        np.testing.assert_array_equal(later._shadow_lo[n:], world._shadow_lo[n:])
+        assert world._shadow_lo.shape[0] > n
         assert world.at_frame(0).boxes.lo[queue, 2].tolist() == world.boxes.lo[queue, 2].tolist()
 
     def test_a_standing_queue_is_the_world_itself(self):
