@@ -40,9 +40,10 @@ class Server:
         self.proc: subprocess.Popen[bytes] | None = None
         self.url = ""
 
-    def start(self, timeout: float = 120.0) -> GfMClient:
+    def start(self, timeout: float = 120.0, **settings: str) -> GfMClient:
+        """Start; ``settings`` are extra ``GFM_*`` variables (``blob_grace_s="0"``)."""
         port = _free_port()
-        env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "GFM_MODEL_WIDTH": "128",
+        env = {**os.environ, **{f"GFM_{k.upper()}": v for k, v in settings.items()}, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "GFM_MODEL_WIDTH": "128",
                "GFM_MODEL_HEIGHT": "64", "GFM_API_TORCH_THREADS": "1", "GFM_WORKER_TORCH_THREADS": "1",
                "GFM_GATE_MARGIN": "-1", "GFM_GATE_MAX_NORMAL_DEG": "180", "GFM_GATE_HEIGHT_TOLERANCE": "1000",
                "GFM_PROGRESS_EVERY_S": "0.1", "GFM_BATCH_SIZE": "1", "GFM_JOB_LEASE_S": "2"}
@@ -87,6 +88,47 @@ def _infer(client: GfMClient, clip: SyntheticClip, version_expected: int) -> Non
     out = client.infer(png(clip.images[3]), camera_id="cam")
     assert out.meta.model_version == version_expected
     check_closed_forms(out.meta.model_dump(), out.maps)
+
+
+def test_the_client_lists_and_deletes_clips_and_versions_and_sweeps_what_is_left(server: Server,
+                                                                                 synthetic_clip: SyntheticClip):
+    client = server.start(blob_grace_s="0", blob_sweep_interval_s="0")
+    client.put_camera("cam", **synthetic_clip.camera_body())
+    client.put_camera("other", **synthetic_clip.camera_body())
+    used = client.upload_clip("cam", zip_bytes(synthetic_clip.images, synthetic_clip.poses)).clip
+    spare = client.upload_clip("other", zip_bytes(synthetic_clip.images[::-1], synthetic_clip.poses[::-1])).clip
+    assert {c.id for c in client.list_clips()} == {used.id, spare.id}
+    assert [c.id for c in client.list_clips("other")] == [spare.id]
+    before = client.storage()
+    # content-addressed: the two clips share their frames' blobs
+    assert before.clips.rows == 2 and before.clips.blobs == len(synthetic_clip.images)
+
+    job = client.wait_for(client.adapt("cam", [used.id], steps=1).id, timeout=300)
+    assert job.state.value == "succeeded", job
+    with pytest.raises(GfMAPIError) as err:
+        client.delete_clip(used.id)  # the accepted version was adapted on it
+    assert (err.value.status, err.value.code) == (409, "clip_in_use")
+    with pytest.raises(GfMAPIError) as err:
+        client.delete_model(1)  # the base: every camera without a pointer serves it
+    assert (err.value.status, err.value.code) == (409, "version_in_use")
+
+    client.delete_model(job.version_id)
+    with pytest.raises(GfMAPIError) as err:
+        client.get_model(job.version_id)
+    assert err.value.status == 404
+    client.delete_clip(used.id)  # nothing needs it now
+    client.delete_clip(spare.id)
+    assert client.list_clips() == []
+    with pytest.raises(GfMAPIError) as err:
+        client.delete_clip(spare.id)
+    assert (err.value.status, err.value.code) == (404, "clip_not_found")
+
+    swept = client.sweep()
+    assert swept.blobs_deleted >= len(synthetic_clip.images) + 1  # the frames and the adapter, no grace period
+    after = client.storage()
+    assert after.clips.rows == 0 and after.clips.blobs == 0 and after.unreferenced.blobs == 0
+    assert after.total.bytes < before.total.bytes
+    assert client.sweep().blobs_deleted == 0  # nothing left to delete
 
 
 def test_full_flow_restart_and_kill9(server: Server, synthetic_clip: SyntheticClip, tmp_path: Path):
