@@ -166,15 +166,20 @@ StepFn = Callable[[TripletSource, list[int], torch.optim.Optimizer, torch.Genera
 """One update on the training triplets ``indices`` of a source."""
 
 
-def supervised_gfm_step(model: torch.nn.Module) -> StepFn:
-    """Supervised updates of a GfM model on synthetic gamma and normal ground truth."""
+Augment = Callable[[torch.Tensor, torch.Generator], torch.Tensor]
+"""Photometric augmentation of a ``(B, 3, H, W)`` batch in [0, 1], drawing from the generator."""
+
+
+def supervised_gfm_step(model: torch.nn.Module, augment: Augment = base_training_augment) -> StepFn:
+    """Supervised updates of a GfM model on synthetic gamma and normal ground truth, on
+    images through ``augment`` (default: colour jitter and the sensor model)."""
     mcfg = model.config
     gamma_range = GammaRange(mcfg.gamma_min, mcfg.gamma_max)
 
     def step(data: TripletSource, indices: list[int], optimizer: torch.optim.Optimizer,
              generator: torch.Generator, cfg: TrainConfig) -> StepResult:
         train_mode(model, cfg.freeze_batchnorm)
-        images = base_training_augment(data.target_images(indices), generator)
+        images = augment(data.target_images(indices), generator)
         out = model(images)
         terms = supervised_loss(out.logits, out.normal, data.targets(indices), gamma_range, mcfg.alpha)
         return apply_update(terms["total"], optimizer, cfg.max_grad_norm, {k: float(v.detach()) for k, v in terms.items()})
@@ -182,13 +187,13 @@ def supervised_gfm_step(model: torch.nn.Module) -> StepFn:
     return step
 
 
-def supervised_depth_step(model: torch.nn.Module) -> StepFn:
+def supervised_depth_step(model: torch.nn.Module, augment: Augment = base_training_augment) -> StepFn:
     """Supervised updates of the depth-only baseline: L1 on log depth at every scale."""
 
     def step(data: TripletSource, indices: list[int], optimizer: torch.optim.Optimizer,
              generator: torch.Generator, cfg: TrainConfig) -> StepResult:
         train_mode(model, cfg.freeze_batchnorm)
-        images = base_training_augment(data.target_images(indices), generator)
+        images = augment(data.target_images(indices), generator)
         targets = data.targets(indices)
         out = model(images)
         valid = targets.valid & (targets.depth > 0)

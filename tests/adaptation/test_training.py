@@ -68,6 +68,20 @@ def test_supervised_training_lowers_the_loss_and_resumes(dataset: TripletSource,
     assert more.steps_done == 8 and len(more.history) == 2
 
 
+def test_supervised_steps_see_their_images_through_their_augmentation(dataset: TripletSource) -> None:
+    seen: list[torch.Tensor] = []
+
+    def record(images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        seen.append(images)
+        return torch.zeros_like(images)  # what the model trains on
+
+    for model in (build_model(GfMConfig(height=H, width=W)), build_model(DepthNetConfig(height=H, width=W))):
+        step = (supervised_gfm_step if isinstance(model.config, GfMConfig) else supervised_depth_step)(model, record)
+        train(model, dataset, TrainConfig(steps=2, batch_size=2), step)
+    assert len(seen) == 4 and all(x.shape == (2, 3, H, W) for x in seen)
+    assert all(0.0 <= float(x.min()) and float(x.max()) <= 1.0 and float(x.std()) > 0 for x in seen)
+
+
 def test_callback_can_stop_a_run(dataset: TripletSource) -> None:
     model = build_model(GfMConfig(height=H, width=W))
     step = self_supervised_step(model, LossConfig(use_homography_loss=False))
