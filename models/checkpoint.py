@@ -378,3 +378,21 @@ def load_checkpoint(source: Source) -> LoadedCheckpoint:
     _check_tensors(model, tensors)
     model.load_state_dict(tensors, strict=True)
     return LoadedCheckpoint(model=model.eval(), config=config, meta=meta)
+
+
+def average_state_dicts(states: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """The element-wise mean of state dicts of one architecture (a uniform model soup, as
+    ``scripts/average_checkpoints.py`` writes it): floating tensors averaged, integer buffers
+    (BatchNorm's batch counters) from the first.
+
+    Raises:
+        ValueError: the states differ in their keys or shapes.
+    """
+    if not states:
+        raise ValueError("no state dicts to average")
+    keys = list(states[0])
+    for state in states[1:]:
+        if list(state) != keys or any(state[k].shape != states[0][k].shape for k in keys):
+            raise ValueError("state dicts differ in their tensors: not one architecture")
+    return {k: torch.stack([s[k].float() for s in states]).mean(dim=0).to(states[0][k].dtype)
+            if states[0][k].is_floating_point() else states[0][k] for k in keys}

@@ -156,3 +156,15 @@ def test_write_side_validation(model):
         big.normal_head.fc.bias.fill_(1e6)
     with pytest.raises(CheckpointError, match="not finite in float16"):
         checkpoint_bytes(big, {}, dtype=torch.float16)
+
+
+def test_average_state_dicts_is_the_mean_of_floats_and_keeps_integer_buffers():
+    from models.checkpoint import average_state_dicts
+
+    a = {"w": torch.tensor([1.0, 2.0]), "n": torch.tensor(3)}
+    b = {"w": torch.tensor([3.0, 6.0]), "n": torch.tensor(7)}
+    mean = average_state_dicts([a, b])
+    torch.testing.assert_close(mean["w"], torch.tensor([2.0, 4.0]))
+    assert mean["n"].item() == 3 and mean["n"].dtype == torch.int64
+    with pytest.raises(ValueError, match="architecture"):
+        average_state_dicts([a, {"w": torch.zeros(3), "n": torch.tensor(1)}])

@@ -1,0 +1,43 @@
+"""Average the weights of checkpoints fine-tuned from one start (a uniform "model soup",
+Wortsman et al. 2022), and write the mean as an fp16 checkpoint.
+
+    python scripts/average_checkpoints.py runs/base21/ft-app-s0.safetensors runs/base21/ft-app-s1.safetensors \
+        runs/base21/ft-app-s2.safetensors --out runs/base21/soup.safetensors
+
+Runs of one recipe that differ only in their seed land in one basin when they start from the
+same weights, so their mean is a network too, and one with less of each run's noise. Every
+floating tensor (weights and BatchNorm statistics) is averaged; integer buffers (BatchNorm's
+batch counters) are taken from the first checkpoint. The checkpoints must share their
+architecture and config.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from models.checkpoint import average_state_dicts, load_checkpoint, save_checkpoint
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoints", type=Path, nargs="+")
+    p.add_argument("--out", type=Path, required=True)
+    args = p.parse_args()
+    if len(args.checkpoints) < 2:
+        p.error("average at least two checkpoints")
+    loaded = [load_checkpoint(c) for c in args.checkpoints]
+    if any(c.config != loaded[0].config for c in loaded[1:]):
+        p.error("the checkpoints' configs differ")
+    model = loaded[0].model
+    model.load_state_dict(average_state_dicts([c.model.state_dict() for c in loaded]))
+    provenance = {**loaded[0].meta.provenance, "averaged_from": ",".join(c.name for c in args.checkpoints),
+                  "seed": ",".join(c.meta.provenance.get("seed", "?") for c in loaded)}
+    save_checkpoint(args.out, model, provenance, dtype=torch.float16)
+    print(f"wrote {args.out}: mean of {len(loaded)} checkpoints")
+
+
+if __name__ == "__main__":
+    main()
