@@ -53,13 +53,17 @@ class Perturbed(nn.Module):
     for the perturbations that need rays (roll with compensating gamma, scaled height).
     """
 
-    KINDS = ("roll14", "zero", "half", "blur", "constant", "nan", "height1.3", "height1.06")
+    KINDS = ("roll14", "zero", "half", "blur", "constant", "nan", "height1.3", "height6%away")
 
-    def __init__(self, base: nn.Module, kind: str, cameras: dict[tuple[int, int, int], torch.Tensor]) -> None:
+    def __init__(self, base: nn.Module, kind: str, cameras: dict[tuple[int, int, int], torch.Tensor],
+                 parent_height_ratio: float = 1.0) -> None:
         super().__init__()
         assert kind in self.KINDS
         self.base, self.kind, self.cameras = base, kind, cameras
         self.config = base.config
+        # "height6%away": 6 % of metric scale lost in the direction away from the true height
+        # (from the parent's own measured ratio), so it is a worsening whichever side the parent is on
+        self.height_factor = (1.3 if kind == "height1.3" else 1.06 if parent_height_ratio >= 1.0 else 1 / 1.06)
 
     def _rays(self, B: int, H: int, W: int, full: tuple[int, int]) -> torch.Tensor:
         K = self.cameras[(B, full[0], full[1])].numpy()
@@ -78,7 +82,7 @@ class Perturbed(nn.Module):
                 g = g + torch.einsum("bc,bchw->bhw", n2 - n, self._rays(B, H, W, (H0, W0))).unsqueeze(1)
             elif self.kind.startswith("height"):  # the road floats at this factor x the height
                 nr = torch.einsum("bc,bchw->bhw", n, self._rays(B, H, W, (H0, W0))).unsqueeze(1)
-                g = (g - nr) / float(self.kind[len("height"):]) + nr
+                g = (g - nr) / self.height_factor + nr
             elif self.kind == "zero":
                 g = torch.zeros_like(g)
             elif self.kind == "half":
@@ -257,13 +261,14 @@ BAD = [
     ("height1.3", "plane_height", lambda v: v > 1.25),  # 1.3 x the parent's own ratio
     ("height1.3", "road_gamma_flat", lambda v: v > 0.2),
     # within the absolute tolerance (0.1), but 6 % of the parent's metric scale lost
-    ("height1.06", "plane_height", lambda v: 0.05 < abs(v - 1.0) < 0.1),
+    ("height6%away", "plane_height", lambda v: 0.05 < abs(v - 1.0) < 0.1),
 ]
 
 
 @pytest.fixture(scope="module")
-def bad_results(base, heldout, canary, cameras):
-    return {kind: evaluate_gate(Perturbed(base, kind, cameras), base, heldout, LOSS, CFG, canary)
+def bad_results(base, heldout, canary, cameras, base_vs_itself):
+    ratio = base_vs_itself.check("plane_height").value
+    return {kind: evaluate_gate(Perturbed(base, kind, cameras, ratio), base, heldout, LOSS, CFG, canary)
             for kind in Perturbed.KINDS}
 
 

@@ -1,6 +1,7 @@
-"""The gate on real footage, in the default suite: KITTI odometry 04 (frames 0-40, given poses,
-``../shared/data`` beside the clone or ``GFM_KITTI_DIR``; skipped without it). The shipped base
-adapted for 20 steps is better on the LiDAR ground truth of frames 41-50, which it never saw, and
+"""The gate on real footage, in the default suite: KITTI odometry 04 (frames 0-40, poses estimated
+as for any pose-less clip, ``../shared/data`` beside the clone or ``GFM_KITTI_DIR``; skipped
+without it). The shipped base adapted for 20 steps is better on the LiDAR ground truth of frames
+41-50, which it never saw, and
 the gate accepts it with its default thresholds; the same candidate with its gamma halved (objects
 half as tall, the road unchanged) is rejected by the photometric check."""
 
@@ -46,7 +47,7 @@ def adapted():  # noqa: ANN201
     parent = load_checkpoint(default_weights_path()).model.eval()
     kitti = read_clip(KITTI)
     source = TripletSource([ClipFrames.from_clip(kitti.frames(0, 41))], (parent.config.width, parent.config.height),
-                           SourceConfig(pose_mode=PoseMode.given))
+                           SourceConfig(pose_mode=PoseMode.estimated))
     outcome = adapt(parent, source, AdaptConfig(train=TrainConfig(steps=20, batch_size=2, lr=1e-4, seed=0,
                                                                   checkpoint_every=10**9)))
     return parent, outcome, source, kitti.frames(41, 51)
