@@ -20,7 +20,9 @@ import torch
 
 @dataclass(frozen=True)
 class SensorAugmentConfig:
-    """Ranges of the sensor model (drawn uniformly per sample; gains log-uniformly).
+    """Ranges of the sensor model, drawn per sample (uniformly; the exposure gain log-uniformly).
+    Applied in that order: exposure and white balance, the tone curve, vignetting, defocus,
+    noise, JPEG (noise after the tone curve: a simplification).
 
     Attributes:
         exposure: gain range (an over/under-exposed frame).
@@ -72,7 +74,7 @@ def sensor_augment(images: torch.Tensor, generator: torch.Generator,
     if images.dim() != 4 or images.shape[1] != 3:
         raise ValueError(f"images must be (B, 3, H, W), got {tuple(images.shape)}")
     b, _, h, w = images.shape
-    out = images.float()
+    out = images.float().cpu()  # parameters are drawn on the generator's device (CPU); back at the end
     lo, hi = torch.log(torch.tensor(cfg.exposure))
     gain = torch.exp(lo + (hi - lo) * torch.rand((b, 1, 1, 1), generator=generator))
     balance = _uniform((b, 3, 1, 1), cfg.white_balance, generator)
@@ -94,7 +96,7 @@ def sensor_augment(images: torch.Tensor, generator: torch.Generator,
     quality = _uniform((b,), cfg.jpeg_quality, generator)
     if jpeg.any():
         out[jpeg] = kornia.enhance.jpeg_codec_differentiable(out[jpeg], quality[jpeg])
-    return out.clamp(0.0, 1.0).to(images.dtype)
+    return out.clamp(0.0, 1.0).to(device=images.device, dtype=images.dtype)
 
 
 def base_training_augment(images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:

@@ -392,7 +392,7 @@ def average_state_dicts(states: list[dict[str, torch.Tensor]]) -> dict[str, torc
         raise ValueError("no state dicts to average")
     keys = list(states[0])
     for state in states[1:]:
-        if list(state) != keys or any(state[k].shape != states[0][k].shape for k in keys):
+        if set(state) != set(keys) or any(state[k].shape != states[0][k].shape for k in keys):
             raise ValueError("state dicts differ in their tensors: not one architecture")
     return {k: torch.stack([s[k].float() for s in states]).mean(dim=0).to(states[0][k].dtype)
             if states[0][k].is_floating_point() else states[0][k] for k in keys}

@@ -43,6 +43,12 @@ def render_training_clips(root: Path, domains: tuple[str, ...], clips_per_domain
     """Clips of every training domain (world seeds 1000+); unless ``randomize`` is "none", every
     clip but each domain's first gets a random appearance ("appearance") and rig ("full"),
     ``randomized_domain``."""
+    recipe = {"frames": frames, "width": width, "height": height, "randomize": randomize}
+    stamp = root / "recipe.json"
+    if stamp.exists() and json.loads(stamp.read_text()) != recipe:
+        raise SystemExit(f"{root} holds clips rendered as {stamp.read_text()}, not {recipe}: pass another --data")
+    root.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(json.dumps(recipe))
     paths = []
     for name in domains:
         for k in range(clips_per_domain):
@@ -88,15 +94,17 @@ def main() -> None:
     p.add_argument("--data", type=Path, default=Path("runs/base-data"))
     p.add_argument("--randomize", choices=("none", "appearance", "full"), default="full",
                    help="domain randomisation of every clip but each domain's first: light and asphalt "
-                        "('appearance'), and the rig too ('full'); 'none': the recipe before issue 21")
+                        "('appearance'), and the rig too ('full'); 'none': each domain as declared")
     p.add_argument("--domains", nargs="+", choices=TRAINING_DOMAINS, default=list(TRAINING_DOMAINS),
                    help="training domains to render (default: all of them; never a held-out one)")
     p.add_argument("--augment", choices=("sensor", "colour"), default="sensor",
                    help="colour jitter and the sensor model (adaptation.augment), or colour jitter alone")
     p.add_argument("--seed", type=int, default=0, help="seed of the sampler, the augmentation and a fresh model")
     p.add_argument("--normal-head-lr-scale", type=float, default=1.0,
-                   help="LR multiplier of the normal head (1: it is supervised directly here; adaptation uses "
-                        "TrainConfig's 0.1 against the photometric loss's gauge drift)")
+                   help="LR multiplier of the normal head (default 1: it is supervised directly here; "
+                        "adaptation uses TrainConfig's 0.1 against the photometric loss's gauge drift). The "
+                        "recipe before issue 21: --randomize none --augment colour --normal-head-lr-scale 0.1 "
+                        "and the first four training domains")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", type=Path, required=True, help="fp16 safetensors to write")
     args = p.parse_args()

@@ -146,7 +146,9 @@ class TrafficConfig:
         ego_queue_gap: gap between queued vehicles in the camera's lane (bumper to
             bumper); None = the camera's lane is free.
         ego_queue_start: distance from the camera's last position in the drive to the
-            first queued vehicle's rear (the queue stands still; the camera approaches it).
+            first queued vehicle's rear at frame 0. A standing queue is that far ahead at the
+            drive's end; a moving one (``queue_speed``) is ``(n - 1) * queue_speed`` farther
+            by then, so its gaps depend on the clip's length.
         lane_gap: gap between vehicles in the left lanes; None = none.
         parked_prob: chance per slot of a parked vehicle along the right edge.
         queue_speed: metres a frame the camera's-lane queue moves forward (0: it stands; a
@@ -197,6 +199,11 @@ class WorldConfig:
     structures: StructureConfig = field(default_factory=StructureConfig)
     appearance: Appearance = field(default_factory=Appearance)
     traffic: TrafficConfig | None = None
+
+    def __post_init__(self) -> None:
+        if self.traffic is not None and self.traffic.parked_prob > 0 and self.structures.parked_car_prob > 0:
+            raise ValueError("parked vehicles twice: StructureConfig.parked_car_prob and TrafficConfig.parked_prob "
+                             "share the parking strip and would overlap; set one of them")
 
 
 _TAB_STEP = 0.1  # metres, sampling of the grade-profile table
@@ -391,8 +398,10 @@ class RoadWorld:
 
     def at_frame(self, frame: int) -> RoadWorld:
         """The world at frame ``frame`` of a drive: the camera's-lane queue moved forward by
-        ``frame * queue_speed`` along the road (on its surface), everything else as it is.
-        ``self`` when nothing moves."""
+        ``frame * queue_speed`` along the road, everything else as it is; ``self`` when nothing
+        moves. Call it on the world as built (the shifts do not compose). Each box follows the
+        road's elevation at its own centre, exact on a constant grade; on a vertical curve a
+        wheel and its body shift by slightly different heights."""
         speed = self.config.traffic.queue_speed if self.config.traffic is not None else 0.0
         if speed == 0.0 or not self._queue.any():
             return self
@@ -620,7 +629,6 @@ class RoadWorld:
             rho, depth = self._pothole_param(x, z)
             inside = (depth > 0) * (1.0 - _smoothstep((rho - 0.7) / 0.4))
             col = col * (1.0 - 0.45 * inside)[:, None]
-        col = col * self._vehicle_shadow(x, z)[:, None]
         # Off-road: sidewalk concrete with joints, or grass.
         out_r = x > lay.x_right
         out_l = x < lay.x_left
@@ -643,6 +651,8 @@ class RoadWorld:
                 g = self._grass(xo[grass_far], zo[grass_far], fo[grass_far])
                 side_col[grass_far] = np.array([0.2, 0.33, 0.12])[None, :] * (1.0 + 1.2 * g)[:, None]
             col[outside] = side_col
+        # after the verge and sidewalk: a shadow's fringe reaches past the road's edge
+        col = col * self._vehicle_shadow(x, z)[:, None]
         return np.clip(col, 0.0, 1.0)
 
     def _vehicle_shadow(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -704,7 +714,6 @@ class RoadWorld:
             rel_h = (p[car, 1] - top) / np.maximum(b.hi[idx[car], 1] - top, 1e-6)  # 0 at roof, 1 at bottom
             band = _smoothstep((rel_h - 0.12) / 0.05) * _smoothstep((0.42 - rel_h) / 0.05) * (axis[car] != 1)
             shade[car] = shade[car] * (1.0 - 0.7 * band)
-        base = base.copy()
         fleet = np.isin(kind, (VAN, TRUCK, BUS)) & (axis != 1)
         if np.any(fleet):
             shade[fleet] = shade[fleet] * self._fleet_shade(idx[fleet], p[fleet], axis[fleet], fp[fleet])
@@ -731,12 +740,11 @@ class RoadWorld:
         return (1.0 - 0.7 * band) * (1.0 - 0.5 * seam) * (1.0 - 0.6 * bumper)
 
     def _rear_lights(self, idx: np.ndarray, p: np.ndarray, base: np.ndarray, fp: np.ndarray) -> np.ndarray:
-        """Red tail lights in the outer lower corners of the rear/front faces."""
+        """Red lamps in the outer lower corners of the faces across the road (front and rear alike)."""
         b = self.boxes
-        top, bottom = b.lo[idx, 1], b.hi[idx, 1]
-        above_bottom = bottom - p[:, 1]
+        above_bottom = b.hi[idx, 1] - p[:, 1]
         edge = np.minimum(p[:, 0] - b.lo[idx, 0], b.hi[idx, 0] - p[:, 0])
         soft = np.maximum(fp, 0.02)
         lamp = (_smoothstep((0.3 - edge) / soft) * _smoothstep((above_bottom - 0.35) / soft)
-                * _smoothstep((0.65 - above_bottom) / soft) * (bottom - top > 0.8))
+                * _smoothstep((0.65 - above_bottom) / soft))
         return base * (1.0 - lamp)[:, None] + lamp[:, None] * np.array([0.75, 0.08, 0.05])[None, :]

@@ -75,10 +75,13 @@ def test_supervised_steps_see_their_images_through_their_augmentation(dataset: T
         seen.append(images)
         return torch.zeros_like(images)  # what the model trains on
 
+    fed: list[torch.Tensor] = []
     for model in (build_model(GfMConfig(height=H, width=W)), build_model(DepthNetConfig(height=H, width=W))):
+        model.register_forward_pre_hook(lambda module, args: fed.append(args[0].detach().clone()))
         step = (supervised_gfm_step if isinstance(model.config, GfMConfig) else supervised_depth_step)(model, record)
         train(model, dataset, TrainConfig(steps=2, batch_size=2), step)
     assert len(seen) == 4 and all(x.shape == (2, 3, H, W) for x in seen)
+    assert len(fed) == 4 and all(not x.any() for x in fed)  # the networks saw what the augmentation returned
     assert all(0.0 <= float(x.min()) and float(x.max()) <= 1.0 and float(x.std()) > 0 for x in seen)
 
 

@@ -43,10 +43,11 @@ class Server:
     def start(self, timeout: float = 120.0, **settings: str) -> GfMClient:
         """Start; ``settings`` are extra ``GFM_*`` variables (``blob_grace_s="0"``)."""
         port = _free_port()
-        env = {**os.environ, **{f"GFM_{k.upper()}": v for k, v in settings.items()}, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "GFM_MODEL_WIDTH": "128",
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "GFM_MODEL_WIDTH": "128",
                "GFM_MODEL_HEIGHT": "64", "GFM_API_TORCH_THREADS": "1", "GFM_WORKER_TORCH_THREADS": "1",
                "GFM_GATE_MARGIN": "-1", "GFM_GATE_MAX_NORMAL_DEG": "180", "GFM_GATE_HEIGHT_TOLERANCE": "1000",
-               "GFM_PROGRESS_EVERY_S": "0.1", "GFM_BATCH_SIZE": "1", "GFM_JOB_LEASE_S": "2"}
+               "GFM_PROGRESS_EVERY_S": "0.1", "GFM_BATCH_SIZE": "1", "GFM_JOB_LEASE_S": "2",
+               **{f"GFM_{k.upper()}": v for k, v in settings.items()}}
         log = open(self.data_dir / f"server-{port}.log", "ab")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "gfm_service.server", "--data-dir", str(self.data_dir), "--port", str(port)],

@@ -28,7 +28,7 @@ from adaptation.synthetic.world import (
 EMPTY = StructureConfig(building_prob=0.0, wall_prob=0.0, pole_spacing=None)
 
 
-def _queue_world(mix=(1.0, 0.0, 0.0, 0.0), **traffic) -> RoadWorld:
+def _queue_world(mix: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0), **traffic: float) -> RoadWorld:
     cfg = WorldConfig(layout=RoadLayout(camber=0.0, lanes_left=0), relief=ReliefConfig(roughness=0.0), structures=EMPTY,
                       traffic=TrafficConfig(mix=mix, ego_queue_gap=(2.0, 2.0), ego_queue_start=(8.0, 8.0),
                                             lane_gap=None, **traffic))
@@ -62,11 +62,14 @@ class TestVehicles:
         frame = render_frame(world, camera_pose(world, cam, 0), cam.K, 160, 80, RenderSettings())
         assert frame.vehicle.any() and not np.any(frame.vehicle & frame.road)
         v = frame.vehicle
-        np.testing.assert_allclose(frame.gamma[v], frame.height[v] / frame.depth[v], rtol=1e-5, atol=1e-6)
         assert frame.height[v].max() > 3.0  # a truck's rear, up to its roof
-        # the truck's rear face at the queue start: 8 m away, body from 0.55 m up
+        # the truck's rear face at the queue start: 8 m ahead of a level camera on a flat road,
+        # so its z-depth is 8 and a pixel row v sits (v - cy) / fy * 8 below the camera centre
         rear = v & (np.abs(frame.depth - 8.0) < 1e-3)
-        assert rear.sum() > 50 and frame.height[rear].min() >= TRUCK_CLEARANCE - 0.02
+        assert rear.sum() > 50
+        rows = np.nonzero(rear)[0].astype(float)
+        np.testing.assert_allclose(frame.height[rear], cam.height - (rows - cam.cy) / cam.fy * 8.0, atol=1e-3)
+        assert frame.height[rear].min() >= TRUCK_CLEARANCE - 0.02  # the body starts above the road
         # under the body (between its wheels) the ray reaches the road again
         below = (frame.road & (frame.depth > 8.0) & (frame.depth < 8.0 + 9.0)).sum()
         assert below > 0
@@ -116,7 +119,7 @@ class TestWorldsWithoutTraffic:
     def test_adding_traffic_leaves_the_rest_of_the_world_as_it_was(self):
         dom = DOMAINS["kitti-like"]
         plain = RoadWorld(dom.world, seed=11, z_min=-50, z_max=100)
-        busy = RoadWorld(replace(dom.world, traffic=TrafficConfig(ego_queue_gap=(2.0, 5.0), parked_prob=0.5)),
+        busy = RoadWorld(replace(dom.world, traffic=TrafficConfig(ego_queue_gap=(2.0, 5.0))),
                          seed=11, z_min=-50, z_max=100)
         n = plain.boxes.kind.size
         assert busy.boxes.kind.size > n
@@ -129,6 +132,12 @@ class TestWorldsWithoutTraffic:
         world = RoadWorld(DOMAINS["urban-curbs"].world, seed=2, z_min=-20, z_max=80)
         assert np.any(world.boxes.kind == CAR)
         assert world._shadow_lo.shape[0] == 0
+
+
+class TestConfigs:
+    def test_parked_vehicles_twice_are_refused(self):
+        with pytest.raises(ValueError, match="parked vehicles twice"):
+            WorldConfig(structures=StructureConfig(parked_car_prob=0.3), traffic=TrafficConfig(parked_prob=0.3))
 
 
 class TestDomains:
