@@ -11,7 +11,11 @@ frames). Then one job adapts the base on every chunk at once with the chain's to
 the question is whether the chain, which only ever sees 100 frames, ends as well, and whether
 an accepted job is ever worse than the production it replaced (the gate's job).
 
-Writes ``benchmarks/results/adaptation-chain/<domain>-seed<S>.json``.
+With ``--replay N``, each job also trains on the last N chunks that production was adapted
+on (the accepted jobs' chunks, as CoMoDA replays past samples): its triplets, and so its
+held-out split and the gate's verdict, span old frames as well as new ones.
+
+Writes ``benchmarks/results/adaptation-chain/<domain>-seed<S>[-replay<N>].json``.
 """
 
 from __future__ import annotations
@@ -53,6 +57,8 @@ def main() -> None:
     p.add_argument("--jobs", type=int, default=10)
     p.add_argument("--steps", type=int, default=50, help="steps per chain job (the single job gets jobs x steps)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--replay", type=int, default=0, metavar="N",
+                   help="each job also trains on the last N chunks production was adapted on (0: none)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--data", type=Path, default=Path("runs/bench-data"))
     p.add_argument("--out", type=Path, default=RESULTS / "adaptation-chain")
@@ -68,13 +74,15 @@ def main() -> None:
     chunks = [ClipFrames.from_clip(drive.frames(j * per, (j + 1) * per)) for j in range(args.jobs)]
 
     base_score = _score(base, held_out)
-    production, start, rows = base, None, []
+    production, start, rows, adapted_on = base, None, [], []
     print(f"base: {base_score}", flush=True)
     for j, chunk in enumerate(chunks):
         t0 = time.perf_counter()
-        row: dict[str, object] = {"job": j, "frames": [j * per, (j + 1) * per], "before": _score(production, held_out)}
+        replayed = adapted_on[-args.replay:] if args.replay > 0 else []
+        row: dict[str, object] = {"job": j, "frames": [j * per, (j + 1) * per], "replayed_chunks": replayed,
+                                  "before": _score(production, held_out)}
         try:
-            outcome = _job(production, start, [chunk], size, args.steps, args.seed + j)
+            outcome = _job(production, start, [chunk] + [chunks[k] for k in replayed], size, args.steps, args.seed + j)
         except StaticClipError as e:
             row.update(refused=str(e), accepted=False, after=row["before"])
             rows.append(row)
@@ -84,6 +92,7 @@ def main() -> None:
         row.update(candidate=candidate, accepted=accepted, gate_reasons=list(outcome.gate.reasons),
                    triplets=outcome.source, seconds=time.perf_counter() - t0)
         if accepted:
+            adapted_on.append(j)
             production = outcome.model
             start = AdapterStart(base=base, adapter=Adapter(tensors=outcome.adapter, base_sha256=base_sha,
                                                             config=outcome.model.config, provenance={}))
@@ -97,8 +106,9 @@ def main() -> None:
     one_job = {"candidate": _score(single.model, held_out), "accepted": single.gate is not None and single.gate.passed,
                "gate_reasons": list(single.gate.reasons), "seconds": time.perf_counter() - t0}
     print(f"one job on every chunk: {one_job}", flush=True)
-    write_json(args.out / f"{args.domain}-seed{args.seed}.json", {
-        "domain": args.domain, "frames": args.frames, "jobs": args.jobs, "steps_per_job": args.steps,
+    tag = f"-replay{args.replay}" if args.replay > 0 else ""
+    write_json(args.out / f"{args.domain}-seed{args.seed}{tag}.json", {
+        "domain": args.domain, "frames": args.frames, "jobs": args.jobs, "steps_per_job": args.steps, "replay": args.replay,
         "seed": args.seed, "base": base_score, "chain": rows, "one_job": one_job,
         "final_production": rows[-1]["after"] if rows else base_score})
 
