@@ -74,7 +74,14 @@ Example:
 
 from adaptation.gate.canary import CANARY_PATH, Canary, canary_scores, load_canary
 from adaptation.gate.config import CHECK_NAMES, GateConfig
-from adaptation.gate.evaluate import GateCheck, GateResult, evaluate_gate, nonfinite_tensors
+from adaptation.gate.evaluate import (
+    GateCheck,
+    GateResult,
+    evaluate_gate,
+    no_worse_than,
+    nonfinite_tensors,
+    plane_height_allowed,
+)
 from adaptation.gate.photometric_score import common_mask_errors
 from adaptation.gate.road_geometry import road_geometry
 
@@ -89,6 +96,8 @@ __all__ = [
     "common_mask_errors",
     "evaluate_gate",
     "load_canary",
+    "no_worse_than",
     "nonfinite_tensors",
+    "plane_height_allowed",
     "road_geometry",
 ]

@@ -152,7 +152,14 @@ def _at_most(name: str, value: float, limit: float, detail: str) -> GateCheck:
     return GateCheck(name, value, limit, math.isfinite(value) and value <= limit, detail)
 
 
-def _no_worse_than(limit: float, parent: float | None) -> float:
+def plane_height_allowed(cfg: GateConfig, parent_ratio: float | None) -> float:
+    """Largest ``|h_fit / h_c - 1|`` a candidate may have: ``cfg.height_tolerance``, and no more
+    than ``cfg.height_worsening`` over the parent's own (the report re-decides runs with it)."""
+    parent_off = abs(parent_ratio - 1.0) if parent_ratio is not None and math.isfinite(parent_ratio) else 0.0
+    return min(cfg.height_tolerance, parent_off + cfg.height_worsening)
+
+
+def no_worse_than(limit: float, parent: float | None) -> float:
     """``limit``, or the parent's own value where the parent is already over it: a candidate is
     held to the limit, or to not being worse than the production it would replace."""
     return max(limit, parent) if parent is not None and math.isfinite(parent) else limit
@@ -246,8 +253,7 @@ def evaluate_gate(candidate: torch.nn.Module, parent: torch.nn.Module, heldout: 
             f"road normal {cg.normal_deg:.2f} deg from the mounting normal, median over frames "
             f"(max {cfg.max_normal_deg} deg; parent {p('normal_deg')})"))
         hr = cg.height_ratio
-        parent_off = abs(pg.height_ratio - 1.0) if pg is not None and math.isfinite(pg.height_ratio) else 0.0
-        allowed = min(cfg.height_tolerance, parent_off + cfg.height_worsening)
+        allowed = plane_height_allowed(cfg, None if pg is None else pg.height_ratio)
         ok = math.isfinite(hr) and abs(hr - 1.0) <= allowed
         checks.append(GateCheck(
             "plane_height", hr, allowed, ok,
@@ -256,12 +262,12 @@ def evaluate_gate(candidate: torch.nn.Module, parent: torch.nn.Module, heldout: 
             f"{cfg.height_tolerance} and no more than {cfg.height_worsening} worse than the parent's "
             f"{p('height_ratio')}"
             f"{'' if math.isfinite(hr) else f'; fewer than half the frames measured, median road points {cg.road_points}'})"))
-        limit = _no_worse_than(cfg.plane_normal_tolerance_deg, None if pg is None else pg.plane_normal_deg)
+        limit = no_worse_than(cfg.plane_normal_tolerance_deg, None if pg is None else pg.plane_normal_deg)
         checks.append(_at_most(
             "plane_normal", cg.plane_normal_deg, limit,
             f"RANSAC road plane {_fmt(cg.plane_normal_deg, '.2f')} deg from the normal head, median over frames "
             f"({_limit_text(limit, cfg.plane_normal_tolerance_deg, p('plane_normal_deg'), ' deg')})"))
-        limit = _no_worse_than(cfg.max_road_gamma_gradient, None if pg is None else pg.gamma_gradient)
+        limit = no_worse_than(cfg.max_road_gamma_gradient, None if pg is None else pg.gamma_gradient)
         checks.append(_at_most(
             "road_gamma_flat", cg.gamma_gradient, limit,
             f"road gamma gradient (median of max(|dg/du| fx, |dg/dv| fy) in the road ROI) {_fmt(cg.gamma_gradient)}, "

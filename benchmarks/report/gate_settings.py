@@ -18,10 +18,17 @@ def current_gate() -> object | None:
     return GateConfig()
 
 
+def _parent(met: dict, key: str) -> float | None:
+    value = met.get(key)
+    return None if value is None else num(value)
+
+
 def redecide(run: dict, cfg: object) -> tuple[bool, list[str]] | None:
     """The run's gate decision under ``cfg``'s thresholds, from the recorded values (the
     measured numbers do not depend on the thresholds), and the checks whose threshold
     differs from the recorded one. None when the run has no gate."""
+    from adaptation.gate import no_worse_than, plane_height_allowed  # the gate's own limits
+
     gate = run.get("gate")
     if not gate:
         return None
@@ -29,9 +36,12 @@ def redecide(run: dict, cfg: object) -> tuple[bool, list[str]] | None:
     rules = {
         "photometric": (cfg.margin, lambda v, t: v > t),
         "normal": (cfg.max_normal_deg, lambda v, t: v <= t),
-        "plane_height": (cfg.height_tolerance, lambda v, t: abs(v - 1.0) <= t),
-        "plane_normal": (cfg.plane_normal_tolerance_deg, lambda v, t: v <= t),
-        "road_gamma_flat": (cfg.max_road_gamma_gradient, lambda v, t: v <= t),
+        "plane_height": (plane_height_allowed(cfg, _parent(met, "parent_plane_height_ratio")),
+                         lambda v, t: abs(v - 1.0) <= t),
+        "plane_normal": (no_worse_than(cfg.plane_normal_tolerance_deg, _parent(met, "parent_plane_normal_deg")),
+                         lambda v, t: v <= t),
+        "road_gamma_flat": (no_worse_than(cfg.max_road_gamma_gradient, _parent(met, "parent_road_gamma_gradient")),
+                            lambda v, t: v <= t),
         "canary_gamma": (num(met.get("parent_canary_gamma_abs_diff")) * (1 + cfg.canary_margin)
                          + cfg.canary_gamma_floor, lambda v, t: v <= t),
         "canary_depth": (num(met.get("parent_canary_depth_abs_rel")) * (1 + cfg.canary_depth_margin)
