@@ -2,8 +2,8 @@
 
     python benchmarks/vehicle_gamma.py models/weights/gfm-effnet-lite0.safetensors runs/base21/new.safetensors
 
-Renders frames of every synthetic domain (world seed 999, never trained on) in memory, runs
-each checkpoint through the one prediction pipeline (`models.predict.predict`) at its own
+Renders frames of every synthetic domain (world seed 999, never trained on) in memory, once
+for all checkpoints, runs each checkpoint through the one prediction pipeline (`models.predict.predict`) at its own
 input size with maps at the frame's size, and scores the pixels where the ray hits a vehicle
 (`SyntheticFrame.vehicle`) within 20 m:
 
@@ -25,6 +25,7 @@ import torch
 from benchmarks_common import RESULTS, write_json
 
 from adaptation.synthetic.domains import DOMAINS, HELD_OUT_DOMAINS, iter_clip
+from adaptation.synthetic.render import SyntheticFrame
 from models.camera import PinholeCamera
 from models.checkpoint import load_checkpoint
 from models.predict import predict
@@ -34,13 +35,17 @@ BODY_M = 0.3  # true height above which a vehicle pixel is body, not tyre contac
 ROAD_LIKE_M = 0.1
 
 
-def score_domain(model: torch.nn.Module, domain: str, frames: int, size: tuple[int, int], stride: int) -> dict[str, float]:
+def scored_frames(domain: str, frames: int, size: tuple[int, int], stride: int) -> list[SyntheticFrame]:
+    """Every ``stride``-th frame of the domain's drive on world seed 999, rendered once for all models."""
+    return [f for k, f in enumerate(iter_clip(domain, frames * stride, 999, *size)) if k % stride == 0]
+
+
+def score_domain(model: torch.nn.Module, frames: list[SyntheticFrame]) -> dict[str, float]:
     errors, road_errors, body, read_as_road = [], [], 0, 0
-    for k, frame in enumerate(iter_clip(domain, frames * stride, 999, *size)):
-        if k % stride:
-            continue
-        camera = PinholeCamera(frame.K, size[0], size[1], frame.camera_height)
-        pred = predict(model, frame.image, camera, output_size=size)
+    for frame in frames:
+        h, w = frame.depth.shape
+        camera = PinholeCamera(frame.K, w, h, frame.camera_height)
+        pred = predict(model, frame.image, camera, output_size=(w, h))
         near = frame.valid & (frame.depth <= NEAR_M)
         vehicle = frame.vehicle & near
         errors.append(np.abs(pred.gamma[vehicle] - frame.gamma[vehicle]))
@@ -69,9 +74,10 @@ def main() -> None:
     size = (int(width), int(height))
     results: dict[str, object] = {"held_out_domains": list(HELD_OUT_DOMAINS), "near_m": NEAR_M, "frames": args.frames,
                                   "stride": args.stride, "size": list(size), "world_seed": 999, "models": {}}
+    frames = {d: scored_frames(d, args.frames, size, args.stride) for d in DOMAINS}
     for ckpt in args.checkpoints:
         model = load_checkpoint(ckpt).model
-        scores = {d: score_domain(model, d, args.frames, size, args.stride) for d in DOMAINS}
+        scores = {d: score_domain(model, frames[d]) for d in DOMAINS}
         results["models"][ckpt.stem] = scores
         write_json(args.out, results)
         for d, s in scores.items():

@@ -47,6 +47,7 @@ def randomized_domain(domain: DomainConfig, rng: np.random.Generator, rig: bool 
     """``domain`` with a random appearance and, with ``rig``, a slightly perturbed rig (same
     road layout, relief, structures and traffic; same gamma range)."""
     cam = domain.camera
+    # the rig is drawn even when it is kept, so a clip's appearance is the same with rig=True or False
     focal = rng.uniform(0.85, 1.2)
     perturbed = replace(cam, fx=cam.fx * focal, fy=cam.fy * focal, height=cam.height * rng.uniform(0.9, 1.15),
                         pitch_deg=cam.pitch_deg + rng.uniform(-1.5, 1.5), roll_deg=cam.roll_deg + rng.uniform(-1.0, 1.0))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 import torch
 
@@ -24,13 +26,13 @@ def test_a_neutral_sensor_changes_nothing():
 def test_each_part_of_the_sensor_model_acts_alone():
     x = _images()
     g = lambda: torch.Generator().manual_seed(1)  # noqa: E731
-    dark = sensor_augment(x, g(), NONE.__class__(**{**NONE.__dict__, "exposure": (0.5, 0.5)}))
+    dark = sensor_augment(x, g(), replace(NONE, exposure=(0.5, 0.5)))
     torch.testing.assert_close(dark, x * 0.5)
-    vignette = sensor_augment(torch.full((1, 3, 32, 64), 0.5), g(), NONE.__class__(**{**NONE.__dict__, "vignetting": (0.4, 0.4)}))
+    vignette = sensor_augment(torch.full((1, 3, 32, 64), 0.5), g(), replace(NONE, vignetting=(0.4, 0.4)))
     assert vignette[0, 0, 16, 32] > vignette[0, 0, 0, 0] and vignette[0, 0, 0, 0] == pytest.approx(0.5 * 0.6, abs=0.02)
-    blurred = sensor_augment(x, g(), NONE.__class__(**{**NONE.__dict__, "blur_prob": 1.0}))
+    blurred = sensor_augment(x, g(), replace(NONE, blur_prob=1.0))
     assert blurred.std() < x.std()  # a blur lowers the variance of noise
-    jpeg = sensor_augment(x, g(), NONE.__class__(**{**NONE.__dict__, "jpeg_prob": 1.0, "jpeg_quality": (30.0, 30.0)}))
+    jpeg = sensor_augment(x, g(), replace(NONE, jpeg_prob=1.0, jpeg_quality=(30.0, 30.0)))
     assert (jpeg - x).abs().mean() > 0.01
 
 
