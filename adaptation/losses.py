@@ -1,6 +1,6 @@
 """Self-supervised losses of Gamma-from-Mono (METHOD.md "Losses").
 
-``L = L_photo + w_homo L_homo + w_norm L_norm + w_plane L_plane + w_road L_road
+``L = L_photo + w_homo L_homo + w_norm L_norm + w_plane L_plane
 + w_smooth L_smooth (+ w_anchor L_anchor with a PoseNet)`` with ``L_photo = min_s pe(Ihat_d_s, I_t)``
 (auto-masked, averaged over valid pixels and over the scales, Monodepth2 style: every
 scale's gamma is upsampled to the full resolution before warping).
@@ -17,7 +17,7 @@ Two departures from the paper, both from METHOD.md's checked identities:
   error, linear in the ray (``(n - s n*) . r``), so that trend is penalised
   (:func:`road_gamma_trend`); ``L_homo`` sees the plane too, weakly (a fraction of a pixel
   per degree). ``L_norm`` keeps the paper's hinge to the mounting normal as the
-  prior. ``L_road`` (off by default) pulls it to the two-view road normal instead.
+  prior.
 """
 
 from __future__ import annotations
