@@ -44,7 +44,6 @@ __all__ = [
     "compute_losses",
     "masked_mean",
     "road_gamma_trend",
-    "normal_distance",
     "normal_loss",
     "smoothness_loss",
 ]
@@ -328,13 +327,6 @@ def road_gamma_trend(gamma: torch.Tensor, K: torch.Tensor, weight: torch.Tensor,
     a = fit(w)
     enough = base.sum(dim=1) >= 16.0
     return torch.where(enough[:, None], a, torch.zeros_like(a))
-
-
-def normal_distance(n_pred: torch.Tensor, n_target: torch.Tensor) -> torch.Tensor:
-    """``|n_pred - n_target|`` per sample: the chord, about the angle in radians. Unlike
-    ``1 - cos`` (about ``angle^2 / 2``) its gradient does not vanish near the target, so a
-    fraction of a degree is still pulled in (each degree costs 0.017 of road gamma)."""
-    return (n_pred - n_target.to(n_pred)).norm(dim=1)
 
 
 def _road_weights(gamma_full: torch.Tensor, K: torch.Tensor, normal: torch.Tensor, camera_height: torch.Tensor,

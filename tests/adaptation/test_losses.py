@@ -133,7 +133,7 @@ def test_compute_losses_rejects_too_few_scales(plane_triplet) -> None:
 def test_road_gamma_trend_finds_the_plane_behind_a_re_expressed_gamma() -> None:
     """Gauge (METHOD.md identity 5): a normal tilted by 3 deg with gamma re-expressed so that
     depth is unchanged; the plane of that depth is the true one, whatever bumps sit on it."""
-    from adaptation.losses import normal_distance, road_gamma_trend
+    from adaptation.losses import road_gamma_trend
     from models.geometry import depth_from_gamma, normal_from_pitch_roll, pixel_rays
 
     B, H, W = 2, 48, 96
@@ -154,7 +154,7 @@ def test_road_gamma_trend_finds_the_plane_behind_a_re_expressed_gamma() -> None:
     found = F.normalize(n_tilted - trend, dim=1)  # the plane of the depth
     angle = torch.rad2deg(torch.acos((found * n_true).sum(1).clamp(-1, 1)))
     assert float(angle.max()) < 0.05, angle
-    assert float(normal_distance(n_tilted, found).min()) > math.radians(2.0)
+    assert float((n_tilted - found).norm(dim=1).min()) > math.radians(2.0)  # the chord, about the angle
     # on the true plane there is no trend (zero loss), bump or not; the gradient reaches gamma
     assert float(road_gamma_trend(gamma_true, K, road).abs().max()) < 2e-4
     g = gamma_tilted.clone().requires_grad_(True)
