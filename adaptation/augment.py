@@ -74,29 +74,35 @@ def sensor_augment(images: torch.Tensor, generator: torch.Generator,
     if images.dim() != 4 or images.shape[1] != 3:
         raise ValueError(f"images must be (B, 3, H, W), got {tuple(images.shape)}")
     b, _, h, w = images.shape
-    out = images.float().cpu()  # parameters are drawn on the generator's device (CPU); back at the end
+    dev = images.device
+    out = images.float()
+
+    def draw(shape: tuple[int, ...], bounds: tuple[float, float]) -> torch.Tensor:
+        # drawn on the generator's device (the CPU), used on the images' own
+        return _uniform(shape, bounds, generator).to(dev)
+
     lo, hi = torch.log(torch.tensor(cfg.exposure))
-    gain = torch.exp(lo + (hi - lo) * torch.rand((b, 1, 1, 1), generator=generator))
-    balance = _uniform((b, 3, 1, 1), cfg.white_balance, generator)
-    out = (out * gain * balance).clamp(0.0, 1.0) ** _uniform((b, 1, 1, 1), cfg.tone_gamma, generator)
-    ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1) * (h / max(h, w))
-    xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w) * (w / max(h, w))
+    gain = torch.exp(lo + (hi - lo) * torch.rand((b, 1, 1, 1), generator=generator)).to(dev)
+    balance = draw((b, 3, 1, 1), cfg.white_balance)
+    out = (out * gain * balance).clamp(0.0, 1.0) ** draw((b, 1, 1, 1), cfg.tone_gamma)
+    ys = torch.linspace(-1.0, 1.0, h, device=dev).view(1, 1, h, 1) * (h / max(h, w))
+    xs = torch.linspace(-1.0, 1.0, w, device=dev).view(1, 1, 1, w) * (w / max(h, w))
     r2 = (xs**2 + ys**2) / (1.0 + (min(h, w) / max(h, w)) ** 2)
-    out = out * (1.0 - _uniform((b, 1, 1, 1), cfg.vignetting, generator) * r2)
-    blur = torch.rand(b, generator=generator) < cfg.blur_prob
-    sigma = _uniform((b,), cfg.blur_sigma, generator)
+    out = out * (1.0 - draw((b, 1, 1, 1), cfg.vignetting) * r2)
+    blur = (torch.rand(b, generator=generator) < cfg.blur_prob).to(dev)
+    sigma = draw((b,), cfg.blur_sigma)
     if blur.any():
         s = sigma[blur].view(-1, 1).expand(-1, 2)
         out[blur] = kornia.filters.gaussian_blur2d(out[blur], (7, 7), s)
-    read = _uniform((b, 1, 1, 1), cfg.read_noise, generator)
-    shot = _uniform((b, 1, 1, 1), cfg.shot_noise, generator)
-    noise = torch.randn(out.shape, generator=generator)
+    read = draw((b, 1, 1, 1), cfg.read_noise)
+    shot = draw((b, 1, 1, 1), cfg.shot_noise)
+    noise = torch.randn(out.shape, generator=generator).to(dev)
     out = (out + noise * torch.sqrt(read**2 + shot**2 * out.clamp(min=0.0))).clamp(0.0, 1.0)
-    jpeg = torch.rand(b, generator=generator) < cfg.jpeg_prob
-    quality = _uniform((b,), cfg.jpeg_quality, generator)
+    jpeg = (torch.rand(b, generator=generator) < cfg.jpeg_prob).to(dev)
+    quality = draw((b,), cfg.jpeg_quality)
     if jpeg.any():
         out[jpeg] = kornia.enhance.jpeg_codec_differentiable(out[jpeg], quality[jpeg])
-    return out.clamp(0.0, 1.0).to(device=images.device, dtype=images.dtype)
+    return out.clamp(0.0, 1.0).to(images.dtype)
 
 
 def base_training_augment(images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
