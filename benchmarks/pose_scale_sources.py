@@ -1,0 +1,64 @@
+"""Where the estimated speed's bias comes from: the road-plane scale with parts of the pose swapped
+for the ground truth's.
+
+    python benchmarks/pose_scale_sources.py
+
+For every pair that ``estimate_pair`` passes, the road plane (``road_plane``, the estimator's
+own fit on the pair's tracks) is fitted four times: with the estimated rotation and translation
+direction, with the true rotation, with the true direction, and with both true (the plane fit
+alone). Each gives a metric step ``camera_height / h``; the report is its ratio to the true
+step (mean, median, sd). Sets: KITTI odometry 04 (all 51 frames, full resolution) and the
+synthetic kitti-like drive (world seed 100, 24 frames at 640x192).
+Writes benchmarks/results/pose_scale_sources.json.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from benchmarks_common import KITTI, RESULTS, synthetic_clip, write_json
+
+from adaptation.data.clips import Clip, read_clip
+from adaptation.pose_estimation import PoseEstimationConfig, estimate_pair
+from adaptation.pose_estimation.road_plane import road_plane
+from adaptation.pose_estimation.tracking import gray, road_roi, track
+
+
+def ratios(clip: Clip, cfg: PoseEstimationConfig) -> dict[str, dict[str, float]]:
+    frames = [clip.load_image(i) for i in range(len(clip))]
+    n_ref = clip.normal_ref if clip.normal_ref is not None else np.array([0.0, -1.0, 0.0])
+    found: dict[str, list[float]] = {"estimated": [], "true_rotation": [], "true_direction": [], "true_pose": []}
+    for k in range(len(frames) - 1):
+        pair = estimate_pair(frames[k], frames[k + 1], clip.K, clip.camera_height, n_ref, cfg)
+        if not pair.ok:
+            continue
+        T_gt = np.linalg.inv(clip.poses[k + 1]) @ clip.poses[k]
+        step = float(np.linalg.norm(T_gt[:3, 3]))
+        ga, gb = gray(frames[k]), gray(frames[k + 1])
+        roi = road_roi(*ga.shape, cfg)
+        pa, pb = track(ga, gb, roi, cfg)
+        R_e, t_e = pair.T[:3, :3], pair.T[:3, 3] / np.linalg.norm(pair.T[:3, 3])
+        R_g, t_g = T_gt[:3, :3], T_gt[:3, 3] / step
+        poses = {"estimated": (R_e, t_e), "true_rotation": (R_g, t_e), "true_direction": (R_e, t_g), "true_pose": (R_g, t_g)}
+        for name, (R, t) in poses.items():
+            plane = road_plane(clip.K, R, t, pa, pb, roi, n_ref, cfg, ga, gb)
+            if not isinstance(plane, str):
+                found[name].append(clip.camera_height / plane.height / step)
+    return {name: {"pairs": len(v), "mean": float(np.mean(v)), "median": float(np.median(v)), "sd": float(np.std(v))}
+            for name, v in found.items() if v}
+
+
+def main() -> None:
+    cfg = PoseEstimationConfig()
+    out = {"kitti-odometry-04": ratios(read_clip(KITTI), cfg),
+           "kitti-like-seed100": ratios(synthetic_clip(Path("runs/bench-data"), "kitti-like", 24, 100, 640, 192), cfg)}
+    write_json(RESULTS / "pose_scale_sources.json", out)
+    for name, rows in out.items():
+        for pose, r in rows.items():
+            print(f"{name:20s} {pose:15s} {r['pairs']:3d} pairs: speed ratio mean {r['mean']:.4f} median {r['median']:.4f} "
+                  f"sd {r['sd']:.4f}")
+
+
+if __name__ == "__main__":
+    main()
