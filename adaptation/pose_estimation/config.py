@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -29,6 +30,11 @@ class PoseEstimationConfig:
         fb_max_error_px: forward-backward tracking error a track may have (px).
         ransac_threshold_px: essential-matrix RANSAC threshold (px, Sampson distance).
         ransac_confidence: RANSAC confidence.
+        essential_estimator: ``"usac_accurate"`` (OpenCV's USAC with local optimisation and a
+            final least-squares fit on the inliers, GC-RANSAC) or ``"ransac"`` (the plain
+            five-point RANSAC: the best minimal sample, never refined). On KITTI 04's 50 pairs
+            USAC cuts the median translation-direction error from 0.79 to 0.28 degrees and the
+            speed ratio's bias from 0.974 to 0.989 (``benchmarks/pose_scale_sources.py``).
         min_tracks: fewer surviving tracks -> ``"textureless"`` / ``"few_tracks"``.
         min_parallax_px: median track length below this -> ``"static"`` (checked before the
             essential matrix, which is undefined without translation).
@@ -46,9 +52,11 @@ class PoseEstimationConfig:
         plane_iterations: plane RANSAC hypotheses.
         max_normal_angle_deg: road normal vs mounting normal; hypotheses beyond it are
             discarded and a final normal beyond it -> ``"road_normal"``. 5 degrees, the gate's
-            normal limit (``GateConfig.max_normal_deg``): on KITTI 04 it keeps 50 of 50 pairs
-            against 46 at 3 degrees with the same errors, and with the mounting pitch stated 4
-            degrees wrong 50 of 50 against 11 (``benchmarks/pose_normal_limit.py``).
+            normal limit (``GateConfig.max_normal_deg``): on KITTI 04 with the mounting pitch stated
+            4 degrees wrong it keeps 50 of 50 pairs against 15 at 3 degrees, with the same
+            errors as with the pitch right (``benchmarks/pose_normal_limit.py``; with the pitch
+            right both limits keep 50, where the plain RANSAC of ``essential_estimator`` kept 46
+            at 3 degrees).
         dense_refine: refine the plane ``m = n / h`` by dense photometric alignment of the
             road trapezoid through the plane homography (coarse to fine, Gauss-Newton, Tukey,
             with a gain/bias brightness model). Uses every textured road pixel instead of the
@@ -65,7 +73,7 @@ class PoseEstimationConfig:
             ``max_speed_deviation`` (relative) from the median of the ok pairs within
             ``speed_window`` pairs of it (at least 4) is dropped as ``"inconsistent_speed"``.
         dense_tukey: Tukey (redescending) instead of Huber weights in the dense alignment. On
-            KITTI 04 Tukey keeps 50 of 50 pairs (scale error median 0.041, p90 0.130), Huber 44
+            KITTI 04 (measured with the plain RANSAC essential matrix) Tukey keeps 50 of 50 pairs (scale error median 0.041, p90 0.130), Huber 44
             (0.035, 0.101): Huber's pairs are a little better, Tukey's six more pass.
         dense_min_gradient: road pixels whose gradient magnitude (8-bit levels per px) is
             below this carry no information and are skipped.
@@ -85,6 +93,7 @@ class PoseEstimationConfig:
     fb_max_error_px: float = 0.5
     ransac_threshold_px: float = 1.0
     ransac_confidence: float = 0.999
+    essential_estimator: Literal["usac_accurate", "ransac"] = "usac_accurate"
     min_tracks: int = 40
     min_parallax_px: float = 1.0
     min_translation_parallax_px: float = 0.5

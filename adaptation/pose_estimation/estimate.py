@@ -15,6 +15,8 @@ from adaptation.pose_estimation.two_view import angle_deg, check_inputs, rigid, 
 
 __all__ = ["estimate_pair", "estimate_poses", "road_plane_from_pose"]
 
+_ESSENTIAL_METHODS = {"usac_accurate": cv2.USAC_ACCURATE, "ransac": cv2.RANSAC}
+
 
 def estimate_pair(
     frame_a: np.ndarray,
@@ -65,8 +67,8 @@ def estimate_pair(
 
     try:
         cv2.setRNGSeed(cfg.seed)
-        E, mask = cv2.findEssentialMat(pa, pb, K, method=cv2.RANSAC, prob=cfg.ransac_confidence,
-                                       threshold=cfg.ransac_threshold_px)
+        E, mask = cv2.findEssentialMat(pa, pb, K, method=_ESSENTIAL_METHODS[cfg.essential_estimator],
+                                       prob=cfg.ransac_confidence, threshold=cfg.ransac_threshold_px)
         if E is None or E.shape != (3, 3):
             return failed_pair("essential_matrix", parallax=float(np.median(flow)))
         n_good, R, t, mask2 = cv2.recoverPose(E, pa, pb, K, mask=mask.copy())

@@ -67,6 +67,36 @@ class TestEstimatePair:
             assert est.inliers >= PoseEstimationConfig().min_inliers and est.parallax_px > 1.0
             json.dumps(est.as_dict())
 
+    def test_refined_essential_matrix_beats_plain_ransac(self, clip):
+        # USAC's local optimisation and final inlier fit against the best minimal sample alone
+        frames, n_ref = clip
+
+        def direction_errors(estimator: str) -> list[float]:
+            cfg = PoseEstimationConfig(essential_estimator=estimator)
+            out = []
+            for k in range(N - 1):
+                est = estimate_pair(frames[k].image, frames[k + 1].image, frames[k].K, frames[k].camera_height, n_ref, cfg)
+                assert est.ok, est.reason
+                out.append(_dir_err_deg(est.T[:3, 3], _gt_rel(frames, k)[:3, 3]))
+            return out
+
+        refined, plain = direction_errors("usac_accurate"), direction_errors("ransac")
+        assert np.median(refined) < np.median(plain)
+        assert max(refined) < 1.5
+
+    def test_strided_intrinsics_give_the_same_pose(self, clip):
+        # OpenCV's USAC returns no model at all for a non-contiguous K; inputs are made contiguous
+        frames, n_ref = clip
+        K = frames[0].K
+        wide = np.zeros((3, 6))
+        wide[:, ::2] = K
+        strided = wide[:, ::2]
+        assert not strided.flags["C_CONTIGUOUS"]
+        a = estimate_pair(frames[0].image, frames[1].image, strided, frames[0].camera_height, n_ref)
+        b = estimate_pair(frames[0].image, frames[1].image, K, frames[0].camera_height, n_ref)
+        assert a.ok and b.ok
+        np.testing.assert_array_equal(a.T, b.T)
+
     def test_static_pair_fails(self, clip):
         frames, n_ref = clip
         img = frames[0].image
