@@ -69,9 +69,11 @@ class PoseEstimationConfig:
         consistent_tilt_deg: free dense fits beyond the normal limit that agree to within this
             (median angle to their mean, at least 3 of them) see a real tilt, and their pairs
             are dropped instead of scaled by the mounting normal's plane.
-        speed_window, max_speed_deviation: a pair whose metric step is more than
-            ``max_speed_deviation`` (relative) from the median of the ok pairs within
-            ``speed_window`` pairs of it (at least 4) is dropped as ``"inconsistent_speed"``.
+        speed_window, max_speed_deviation: a pair whose metric step per recorded frame is
+            more than ``max_speed_deviation`` (relative) from the straight line in log speed
+            that most of the ok pairs within ``speed_window`` pairs of it agree on (at least 5)
+            is dropped as ``"inconsistent_speed"``. 0.2 is 4.4 sd of KITTI 04's per-pair scale
+            noise (4.5 %) and half the smallest lock-on error seen (40 %).
         dense_tukey: Tukey (redescending) instead of Huber weights in the dense alignment. On
             KITTI 04 (measured with the plain RANSAC essential matrix) Tukey keeps 50 of 50 pairs (scale error median 0.041, p90 0.130), Huber 44
             (0.035, 0.101): Huber's pairs are a little better, Tukey's six more pass.
@@ -112,8 +114,8 @@ class PoseEstimationConfig:
     dense_min_gradient: float = 0.5
     dense_tukey: bool = True
     consistent_tilt_deg: float = 1.5
-    speed_window: int = 3
-    max_speed_deviation: float = 0.4
+    speed_window: int = 10
+    max_speed_deviation: float = 0.2
     max_speed: float = 6.0
     max_rotation_deg: float = 10.0
     min_image_side: int = 32

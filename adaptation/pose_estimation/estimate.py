@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 
@@ -247,27 +248,43 @@ def _drop_consistent_tilts(pairs: list[PairEstimate], normal_ref: np.ndarray,
 
 def _drop_inconsistent_speeds(pairs: list[PairEstimate], cfg: PoseEstimationConfig,
                               gaps: np.ndarray) -> list[PairEstimate]:
-    """Drop pairs whose metric step disagrees with its neighbours': a car does not change speed
-    by half between consecutive frames, a road plane that locked onto the wrong height does
-    (synthetic kitti-like drives: ratios of 1.6-2.4 to the true step among pairs around 1.0).
+    """Drop pairs whose metric step is out of line with the clip's speed profile: a car's speed
+    changes smoothly, a road plane that locked onto the wrong height does not, and such
+    lock-ons come in runs of neighbouring pairs as often as alone (synthetic kitti-like drives:
+    four consecutive pairs 1.4-1.7x the true step at the start of a clip).
 
-    A pair is dropped (reason ``"inconsistent_speed"``) when its step per recorded frame (its
-    scale over its ``gaps`` entry: keyframe pairs span different numbers of frames) is more than
-    ``cfg.max_speed_deviation`` (relative) from the median of the ok pairs within
-    ``cfg.speed_window`` pairs of it, itself left out; only with at least 4 such neighbours.
+    Speeds are steps per recorded frame (a pair's scale over its ``gaps`` entry: keyframe pairs
+    span different numbers of frames), placed at the pair's mid-time in recorded frames. For
+    each ok pair, the ok pairs within ``cfg.speed_window`` pairs of it (itself included, at
+    least 5) choose a straight line in log speed (steady acceleration): of the lines through
+    two of them, the one with the least squared residual truncated at
+    ``cfg.max_speed_deviation`` (relative; MSAC). The pair is dropped (reason
+    ``"inconsistent_speed"``) when it is off that line by more than the tolerance and the line
+    is within it for more than half of the window: a run of wrong pairs is outvoted while the
+    right ones are the majority, and a minority can never drop the rest.
     """
-    scales = np.array([p.scale if p.ok else np.nan for p in pairs]) / gaps
+    ok = np.array([p.ok for p in pairs], dtype=bool)
+    speed = np.array([p.scale if p.ok else np.nan for p in pairs]) / gaps
+    times = np.cumsum(gaps) - gaps / 2.0
+    ok &= np.isfinite(speed) & (speed > 0)
+    log_tol = math.log1p(cfg.max_speed_deviation)
     out = list(pairs)
-    for i, p in enumerate(pairs):
-        if not p.ok:
-            continue
+    for i in np.flatnonzero(ok):
         lo, hi = max(0, i - cfg.speed_window), min(len(pairs), i + cfg.speed_window + 1)
-        around = np.concatenate([scales[lo:i], scales[i + 1:hi]])
-        around = around[np.isfinite(around)]
-        if around.size < 4:
+        idx = lo + np.flatnonzero(ok[lo:hi])
+        if idx.size < 5:
             continue
-        ref = float(np.median(around))
-        if abs(scales[i] / ref - 1.0) > cfg.max_speed_deviation:
-            out[i] = replace(p, ok=False, reason="inconsistent_speed")
+        t, y = times[idx], np.log(speed[idx])
+        a, b = np.triu_indices(idx.size, k=1)
+        slope = (y[b] - y[a]) / (t[b] - t[a])
+        resid = np.abs(y[None, :] - (y[a][:, None] + slope[:, None] * (t[None, :] - t[a][:, None])))  # lines x pairs
+        inliers = resid <= log_tol
+        # MSAC (truncated squares), not a vote count: a steep line can take one wrong pair along
+        # with all the right ones at the edge of the tolerance and outvote the true profile
+        line = int(np.argmin((np.minimum(resid, log_tol) ** 2).sum(axis=1)))
+        votes = inliers.sum(axis=1)
+        if 2 * votes[line] <= idx.size:
+            continue  # no majority: a scatter this wide is not one wrong run
+        if not inliers[line, np.flatnonzero(idx == i)[0]]:
+            out[i] = replace(pairs[i], ok=False, reason="inconsistent_speed")
     return out
-

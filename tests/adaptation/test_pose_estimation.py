@@ -232,3 +232,16 @@ def test_mounting_fallbacks_are_undone_when_the_free_fits_agree_on_one_tilt() ->
     scattered = [_pair(1.0, "mounting", (math.sin(math.radians(a)), -1.0, 0.2 * (-1) ** k))
                  for k, a in enumerate((6, -9, 14, -20))]
     assert all(p.ok for p in _drop_consistent_tilts(scattered, n_ref, PoseEstimationConfig()))
+
+
+def test_a_run_of_locked_on_steps_is_outvoted_by_the_rest_of_the_clip() -> None:
+    from adaptation.pose_estimation.estimate import _drop_inconsistent_speeds
+
+    # the first four pairs locked onto a plane too low (kitti-like, world seed 1), then steady
+    scales = (1.44, 1.69, 1.51, 1.73, 1.0, 1.03, 0.98, 1.01, 1.0, 0.97, 1.02)
+    out = _drop_inconsistent_speeds([_pair(s) for s in scales], PoseEstimationConfig(), np.ones(len(scales)))
+    assert [p.ok for p in out] == [False] * 4 + [True] * 7
+    assert {p.reason for p in out[:4]} == {"inconsistent_speed"}
+    # without a majority on one line nothing is dropped
+    scatter = (1.0, 1.6, 0.7, 1.3, 0.8, 1.9, 1.15)
+    assert all(p.ok for p in _drop_inconsistent_speeds([_pair(s) for s in scatter], PoseEstimationConfig(), np.ones(7)))
