@@ -22,7 +22,7 @@ from safetensors.torch import load_file, save
 
 from adaptation.augment import base_training_augment
 from adaptation.losses import LossConfig
-from adaptation.step import StepResult, adaptation_step, apply_update, train_mode
+from adaptation.step import StepResult, adaptation_step, apply_update, compute_step_losses, train_mode
 from adaptation.triplets import SupervisedTargets, TripletSource
 from models.checkpoint import save_checkpoint
 from models.files import atomic_write_bytes
@@ -183,6 +183,32 @@ def supervised_gfm_step(model: torch.nn.Module, augment: Augment = base_training
         out = model(images)
         terms = supervised_loss(out.logits, out.normal, data.targets(indices), gamma_range, mcfg.alpha)
         return apply_update(terms["total"], optimizer, cfg.max_grad_norm, {k: float(v.detach()) for k, v in terms.items()})
+
+    return step
+
+
+def sim_to_real_step(model: torch.nn.Module, real: TripletSource, loss_cfg: LossConfig, real_weight: float,
+                     real_batch_size: int, augment: Augment = base_training_augment) -> StepFn:
+    """One update on both sides of the sim-to-real gap: :func:`supervised_gfm_step`'s loss on the
+    synthetic batch plus ``real_weight`` times the shared self-supervised objective
+    (:func:`adaptation.step.compute_step_losses`, the adaptation loop's) on ``real_batch_size``
+    triplets of the unlabeled real clips in ``real``, drawn from the same generator.
+    Logged terms: the supervised ones and the real objective's, prefixed ``real_``."""
+    mcfg = model.config
+    gamma_range = GammaRange(mcfg.gamma_min, mcfg.gamma_max)
+    device = next(model.parameters()).device
+
+    def step(data: TripletSource, indices: list[int], optimizer: torch.optim.Optimizer,
+             generator: torch.Generator, cfg: TrainConfig) -> StepResult:
+        train_mode(model, cfg.freeze_batchnorm)
+        out = model(augment(data.target_images(indices), generator))
+        terms = supervised_loss(out.logits, out.normal, data.targets(indices), gamma_range, mcfg.alpha)
+        real_terms = compute_step_losses(model, real.batch(_sample(len(real), real_batch_size, generator)).to(device),
+                                         loss_cfg)
+        total = terms["total"] + real_weight * real_terms.total
+        logged = {k: float(v.detach()) for k, v in terms.items()}
+        logged.update({f"real_{k}": v for k, v in real_terms.as_dict().items()}, total=float(total.detach()))
+        return apply_update(total, optimizer, cfg.max_grad_norm, logged)
 
     return step
 

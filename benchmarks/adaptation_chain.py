@@ -90,7 +90,7 @@ def main() -> None:
         accepted = outcome.gate is not None and outcome.gate.passed
         candidate = _score(outcome.model, held_out)
         row.update(candidate=candidate, accepted=accepted, gate_reasons=list(outcome.gate.reasons),
-                   triplets=outcome.source, seconds=time.perf_counter() - t0)
+                   gate_metrics=dict(outcome.gate.metrics), triplets=outcome.source, seconds=time.perf_counter() - t0)
         if accepted:
             adapted_on.append(j)
             production = outcome.model

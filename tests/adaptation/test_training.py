@@ -17,6 +17,7 @@ from adaptation.training import (
     load_training_state,
     make_optimizer,
     self_supervised_step,
+    sim_to_real_step,
     supervised_depth_step,
     supervised_gfm_step,
     train,
@@ -83,6 +84,28 @@ def test_supervised_steps_see_their_images_through_their_augmentation(dataset: T
     assert len(seen) == 4 and all(x.shape == (2, 3, H, W) for x in seen)
     assert len(fed) == 4 and all(not x.any() for x in fed)  # the networks saw what the augmentation returned
     assert all(0.0 <= float(x.min()) and float(x.max()) <= 1.0 and float(x.std()) > 0 for x in seen)
+
+
+def test_sim_to_real_step_trains_on_both_sides_at_once(dataset: TripletSource) -> None:
+    # the same clip stands in for the unlabeled real one: only its frames and poses are used there
+    torch.manual_seed(0)
+    model = build_model(GfMConfig(height=H, width=W))
+    real = dataset
+    summary = train(model, dataset, TrainConfig(steps=2, batch_size=2, freeze_batchnorm=False),
+                    sim_to_real_step(model, real, LossConfig(), real_weight=0.5, real_batch_size=1))
+    for h in summary.history:
+        assert h["total"] == pytest.approx(h["gamma_bce"] + h["normal"] + 0.5 * h["real_total"], rel=1e-5)
+        assert h["real_photo_depth"] > 0
+    # the real term changes the update: the same model, batch and draws with its weight 0 and 1
+    updated = []
+    for weight in (0.0, 1.0):
+        torch.manual_seed(1)
+        probe = build_model(GfMConfig(height=H, width=W))
+        opt = make_optimizer(probe, TrainConfig(steps=1))
+        step = sim_to_real_step(probe, real, LossConfig(), real_weight=weight, real_batch_size=1, augment=lambda x, g: x)
+        step(dataset, [0], opt, torch.Generator().manual_seed(0), TrainConfig(steps=1, freeze_batchnorm=False))
+        updated.append([p.detach().clone() for p in probe.parameters()])
+    assert any(not torch.equal(a, b) for a, b in zip(*updated))
 
 
 def test_callback_can_stop_a_run(dataset: TripletSource) -> None:
