@@ -173,18 +173,23 @@ Augment = Callable[[torch.Tensor, torch.Generator], torch.Tensor]
 def supervised_gfm_step(model: torch.nn.Module, augment: Augment = base_training_augment) -> StepFn:
     """Supervised updates of a GfM model on synthetic gamma and normal ground truth, on
     images through ``augment`` (default: colour jitter and the sensor model)."""
-    mcfg = model.config
-    gamma_range = GammaRange(mcfg.gamma_min, mcfg.gamma_max)
 
     def step(data: TripletSource, indices: list[int], optimizer: torch.optim.Optimizer,
              generator: torch.Generator, cfg: TrainConfig) -> StepResult:
-        train_mode(model, cfg.freeze_batchnorm)
-        images = augment(data.target_images(indices), generator)
-        out = model(images)
-        terms = supervised_loss(out.logits, out.normal, data.targets(indices), gamma_range, mcfg.alpha)
+        terms = _supervised_gfm_terms(model, data, indices, generator, cfg, augment)
         return apply_update(terms["total"], optimizer, cfg.max_grad_norm, {k: float(v.detach()) for k, v in terms.items()})
 
     return step
+
+
+def _supervised_gfm_terms(model: torch.nn.Module, data: TripletSource, indices: list[int], generator: torch.Generator,
+                          cfg: TrainConfig, augment: Augment) -> dict[str, torch.Tensor]:
+    """:func:`supervised_loss` of ``model`` (put in training mode) on the augmented targets ``indices``."""
+    train_mode(model, cfg.freeze_batchnorm)
+    out = model(augment(data.target_images(indices), generator))
+    mcfg = model.config
+    return supervised_loss(out.logits, out.normal, data.targets(indices), GammaRange(mcfg.gamma_min, mcfg.gamma_max),
+                           mcfg.alpha)
 
 
 def sim_to_real_step(model: torch.nn.Module, real: TripletSource, loss_cfg: LossConfig, real_weight: float,
@@ -194,15 +199,11 @@ def sim_to_real_step(model: torch.nn.Module, real: TripletSource, loss_cfg: Loss
     (:func:`adaptation.step.compute_step_losses`, the adaptation loop's) on ``real_batch_size``
     triplets of the unlabeled real clips in ``real``, drawn from the same generator.
     Logged terms: the supervised ones and the real objective's, prefixed ``real_``."""
-    mcfg = model.config
-    gamma_range = GammaRange(mcfg.gamma_min, mcfg.gamma_max)
     device = next(model.parameters()).device
 
     def step(data: TripletSource, indices: list[int], optimizer: torch.optim.Optimizer,
              generator: torch.Generator, cfg: TrainConfig) -> StepResult:
-        train_mode(model, cfg.freeze_batchnorm)
-        out = model(augment(data.target_images(indices), generator))
-        terms = supervised_loss(out.logits, out.normal, data.targets(indices), gamma_range, mcfg.alpha)
+        terms = _supervised_gfm_terms(model, data, indices, generator, cfg, augment)
         real_terms = compute_step_losses(model, real.batch(_sample(len(real), real_batch_size, generator)).to(device),
                                          loss_cfg)
         total = terms["total"] + real_weight * real_terms.total

@@ -7,9 +7,10 @@ For clips that come without poses. Per consecutive pair of frames ``(k, k+1)``:
    into frame ``k+1`` with pyramidal Lucas-Kanade and kept only if the backward track
    returns within ``fb_max_error_px``.
 2. **Rotation and translation direction**: ``cv2.findEssentialMat`` (USAC with local
-   optimisation and a final fit on all inliers, threshold in px at native resolution) and ``cv2.recoverPose`` (cheirality). OpenCV's ``(R, t)`` map a
-   point of the first camera into the second, ``P_{k+1} = R P_k + t``, which is exactly the
-   project's relative pose target -> source with target ``k`` and source ``k+1``.
+   optimisation and a final fit on all inliers, threshold in px at native resolution) and
+   ``cv2.recoverPose`` (cheirality). OpenCV's ``(R, t)`` map a point of the first camera
+   into the second, ``P_{k+1} = R P_k + t``, which is exactly the project's relative pose
+   target -> source with target ``k`` and source ``k+1``.
 3. **Metric scale from the road**: essential-matrix inliers in the road trapezoid are
    triangulated with ``|t| = 1``; a vectorised three-point RANSAC keeps only plane
    hypotheses whose up normal lies within ``max_normal_angle_deg`` of the mounting normal.

@@ -34,7 +34,7 @@ class PoseEstimationConfig:
             final least-squares fit on the inliers, GC-RANSAC) or ``"ransac"`` (the plain
             five-point RANSAC: the best minimal sample, never refined). On KITTI 04's 50 pairs
             USAC cuts the median translation-direction error from 0.79 to 0.28 degrees and the
-            speed ratio's bias from 0.974 to 0.989 (``benchmarks/pose_scale_sources.py``).
+            mean speed ratio from 0.974 to 0.990 (``benchmarks/pose_scale_sources.py``).
         min_tracks: fewer surviving tracks -> ``"textureless"`` / ``"few_tracks"``.
         min_parallax_px: median track length below this -> ``"static"`` (checked before the
             essential matrix, which is undefined without translation).
@@ -52,8 +52,8 @@ class PoseEstimationConfig:
         plane_iterations: plane RANSAC hypotheses.
         max_normal_angle_deg: road normal vs mounting normal; hypotheses beyond it are
             discarded and a final normal beyond it -> ``"road_normal"``. 5 degrees, the gate's
-            normal limit (``GateConfig.max_normal_deg``): on KITTI 04 with the mounting pitch stated
-            4 degrees wrong it keeps 50 of 50 pairs against 15 at 3 degrees, with the same
+            normal limit (``GateConfig.max_normal_deg``): on KITTI 04 with the mounting pitch
+            stated 4 degrees wrong it keeps 50 of 50 pairs against 15 at 3 degrees, with the same
             errors as with the pitch right (``benchmarks/pose_normal_limit.py``; with the pitch
             right both limits keep 50, where the plain RANSAC of ``essential_estimator`` kept 46
             at 3 degrees).
@@ -75,8 +75,9 @@ class PoseEstimationConfig:
             is dropped as ``"inconsistent_speed"``. 0.2 is 4.4 sd of KITTI 04's per-pair scale
             noise (4.5 %) and half the smallest lock-on error seen (40 %).
         dense_tukey: Tukey (redescending) instead of Huber weights in the dense alignment. On
-            KITTI 04 (measured with the plain RANSAC essential matrix) Tukey keeps 50 of 50 pairs (scale error median 0.041, p90 0.130), Huber 44
-            (0.035, 0.101): Huber's pairs are a little better, Tukey's six more pass.
+            KITTI 04 (measured with the plain RANSAC essential matrix) Tukey keeps 50 of 50
+            pairs (scale error median 0.041, p90 0.130), Huber 44 (0.035, 0.101): Huber's pairs
+            are a little better, Tukey's six more pass.
         dense_min_gradient: road pixels whose gradient magnitude (8-bit levels per px) is
             below this carry no information and are skipped.
         max_speed: plausible translation per frame (m); above -> ``"implausible_speed"``.
