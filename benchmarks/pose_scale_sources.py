@@ -3,17 +3,20 @@ for the ground truth's.
 
     python benchmarks/pose_scale_sources.py
 
-For every pair that ``estimate_pair`` passes, the road plane (``road_plane``, the estimator's
-own fit on the pair's tracks) is fitted four times: with the estimated rotation and translation
-direction, with the true rotation, with the true direction, and with both true (the plane fit
-alone). Each gives a metric step ``camera_height / h``; the report is its ratio to the true
-step (mean, median, sd). Sets: KITTI odometry 04 (all 51 frames, full resolution) and the
+For every pair that ``estimate_pair`` passes: its own metric step (``estimated``), then the
+road plane (``road_plane``, the estimator's fit, here on all the pair's tracks since the swapped
+poses have no inlier set of their own) refitted with the true rotation, with the true
+translation direction, and with both true (the plane fit alone). Each gives a metric step
+``camera_height / h``; the report is its ratio to the true step (mean, median, sd). For
+comparison, ``estimated_plain_ransac`` is the estimator's own step with
+``essential_estimator="ransac"`` (the plain RANSAC essential matrix it used before USAC). Sets: KITTI odometry 04 (all 51 frames, full resolution) and the
 synthetic kitti-like drive (world seed 100, 24 frames at 640x192).
 Writes benchmarks/results/pose_scale_sources.json.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,22 +28,33 @@ from adaptation.pose_estimation.road_plane import road_plane
 from adaptation.pose_estimation.tracking import gray, road_roi, track
 
 
+def _step(clip: Clip, k: int) -> float:
+    """The true metric step of pair ``k`` (m)."""
+    return float(np.linalg.norm((np.linalg.inv(clip.poses[k + 1]) @ clip.poses[k])[:3, 3]))
+
+
 def ratios(clip: Clip, cfg: PoseEstimationConfig) -> dict[str, dict[str, float]]:
     frames = [clip.load_image(i) for i in range(len(clip))]
     n_ref = clip.normal_ref if clip.normal_ref is not None else np.array([0.0, -1.0, 0.0])
-    found: dict[str, list[float]] = {"estimated": [], "true_rotation": [], "true_direction": [], "true_pose": []}
+    found: dict[str, list[float]] = {"estimated": [], "estimated_plain_ransac": [], "true_rotation": [],
+                                     "true_direction": [], "true_pose": []}
+    plain = replace(cfg, essential_estimator="ransac")
     for k in range(len(frames) - 1):
+        old = estimate_pair(frames[k], frames[k + 1], clip.K, clip.camera_height, n_ref, plain)
+        if old.ok:
+            found["estimated_plain_ransac"].append(old.scale / _step(clip, k))
         pair = estimate_pair(frames[k], frames[k + 1], clip.K, clip.camera_height, n_ref, cfg)
         if not pair.ok:
             continue
         T_gt = np.linalg.inv(clip.poses[k + 1]) @ clip.poses[k]
-        step = float(np.linalg.norm(T_gt[:3, 3]))
+        step = _step(clip, k)
         ga, gb = gray(frames[k]), gray(frames[k + 1])
         roi = road_roi(*ga.shape, cfg)
         pa, pb = track(ga, gb, roi, cfg)
         R_e, t_e = pair.T[:3, :3], pair.T[:3, 3] / np.linalg.norm(pair.T[:3, 3])
         R_g, t_g = T_gt[:3, :3], T_gt[:3, 3] / step
-        poses = {"estimated": (R_e, t_e), "true_rotation": (R_g, t_e), "true_direction": (R_e, t_g), "true_pose": (R_g, t_g)}
+        found["estimated"].append(pair.scale / step)
+        poses = {"true_rotation": (R_g, t_e), "true_direction": (R_e, t_g), "true_pose": (R_g, t_g)}
         for name, (R, t) in poses.items():
             plane = road_plane(clip.K, R, t, pa, pb, roi, n_ref, cfg, ga, gb)
             if not isinstance(plane, str):
@@ -56,7 +70,7 @@ def main() -> None:
     write_json(RESULTS / "pose_scale_sources.json", out)
     for name, rows in out.items():
         for pose, r in rows.items():
-            print(f"{name:20s} {pose:15s} {r['pairs']:3d} pairs: speed ratio mean {r['mean']:.4f} median {r['median']:.4f} "
+            print(f"{name:20s} {pose:22s} {r['pairs']:3d} pairs: speed ratio mean {r['mean']:.4f} median {r['median']:.4f} "
                   f"sd {r['sd']:.4f}")
 
 

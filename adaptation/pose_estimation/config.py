@@ -34,7 +34,7 @@ class PoseEstimationConfig:
             final least-squares fit on the inliers, GC-RANSAC) or ``"ransac"`` (the plain
             five-point RANSAC: the best minimal sample, never refined). On KITTI 04's 50 pairs
             USAC cuts the median translation-direction error from 0.79 to 0.28 degrees and the
-            mean speed ratio from 0.974 to 0.990 (``benchmarks/pose_scale_sources.py``).
+            mean speed ratio from 0.974 to 0.989 (``benchmarks/pose_scale_sources.py``).
         min_tracks: fewer surviving tracks -> ``"textureless"`` / ``"few_tracks"``.
         min_parallax_px: median track length below this -> ``"static"`` (checked before the
             essential matrix, which is undefined without translation).
@@ -72,8 +72,8 @@ class PoseEstimationConfig:
         speed_window, max_speed_deviation: a pair whose metric step per recorded frame is
             more than ``max_speed_deviation`` (relative) from the straight line in log speed
             that most of the ok pairs within ``speed_window`` pairs of it agree on (at least 5)
-            is dropped as ``"inconsistent_speed"``. 0.2 is 4.4 sd of KITTI 04's per-pair scale
-            noise (4.5 %) and half the smallest lock-on error seen (40 %).
+            is dropped as ``"inconsistent_speed"``. 0.2 is about 4 sd of KITTI 04's per-pair scale
+            noise (4.9 %) and under half the smallest lock-on error seen (44 %).
         dense_tukey: Tukey (redescending) instead of Huber weights in the dense alignment. On
             KITTI 04 (measured with the plain RANSAC essential matrix) Tukey keeps 50 of 50
             pairs (scale error median 0.041, p90 0.130), Huber 44 (0.035, 0.101): Huber's pairs

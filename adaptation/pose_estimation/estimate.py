@@ -278,13 +278,11 @@ def _drop_inconsistent_speeds(pairs: list[PairEstimate], cfg: PoseEstimationConf
         a, b = np.triu_indices(idx.size, k=1)
         slope = (y[b] - y[a]) / (t[b] - t[a])
         resid = np.abs(y[None, :] - (y[a][:, None] + slope[:, None] * (t[None, :] - t[a][:, None])))  # lines x pairs
-        inliers = resid <= log_tol
         # MSAC (truncated squares), not a vote count: a steep line can take one wrong pair along
         # with all the right ones at the edge of the tolerance and outvote the true profile
-        line = int(np.argmin((np.minimum(resid, log_tol) ** 2).sum(axis=1)))
-        votes = inliers.sum(axis=1)
-        if 2 * votes[line] <= idx.size:
+        on_line = resid[np.argmin((np.minimum(resid, log_tol) ** 2).sum(axis=1))] <= log_tol
+        if 2 * on_line.sum() <= idx.size:
             continue  # no majority: a scatter this wide is not one wrong run
-        if not inliers[line, np.flatnonzero(idx == i)[0]]:
+        if not on_line[idx == i][0]:
             out[i] = replace(pairs[i], ok=False, reason="inconsistent_speed")
     return out

@@ -30,7 +30,7 @@ def check_inputs(frame_a: np.ndarray, frame_b: np.ndarray, K: np.ndarray, normal
     a, b = np.asarray(frame_a), np.asarray(frame_b)
     if a.ndim not in (2, 3) or a.shape != b.shape:
         raise ValueError(f"frames: expected two (H, W, 3) images of one size, got {a.shape} and {b.shape}")
-    K = np.ascontiguousarray(K, dtype=np.float64)  # OpenCV's USAC silently fails on strided K
+    K = np.ascontiguousarray(K, dtype=np.float64)  # OpenCV's USAC finds no model for a row-padded K (a 3x3 view of a 3x4 P)
     if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise ValueError(f"K: expected finite (3, 3) intrinsics with fx, fy > 0, got {K.shape}")
     n = np.asarray(normal_ref, dtype=np.float64).reshape(-1)

@@ -85,12 +85,13 @@ class TestEstimatePair:
         assert max(refined) < 1.5
 
     def test_strided_intrinsics_give_the_same_pose(self, clip):
-        # OpenCV's USAC returns no model at all for a non-contiguous K; inputs are made contiguous
+        # OpenCV's USAC returns no model at all for K as a 3x3 view of a 3x4 projection matrix
+        # (how KITTI's calibration reads); inputs are made contiguous
         frames, n_ref = clip
         K = frames[0].K
-        wide = np.zeros((3, 6))
-        wide[:, ::2] = K
-        strided = wide[:, ::2]
+        projection = np.zeros((3, 4))
+        projection[:, :3] = K
+        strided = projection[:, :3]
         assert not strided.flags["C_CONTIGUOUS"]
         a = estimate_pair(frames[0].image, frames[1].image, strided, frames[0].camera_height, n_ref)
         b = estimate_pair(frames[0].image, frames[1].image, K, frames[0].camera_height, n_ref)
