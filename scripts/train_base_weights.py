@@ -114,6 +114,9 @@ def main() -> None:
                    help="the real clip's frames it may see (default 0 41: KITTI 04's 41-50 stay unseen)")
     p.add_argument("--real-weight", type=float, default=1.0)
     p.add_argument("--real-batch-size", type=int, default=2)
+    p.add_argument("--freeze-batchnorm", action="store_true",
+                   help="keep the --init model's BatchNorm statistics (they are otherwise re-estimated on every "
+                        "batch, real frames included when --real-clip is given)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", type=Path, required=True, help="fp16 safetensors to write")
     args = p.parse_args()
@@ -144,7 +147,7 @@ def main() -> None:
         real_note = (f"{args.real_clip.name} frames {start}-{stop - 1}, {len(real)} triplets, estimated poses, "
                      f"self-supervised x {args.real_weight}, batch {args.real_batch_size}")
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr,
-                      checkpoint_every=250, time_budget_s=args.time_budget, freeze_batchnorm=False, seed=args.seed,
+                      checkpoint_every=250, time_budget_s=args.time_budget, freeze_batchnorm=args.freeze_batchnorm, seed=args.seed,
                       normal_head_lr_scale=args.normal_head_lr_scale)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     work = args.out.with_suffix(".work.safetensors")

@@ -204,7 +204,10 @@ def estimate_poses(
         if progress is not None:
             progress(k + 1, n - 1)
     pairs = _drop_consistent_tilts(pairs, normal_ref, cfg)
-    pairs = _drop_inconsistent_speeds(pairs, cfg, np.ones(n - 1) if frame_gaps is None else np.asarray(frame_gaps, float))
+    gaps = np.ones(n - 1) if frame_gaps is None else np.asarray(frame_gaps, float)
+    pairs = _drop_inconsistent_speeds(pairs, cfg, gaps)
+    if cfg.smooth_speeds:
+        pairs = _smooth_speeds(pairs, cfg, gaps)
     ok = np.array([p.ok for p in pairs], dtype=bool)
     rel = []
     for k, p in enumerate(pairs):
@@ -263,10 +266,7 @@ def _drop_inconsistent_speeds(pairs: list[PairEstimate], cfg: PoseEstimationConf
     is within it for more than half of the window: a run of wrong pairs is outvoted while the
     right ones are the majority, and a minority can never drop the rest.
     """
-    ok = np.array([p.ok for p in pairs], dtype=bool)
-    speed = np.array([p.scale if p.ok else np.nan for p in pairs]) / gaps
-    times = np.cumsum(gaps) - gaps / 2.0
-    ok &= np.isfinite(speed) & (speed > 0)
+    speed, times, ok = _speed_profile(pairs, gaps)
     log_tol = math.log1p(cfg.max_speed_deviation)
     out = list(pairs)
     for i in np.flatnonzero(ok):
@@ -285,4 +285,45 @@ def _drop_inconsistent_speeds(pairs: list[PairEstimate], cfg: PoseEstimationConf
             continue  # no majority: a scatter this wide is not one wrong run
         if not on_line[idx == i][0]:
             out[i] = replace(pairs[i], ok=False, reason="inconsistent_speed")
+    return out
+
+
+def _speed_profile(pairs: list[PairEstimate], gaps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ok pairs' speeds (metric step per recorded frame), their mid-times in recorded frames
+    and the mask of pairs that have one."""
+    speed = np.array([p.scale if p.ok else np.nan for p in pairs]) / gaps
+    ok = np.array([p.ok for p in pairs], dtype=bool) & np.isfinite(speed) & (speed > 0)
+    return speed, np.cumsum(gaps) - gaps / 2.0, ok
+
+
+def _smooth_speeds(pairs: list[PairEstimate], cfg: PoseEstimationConfig, gaps: np.ndarray) -> list[PairEstimate]:
+    """Each ok pair's metric step replaced by the clip's local speed profile at its mid-time.
+
+    A pair's road-plane scale is noisy (KITTI 04: 4.9 % sd from pair to pair) while a car's
+    speed changes smoothly, so the ok pairs within ``cfg.speed_window`` pairs (at least 5, the
+    pair itself included) fit a straight line in log speed by iteratively reweighted least
+    squares (Huber weights at 1.345 x the residuals' MAD sigma), and the pair takes the line's
+    value at its own time; its direction and rotation are unchanged. Pairs with fewer
+    neighbours keep their own scale. Runs after :func:`_drop_inconsistent_speeds`, so a
+    lock-on run is gone before it can pull the line.
+    """
+    speed, times, ok = _speed_profile(pairs, gaps)
+    out = list(pairs)
+    for i in np.flatnonzero(ok):
+        lo, hi = max(0, i - cfg.speed_window), min(len(pairs), i + cfg.speed_window + 1)
+        idx = lo + np.flatnonzero(ok[lo:hi])
+        if idx.size < 5:
+            continue
+        X = np.stack([np.ones(idx.size), times[idx] - times[i]], axis=1)
+        y = np.log(speed[idx])
+        w = np.ones(idx.size)
+        for _ in range(10):
+            beta = np.linalg.lstsq(X * np.sqrt(w)[:, None], y * np.sqrt(w), rcond=None)[0]
+            res = np.abs(y - X @ beta)
+            u = res / (1.345 * (1.4826 * float(np.median(res)) + 1e-9))
+            w = np.where(u <= 1.0, 1.0, 1.0 / np.maximum(u, 1e-12))
+        scale = float(math.exp(beta[0]) * gaps[i])
+        T = pairs[i].T.copy()
+        T[:3, 3] *= scale / pairs[i].scale
+        out[i] = replace(pairs[i], T=T, scale=scale)
     return out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -246,3 +247,44 @@ def test_a_run_of_locked_on_steps_is_outvoted_by_the_rest_of_the_clip() -> None:
     # without a majority on one line nothing is dropped
     scatter = (1.0, 1.6, 0.7, 1.3, 0.8, 1.9, 1.15)
     assert all(p.ok for p in _drop_inconsistent_speeds([_pair(s) for s in scatter], PoseEstimationConfig(), np.ones(7)))
+
+
+def _moving_pair(scale: float):  # noqa: ANN202
+    """A pair stepping ``scale`` metres along a fixed oblique direction."""
+    direction = np.array([0.1, -0.05, -1.0]) / np.linalg.norm([0.1, -0.05, -1.0])
+    T = np.eye(4)
+    T[:3, 3] = scale * direction
+    return dataclasses.replace(_pair(scale), T=T)
+
+
+def test_speed_smoothing_removes_per_pair_scale_noise_and_keeps_a_steady_acceleration() -> None:
+    from adaptation.pose_estimation.estimate import _smooth_speeds
+
+    cfg = PoseEstimationConfig()
+    true = 1.2 * np.exp(0.015 * np.arange(30))  # a car speeding up steadily: a line in log speed
+    noisy = true * (1.0 + 0.05 * np.random.default_rng(0).standard_normal(30))
+    out = _smooth_speeds([_moving_pair(s) for s in noisy], cfg, np.ones(30))
+    smoothed = np.array([p.scale for p in out])
+    assert np.sqrt(np.mean((smoothed / true - 1) ** 2)) < 0.5 * np.sqrt(np.mean((noisy / true - 1) ** 2))
+    for p, s in zip(out, smoothed):  # the step is rescaled, its direction and rotation kept
+        np.testing.assert_allclose(np.linalg.norm(p.T[:3, 3]), s, rtol=1e-12)
+        np.testing.assert_allclose(p.T[:3, 3] / s, _moving_pair(1.0).T[:3, 3], atol=1e-12)
+    exact = _smooth_speeds([_moving_pair(s) for s in true], cfg, np.ones(30))
+    np.testing.assert_allclose([p.scale for p in exact], true, rtol=1e-9)
+    # keyframe pairs spanning 2 and 4 frames of a steady creep: speeds per recorded frame agree
+    gaps = np.array([2, 4, 2, 4, 2, 4, 2.0])
+    creep = _smooth_speeds([_moving_pair(0.1 * g) for g in gaps], cfg, gaps)
+    np.testing.assert_allclose([p.scale for p in creep], 0.1 * gaps, rtol=1e-9)
+
+
+def test_speed_smoothing_leaves_failed_pairs_and_short_clips_alone() -> None:
+    from adaptation.pose_estimation.config import failed_pair
+    from adaptation.pose_estimation.estimate import _smooth_speeds
+
+    cfg = PoseEstimationConfig()
+    short = [_moving_pair(s) for s in (1.0, 1.1, 0.9, 1.05)]  # under 5 ok pairs: nothing to fit
+    assert [p.scale for p in _smooth_speeds(short, cfg, np.ones(4))] == [1.0, 1.1, 0.9, 1.05]
+    pairs = [_moving_pair(s) for s in (1.0, 1.1, 0.9, 1.05, 0.95, 1.0)] + [failed_pair("static")]
+    out = _smooth_speeds(pairs, cfg, np.ones(7))
+    assert out[-1] is pairs[-1]
+    assert all(abs(p.scale - 1.0) < 0.06 for p in out[:-1])
