@@ -9,7 +9,9 @@ poses have no inlier set of their own) refitted with the true rotation, with the
 translation direction, and with both true (the plane fit alone). Each gives a metric step
 ``camera_height / h``; the report is its ratio to the true step (mean, median, sd). For
 comparison, ``estimated_plain_ransac`` is the estimator's own step with
-``essential_estimator="ransac"`` (the plain RANSAC essential matrix it used before USAC). Sets: KITTI odometry 04 (all 51 frames, full resolution) and the
+``essential_estimator="ransac"`` (the plain RANSAC essential matrix it used before USAC), and
+``estimated_clip`` the steps of ``estimate_poses`` over the whole clip (what adaptation uses:
+the pairs with the clip's speed checks and the sliding-window scale refinement). Sets: KITTI odometry 04 (all 51 frames, full resolution) and the
 synthetic kitti-like drive (world seed 100, 24 frames at 640x192).
 Writes benchmarks/results/pose_scale_sources.json.
 """
@@ -23,7 +25,7 @@ import numpy as np
 from benchmarks_common import KITTI, RESULTS, synthetic_clip, write_json
 
 from adaptation.data.clips import Clip, read_clip
-from adaptation.pose_estimation import PoseEstimationConfig, estimate_pair
+from adaptation.pose_estimation import PoseEstimationConfig, estimate_pair, estimate_poses
 from adaptation.pose_estimation.road_plane import road_plane
 from adaptation.pose_estimation.tracking import gray, road_roi, track
 
@@ -36,8 +38,10 @@ def _step(clip: Clip, k: int) -> float:
 def ratios(clip: Clip, cfg: PoseEstimationConfig) -> dict[str, dict[str, float]]:
     frames = [clip.load_image(i) for i in range(len(clip))]
     n_ref = clip.normal_ref if clip.normal_ref is not None else np.array([0.0, -1.0, 0.0])
-    found: dict[str, list[float]] = {"estimated": [], "estimated_plain_ransac": [], "true_rotation": [],
-                                     "true_direction": [], "true_pose": []}
+    found: dict[str, list[float]] = {"estimated": [], "estimated_plain_ransac": [], "estimated_clip": [],
+                                     "true_rotation": [], "true_direction": [], "true_pose": []}
+    clip_est = estimate_poses(frames, clip.K, clip.camera_height, n_ref, cfg)
+    found["estimated_clip"] = [p.scale / _step(clip, k) for k, p in enumerate(clip_est.pairs) if p.ok]
     plain = replace(cfg, essential_estimator="ransac")
     for k in range(len(frames) - 1):
         old = estimate_pair(frames[k], frames[k + 1], clip.K, clip.camera_height, n_ref, plain)

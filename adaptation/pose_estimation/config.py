@@ -75,10 +75,11 @@ class PoseEstimationConfig:
             is dropped as ``"inconsistent_speed"``. 0.2 is about 4 sd of KITTI 04's per-pair scale
             noise (4.9 %) and under half the smallest lock-on error seen (44 %).
         smooth_speeds: replace each ok pair's metric step by the robust straight line in log
-            speed that the ok pairs within ``speed_window`` pairs of it fit (Huber IRLS), after the
-            drop above: a sliding-window refinement of the per-pair road scale. On KITTI 04 it
-            cuts the per-pair speed-ratio sd from 0.049 to 0.022 (p90 error 0.076 -> 0.039); it
-            does not move the mean (0.989), which is a bias, not noise.
+            speed that the ok pairs within ``speed_window`` pairs of it fit (Huber, then Tukey
+            IRLS), after the drop above: a sliding-window refinement of the per-pair road scale.
+            On KITTI 04 it cuts the per-pair speed-ratio sd from 0.049 to 0.024 (scale error p90
+            0.076 -> 0.039) and moves the mean from 0.989 to 0.992 (``benchmarks/pose_benchmark.py``,
+            ``benchmarks/pose_scale_sources.py``).
         dense_tukey: Tukey (redescending) instead of Huber weights in the dense alignment. On
             KITTI 04 (measured with the plain RANSAC essential matrix) Tukey keeps 50 of 50
             pairs (scale error median 0.041, p90 0.130), Huber 44 (0.035, 0.101): Huber's pairs

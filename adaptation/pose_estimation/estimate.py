@@ -302,8 +302,9 @@ def _smooth_speeds(pairs: list[PairEstimate], cfg: PoseEstimationConfig, gaps: n
     A pair's road-plane scale is noisy (KITTI 04: 4.9 % sd from pair to pair) while a car's
     speed changes smoothly, so the ok pairs within ``cfg.speed_window`` pairs (at least 5, the
     pair itself included) fit a straight line in log speed by iteratively reweighted least
-    squares (Huber weights at 1.345 x the residuals' MAD sigma), and the pair takes the line's
-    value at its own time; its direction and rotation are unchanged. Pairs with fewer
+    squares (five rounds of Huber weights at 1.345 x the residuals' MAD sigma, then five of
+    Tukey's biweight at 4.685 sigma, so that a pair far off the line stops counting), and the
+    pair takes the line's value at its own time; its direction and rotation are unchanged. Pairs with fewer
     neighbours keep their own scale. Runs after :func:`_drop_inconsistent_speeds`, so a
     lock-on run is gone before it can pull the line.
     """
@@ -317,11 +318,14 @@ def _smooth_speeds(pairs: list[PairEstimate], cfg: PoseEstimationConfig, gaps: n
         X = np.stack([np.ones(idx.size), times[idx] - times[i]], axis=1)
         y = np.log(speed[idx])
         w = np.ones(idx.size)
-        for _ in range(10):
+        for it in range(10):
             beta = np.linalg.lstsq(X * np.sqrt(w)[:, None], y * np.sqrt(w), rcond=None)[0]
             res = np.abs(y - X @ beta)
-            u = res / (1.345 * (1.4826 * float(np.median(res)) + 1e-9))
-            w = np.where(u <= 1.0, 1.0, 1.0 / np.maximum(u, 1e-12))
+            sigma = 1.4826 * float(np.median(res)) + 1e-9
+            if it < 5:  # Huber from least squares, then Tukey: a locked-on pair gets no weight
+                w = np.minimum(1.0, 1.345 * sigma / np.maximum(res, 1e-12))
+            else:
+                w = np.clip(1.0 - (res / (4.685 * sigma)) ** 2, 0.0, None) ** 2
         scale = float(math.exp(beta[0]) * gaps[i])
         T = pairs[i].T.copy()
         T[:3, 3] *= scale / pairs[i].scale
