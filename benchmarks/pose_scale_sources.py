@@ -11,7 +11,8 @@ translation direction, and with both true (the plane fit alone). Each gives a me
 comparison, ``estimated_plain_ransac`` is the estimator's own step with
 ``essential_estimator="ransac"`` (the plain RANSAC essential matrix it used before USAC), and
 ``estimated_clip`` the steps of ``estimate_poses`` over the whole clip (what adaptation uses:
-the pairs with the clip's speed checks and the sliding-window scale refinement). Sets: KITTI odometry 04 (all 51 frames, full resolution) and the
+the pairs with the clip's speed checks), ``estimated_clip_smoothed`` the same with the
+sliding-window scale refinement (``smooth_speeds``, off by default). Sets: KITTI odometry 04 (all 51 frames, full resolution) and the
 synthetic kitti-like drive (world seed 100, 24 frames at 640x192).
 Writes benchmarks/results/pose_scale_sources.json.
 """
@@ -38,10 +39,11 @@ def _step(clip: Clip, k: int) -> float:
 def ratios(clip: Clip, cfg: PoseEstimationConfig) -> dict[str, dict[str, float]]:
     frames = [clip.load_image(i) for i in range(len(clip))]
     n_ref = clip.normal_ref if clip.normal_ref is not None else np.array([0.0, -1.0, 0.0])
-    found: dict[str, list[float]] = {"estimated": [], "estimated_plain_ransac": [], "estimated_clip": [],
-                                     "true_rotation": [], "true_direction": [], "true_pose": []}
-    clip_est = estimate_poses(frames, clip.K, clip.camera_height, n_ref, cfg)
-    found["estimated_clip"] = [p.scale / _step(clip, k) for k, p in enumerate(clip_est.pairs) if p.ok]
+    found: dict[str, list[float]] = {"estimated": [], "estimated_plain_ransac": [], "true_rotation": [],
+                                     "true_direction": [], "true_pose": []}
+    for name, clip_cfg in (("estimated_clip", cfg), ("estimated_clip_smoothed", replace(cfg, smooth_speeds=True))):
+        est = estimate_poses(frames, clip.K, clip.camera_height, n_ref, clip_cfg)
+        found[name] = [p.scale / _step(clip, k) for k, p in enumerate(est.pairs) if p.ok]
     plain = replace(cfg, essential_estimator="ransac")
     for k in range(len(frames) - 1):
         old = estimate_pair(frames[k], frames[k + 1], clip.K, clip.camera_height, n_ref, plain)

@@ -79,7 +79,11 @@ class PoseEstimationConfig:
             IRLS), after the drop above: a sliding-window refinement of the per-pair road scale.
             On KITTI 04 it cuts the per-pair speed-ratio sd from 0.049 to 0.024 (scale error p90
             0.076 -> 0.039) and moves the mean from 0.989 to 0.992 (``benchmarks/pose_benchmark.py``,
-            ``benchmarks/pose_scale_sources.py``).
+            ``benchmarks/pose_scale_sources.py``). Off by default: adapting on KITTI 04 with it
+            (3 seeds, 100 steps) ends at depth Abs Rel 0.147 +- 0.001 and a road normal 0.73 deg
+            off, against 0.141 +- 0.003 and 0.54 deg without; gamma 0.0149 against 0.0150, and
+            the held-out synthetic rigs unchanged. Better scales, worse adapted depth: not
+            understood (``docs/BENCHMARKS_FINDINGS.md``).
         dense_tukey: Tukey (redescending) instead of Huber weights in the dense alignment. On
             KITTI 04 (measured with the plain RANSAC essential matrix) Tukey keeps 50 of 50
             pairs (scale error median 0.041, p90 0.130), Huber 44 (0.035, 0.101): Huber's pairs
@@ -122,7 +126,7 @@ class PoseEstimationConfig:
     dense_tukey: bool = True
     consistent_tilt_deg: float = 1.5
     speed_window: int = 10
-    smooth_speeds: bool = True
+    smooth_speeds: bool = False
     max_speed_deviation: float = 0.2
     max_speed: float = 6.0
     max_rotation_deg: float = 10.0
