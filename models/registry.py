@@ -34,6 +34,7 @@ from models.posenet import PoseNet
 
 __all__ = [
     "DEFAULT_VARIANT",
+    "SYNTHETIC_BASE_WEIGHTS",
     "VARIANTS",
     "build_model",
     "default_weights_path",
@@ -45,6 +46,11 @@ __all__ = [
 DEFAULT_VARIANT = "gfm-effnet-lite0"
 
 _WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+
+SYNTHETIC_BASE_WEIGHTS = _WEIGHTS_DIR / f"{DEFAULT_VARIANT}-synthetic.safetensors"
+"""The default variant's base before its self-supervised real-data phase (synthetic frames only,
+docs/MODEL_CARD.md): the parent for tests and benchmarks that adapt on KITTI 04, whose frames
+0-40 the shipped default has seen."""
 
 
 def list_variants() -> list[str]:

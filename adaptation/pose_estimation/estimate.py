@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import replace
 
 import cv2
@@ -269,11 +269,7 @@ def _drop_inconsistent_speeds(pairs: list[PairEstimate], cfg: PoseEstimationConf
     speed, times, ok = _speed_profile(pairs, gaps)
     log_tol = math.log1p(cfg.max_speed_deviation)
     out = list(pairs)
-    for i in np.flatnonzero(ok):
-        lo, hi = max(0, i - cfg.speed_window), min(len(pairs), i + cfg.speed_window + 1)
-        idx = lo + np.flatnonzero(ok[lo:hi])
-        if idx.size < 5:
-            continue
+    for i, idx in _speed_windows(ok, cfg.speed_window):
         t, y = times[idx], np.log(speed[idx])
         a, b = np.triu_indices(idx.size, k=1)
         slope = (y[b] - y[a]) / (t[b] - t[a])
@@ -296,6 +292,16 @@ def _speed_profile(pairs: list[PairEstimate], gaps: np.ndarray) -> tuple[np.ndar
     return speed, np.cumsum(gaps) - gaps / 2.0, ok
 
 
+def _speed_windows(ok: np.ndarray, window: int) -> Iterator[tuple[int, np.ndarray]]:
+    """Each ok pair's index with the indices of the ok pairs within ``window`` pairs of it (itself
+    included); pairs with fewer than 5 such neighbours are left out: too few to fit a line."""
+    for i in np.flatnonzero(ok):
+        lo, hi = max(0, i - window), min(ok.size, i + window + 1)
+        idx = lo + np.flatnonzero(ok[lo:hi])
+        if idx.size >= 5:
+            yield int(i), idx
+
+
 def _smooth_speeds(pairs: list[PairEstimate], cfg: PoseEstimationConfig, gaps: np.ndarray) -> list[PairEstimate]:
     """Each ok pair's metric step replaced by the clip's local speed profile at its mid-time.
 
@@ -310,11 +316,7 @@ def _smooth_speeds(pairs: list[PairEstimate], cfg: PoseEstimationConfig, gaps: n
     """
     speed, times, ok = _speed_profile(pairs, gaps)
     out = list(pairs)
-    for i in np.flatnonzero(ok):
-        lo, hi = max(0, i - cfg.speed_window), min(len(pairs), i + cfg.speed_window + 1)
-        idx = lo + np.flatnonzero(ok[lo:hi])
-        if idx.size < 5:
-            continue
+    for i, idx in _speed_windows(ok, cfg.speed_window):
         X = np.stack([np.ones(idx.size), times[idx] - times[i]], axis=1)
         y = np.log(speed[idx])
         w = np.ones(idx.size)

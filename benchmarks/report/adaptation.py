@@ -14,10 +14,10 @@ from .runs import MODES, SEEDS, TARGETS, Runs
 from .targets import target_table
 
 COMMANDS = (
-    "OMP_NUM_THREADS=1 python benchmarks/adaptation_benchmark.py --targets kitti "
-    "--baseline models/weights/depth-lite-mono-8m.safetensors --steps 100",
-    "OMP_NUM_THREADS=1 python benchmarks/adaptation_benchmark.py --targets low-pitched-bumpy "
-    "high-wide-potholes --steps 100",
+    "OMP_NUM_THREADS=1 python benchmarks/adaptation_benchmark.py --gfm models/weights/gfm-effnet-lite0-synthetic.safetensors "
+    "--targets kitti --baseline models/weights/depth-lite-mono-8m.safetensors --steps 100",
+    "OMP_NUM_THREADS=1 python benchmarks/adaptation_benchmark.py --gfm models/weights/gfm-effnet-lite0-synthetic.safetensors "
+    "--targets low-pitched-bumpy high-wide-potholes --steps 100",
 )
 
 
@@ -28,7 +28,9 @@ def adaptation_section(runs: Runs, img: Path) -> list[str]:
     expected = (len(TARGETS) * len(MODES) + 1) * len(SEEDS)
     out = ["## Adaptation, pose modes side by side", "",
            "Each run (`--adapt-mode full`: every weight; the adapter runs are in the next section) adapts the "
-           "shipped base `gfm-effnet-lite0` (320x96 input) for 100 steps through "
+           "synthetic-only base `gfm-effnet-lite0-synthetic` (320x96 input; the default before the "
+           "self-supervised real-data phase on KITTI 04 frames 0-40, which the shipped default has seen: its "
+           "own runs are in `benchmarks/results/adaptation-real-phase-base/` and `docs/MODEL_CARD.md`) for 100 steps through "
            "`adaptation.adapt.adapt` (the code `gfm adapt` and the service worker run: triplet source, loop, "
            "gate), with ground-truth (*given*), *estimated* (`adaptation.pose_estimation`) or *learned* poses "
            "(a PoseNet anchored to the estimated metric poses), seeds 0, 1, 2. Synthetic targets adapt on a "

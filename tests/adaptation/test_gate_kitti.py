@@ -1,7 +1,7 @@
 """The gate on real footage, in the default suite: KITTI odometry 04 (frames 0-40, poses estimated
 as for any pose-less clip, ``../shared/data`` beside the clone or ``GFM_KITTI_DIR``; skipped
-without it). The shipped base adapted for 20 steps is better on the LiDAR ground truth of frames
-41-50, which it never saw, and
+without it). The synthetic-only base (the shipped default has seen frames 0-40 in its real-data
+phase) adapted for 20 steps is better on the LiDAR ground truth of frames 41-50, which it never saw, and
 the gate accepts it with its default thresholds; the same candidate with its gamma halved (objects
 half as tall, the road unchanged) is rejected by the photometric check."""
 
@@ -22,7 +22,7 @@ from adaptation.training import TrainConfig
 from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, TripletSource
 from models.checkpoint import load_checkpoint
 from models.gfm import NUM_SCALES, GfMOutput
-from models.registry import default_weights_path
+from models.registry import SYNTHETIC_BASE_WEIGHTS
 
 KITTI = Path(os.environ.get("GFM_KITTI_DIR") or Path(__file__).resolve().parents[3] / "shared" / "data"
              / "kitti-odometry-04")
@@ -44,7 +44,7 @@ class Halved(torch.nn.Module):
 @pytest.fixture(scope="module")
 def adapted():  # noqa: ANN201
     torch.manual_seed(0)
-    parent = load_checkpoint(default_weights_path()).model.eval()
+    parent = load_checkpoint(SYNTHETIC_BASE_WEIGHTS).model.eval()
     kitti = read_clip(KITTI)
     source = TripletSource([ClipFrames.from_clip(kitti.frames(0, 41))], (parent.config.width, parent.config.height),
                            SourceConfig(pose_mode=PoseMode.estimated))

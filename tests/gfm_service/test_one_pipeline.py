@@ -30,7 +30,7 @@ THREADS = 2
 
 @pytest.fixture(scope="module")
 def frame(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndarray, float]:
-    f = render_clip("kitti-like", 3, seed=1, width=400, height=120)[1]
+    f = render_clip("high-wide-potholes", 3, seed=1, width=400, height=120)[1]  # a fifth of it sky
     path = tmp_path_factory.mktemp("frame") / "frame.png"
     assert cv2.imwrite(str(path), cv2.cvtColor(f.image, cv2.COLOR_RGB2BGR))
     return path, f.K, float(f.camera_height)

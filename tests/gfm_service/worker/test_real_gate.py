@@ -1,6 +1,8 @@
 """The service's accept path with the real gate (its default thresholds, no relaxed settings):
 KITTI odometry 04 frames 0-40 with their poses, posted as a clip, adapted for 20 steps by the
-worker; the gate accepts, the job promotes the version, and inference answers with it. Skipped
+worker; the gate accepts, the job promotes the version, and inference answers with it. The base is
+the synthetic-only file (``models/weights/gfm-effnet-lite0-synthetic.safetensors``): the shipped
+default has seen these frames in its real-data phase, so nothing is left there to adapt. Skipped
 without the KITTI sample (``../shared/data`` beside the clone, or ``GFM_KITTI_DIR``)."""
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from gfm_service.app import create_app
 from gfm_service.schemas.adaptations import JobState
 from gfm_service.services import jobs as job_states
 from gfm_service.worker.process import run_job
+from models.registry import SYNTHETIC_BASE_WEIGHTS
 from service_support import camera_body, make_settings, png, zip_bytes
 
 KITTI = Path(os.environ.get("GFM_KITTI_DIR") or Path(__file__).resolve().parents[4] / "shared" / "data"
@@ -26,7 +29,8 @@ pytestmark = pytest.mark.skipif(not (KITTI / "calib.txt").exists(), reason=f"KIT
 def test_a_real_gate_accepts_kitti_adaptation_and_the_service_serves_it(tmp_path: Path) -> None:
     clip = read_clip(KITTI).frames(0, 41)
     # the checkpoint's own input size and the default gate: nothing relaxed
-    settings = make_settings(tmp_path, model_width=None, model_height=None, max_upload_bytes=256 * 1024 * 1024)
+    settings = make_settings(tmp_path, model_width=None, model_height=None, max_upload_bytes=256 * 1024 * 1024,
+                             base_weights=SYNTHETIC_BASE_WEIGHTS)
     with TestClient(create_app(settings, start_runner=False)) as client:
         body = camera_body(clip.K, clip.width, clip.height, clip.camera_height)
         assert client.put("/v1/cameras/kitti", json=body).status_code == 201
