@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from adaptation.batch import TripletBatch
 from adaptation.gate import GateConfig, GateResult, evaluate_gate, load_canary
 from adaptation.losses import LossConfig
 from adaptation.training import Callback, ShouldStop, TrainConfig, TrainSummary, self_supervised_step, train
@@ -161,7 +162,7 @@ class AdapterStart:
 
 def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
           callbacks: list[Callback] | None = None, should_stop: ShouldStop | None = None,
-          start: AdapterStart | None = None) -> AdaptOutcome:
+          start: AdapterStart | None = None, reference: TripletBatch | None = None) -> AdaptOutcome:
     """Adapt a copy of ``parent`` on ``source``'s training triplets, then gate it on the
     held-out ones.
 
@@ -174,6 +175,9 @@ def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
         should_stop: before every step (cancellation).
         start: in adapter mode, when ``parent`` is itself an adapter on a base: that base and
             adapter (``parent`` is their merged network, what the gate compares with).
+        reference: the camera's reference triplets for the gate's ``reference_photometric``
+            check (:func:`adaptation.gate.reference_batch` of the held-out batches of the jobs
+            that made ``parent``); None skips it.
 
     Returns:
         :class:`AdaptOutcome`. Deterministic given ``cfg.train.seed`` on one thread.
@@ -203,5 +207,5 @@ def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
     gate = None
     if source.heldout:
         canary = load_canary() if cfg.use_canary else None
-        gate = evaluate_gate(model, parent, source.heldout_batch(), cfg.loss, cfg.gate, canary)
+        gate = evaluate_gate(model, parent, source.heldout_batch(), cfg.loss, cfg.gate, canary, reference)
     return AdaptOutcome(model=model, posenet=posenet, summary=summary, gate=gate, source=source.report, adapter=adapter)

@@ -15,13 +15,19 @@ With ``--replay N``, each job also trains on the last N chunks that production w
 on (the accepted jobs' chunks, as CoMoDA replays past samples): its triplets, and so its
 held-out split and the gate's verdict, span old frames as well as new ones.
 
-Writes ``benchmarks/results/adaptation-chain/<domain>-seed<S>[-replay<N>].json``.
+With ``--reference N``, the gate also scores each candidate on up to N reference triplets: the
+held-out triplets of the accepted jobs so far, spread over them
+(:func:`adaptation.gate.reference_batch`), and refuses a candidate whose photometric error there
+rises more than ``--reference-margin`` over production's (``inf``: record it, never refuse).
+
+Writes ``benchmarks/results/adaptation-chain/<domain>-seed<S>[-replay<N>][-ref<N>-m<M>].json``.
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
+import math
 import time
 from pathlib import Path
 
@@ -29,7 +35,9 @@ import torch
 from benchmarks_common import RESULTS, summarise, synthetic_clip, write_json
 
 from adaptation.adapt import AdaptConfig, AdapterStart, adapt
+from adaptation.batch import TripletBatch
 from adaptation.evaluation.evaluate import EvalConfig, evaluate_model
+from adaptation.gate import GateConfig, reference_batch
 from adaptation.training import TrainConfig
 from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, StaticClipError, TripletSource
 from models.adapters import Adapter
@@ -43,10 +51,10 @@ def _score(model: torch.nn.Module, clip) -> dict:  # noqa: ANN001
 
 
 def _job(parent: torch.nn.Module, start: AdapterStart | None, clips: list[ClipFrames], size: tuple[int, int],
-         steps: int, seed: int):  # noqa: ANN202
+         steps: int, seed: int, gate: GateConfig, reference: TripletBatch | None = None):  # noqa: ANN202
     source = TripletSource(clips, size, SourceConfig(pose_mode=PoseMode.estimated))
-    cfg = AdaptConfig(train=TrainConfig(steps=steps, seed=seed, checkpoint_every=10**9))
-    return adapt(parent, source, cfg, start=start)
+    cfg = AdaptConfig(train=TrainConfig(steps=steps, seed=seed, checkpoint_every=10**9), gate=gate)
+    return adapt(parent, source, cfg, start=start, reference=reference), source.heldout_batch()
 
 
 def main() -> None:
@@ -59,6 +67,11 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--replay", type=int, default=0, metavar="N",
                    help="each job also trains on the last N chunks production was adapted on (0: none)")
+    p.add_argument("--reference", type=int, default=0, metavar="N",
+                   help="the gate also scores up to N held-out triplets of the accepted jobs so far (0: none)")
+    p.add_argument("--reference-margin", type=float, default=GateConfig.reference_margin,
+                   help="allowed relative rise of the reference photometric error (inf: record only)")
+    p.add_argument("--no-one-job", action="store_true", help="skip the single job on every chunk")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--data", type=Path, default=Path("runs/bench-data"))
     p.add_argument("--out", type=Path, default=RESULTS / "adaptation-chain")
@@ -74,7 +87,8 @@ def main() -> None:
     chunks = [ClipFrames.from_clip(drive.frames(j * per, (j + 1) * per)) for j in range(args.jobs)]
 
     base_score = _score(base, held_out)
-    production, start, rows, adapted_on = base, None, [], []
+    gate = GateConfig(reference_margin=args.reference_margin)
+    production, start, rows, adapted_on, references = base, None, [], [], []
     print(f"base: {base_score}", flush=True)
     for j, chunk in enumerate(chunks):
         t0 = time.perf_counter()
@@ -82,7 +96,9 @@ def main() -> None:
         row: dict[str, object] = {"job": j, "frames": [j * per, (j + 1) * per], "replayed_chunks": replayed,
                                   "before": _score(production, held_out)}
         try:
-            outcome = _job(production, start, [chunk] + [chunks[k] for k in replayed], size, args.steps, args.seed + j)
+            reference = reference_batch(references, args.reference) if args.reference > 0 else None
+            outcome, heldout = _job(production, start, [chunk] + [chunks[k] for k in replayed], size, args.steps,
+                                    args.seed + j, gate, reference)
         except StaticClipError as e:
             row.update(refused=str(e), accepted=False, after=row["before"])
             rows.append(row)
@@ -93,6 +109,7 @@ def main() -> None:
                    gate_metrics=dict(outcome.gate.metrics), triplets=outcome.source, seconds=time.perf_counter() - t0)
         if accepted:
             adapted_on.append(j)
+            references.append(heldout)
             production = outcome.model
             start = AdapterStart(base=base, adapter=Adapter(tensors=outcome.adapter, base_sha256=base_sha,
                                                             config=outcome.model.config, provenance={}))
@@ -101,14 +118,19 @@ def main() -> None:
         print(f"job {j}: candidate {candidate} {'ACCEPTED' if accepted else 'rejected'}; production {row['after']} "
               f"({row['seconds']:.0f} s)", flush=True)
 
-    t0 = time.perf_counter()
-    single = _job(base, None, chunks, size, args.steps * args.jobs, args.seed)
-    one_job = {"candidate": _score(single.model, held_out), "accepted": single.gate is not None and single.gate.passed,
-               "gate_reasons": list(single.gate.reasons), "seconds": time.perf_counter() - t0}
-    print(f"one job on every chunk: {one_job}", flush=True)
+    one_job = None
+    if not args.no_one_job:
+        t0 = time.perf_counter()
+        single, _ = _job(base, None, chunks, size, args.steps * args.jobs, args.seed, gate)
+        one_job = {"candidate": _score(single.model, held_out), "gate_reasons": list(single.gate.reasons),
+                   "accepted": single.gate is not None and single.gate.passed, "seconds": time.perf_counter() - t0}
+        print(f"one job on every chunk: {one_job}", flush=True)
     tag = f"-replay{args.replay}" if args.replay > 0 else ""
+    tag += f"-ref{args.reference}-m{args.reference_margin:g}" if args.reference > 0 else ""
     write_json(args.out / f"{args.domain}-seed{args.seed}{tag}.json", {
         "domain": args.domain, "frames": args.frames, "jobs": args.jobs, "steps_per_job": args.steps, "replay": args.replay,
+        "reference": args.reference,
+        "reference_margin": args.reference_margin if math.isfinite(args.reference_margin) else None,
         "seed": args.seed, "base": base_score, "chain": rows, "one_job": one_job,
         "final_production": rows[-1]["after"] if rows else base_score})
 

@@ -151,6 +151,10 @@ class Settings(BaseSettings):
     gate_canary_margin: float = Field(GateConfig.canary_margin, ge=0, description="allowed relative rise of the canary gamma error")
     gate_canary_depth_margin: float = Field(GateConfig.canary_depth_margin, ge=0, description="allowed relative rise of the canary depth error")
     gate_canary: bool = Field(True, description="score the shipped synthetic canary")
+    gate_reference_jobs: int = Field(4, ge=0, description="earlier jobs of the parent's lineage whose held-out "
+                                     "triplets the gate scores again (the camera's reference; 0: none)")
+    gate_reference_margin: float = Field(GateConfig.reference_margin, ge=0, description="allowed relative rise of "
+                                         "the photometric error on the reference triplets (inf: record, never refuse)")
 
     log_json: bool = True
     log_level: str = "INFO"
@@ -211,6 +215,7 @@ class Settings(BaseSettings):
             max_road_gamma_gradient=self.gate_max_road_gamma_gradient,
             canary_margin=self.gate_canary_margin,
             canary_depth_margin=self.gate_canary_depth_margin,
+            reference_margin=self.gate_reference_margin,
         )
 
     @property

@@ -8,34 +8,37 @@ the same fixed poses (given or estimated; never a co-trained PoseNet, which woul
 the candidate), and the candidate passes only if every check below passes. Each check is
 reported with its number and its threshold (:class:`GateCheck`).
 
-=====================  ==========================================================================
-check                  passes when
-=====================  ==========================================================================
-``finite_weights``     no parameter or buffer of the candidate holds NaN / inf (value: count)
-``weights_changed``    at least one tensor differs from the parent's (value: count); a candidate
-                       bitwise identical to its parent had no applied step and is no new version
-``finite_outputs``     every held-out gamma / normal and the photometric error are finite
-``photometric``        relative gain ``(e_parent - e_cand) / e_parent > margin`` (strict: ties
-                       fail); ``e`` is the depth-path min-reprojection error of ``L_photo``
-                       (:func:`adaptation.step.photometric_maps`, one forward, no_grad, fixed
-                       seed) averaged over the pixels that *both* networks' masks keep (in-image,
-                       auto-masked: :func:`common_mask_errors`; its share is reported)
-``normal``             predicted normal within ``max_normal_deg`` of ``heldout.normal_ref``
-``plane_height``       road plane: depth from the predicted gamma and normal, road ROI pixels
-                       back-projected, RANSAC plane; its camera height over
-                       ``heldout.camera_height`` within ``1 +- height_tolerance`` and no more
-                       than ``height_worsening`` further from 1 than the parent's
-``plane_normal``       that RANSAC plane's normal within ``plane_normal_tolerance_deg`` of the
-                       normal head's prediction (or no further than the parent's, if it is over)
-``road_gamma_flat``    median over ROI pixels of ``max(|dg/du| f_x, |dg/dv| f_y)`` (the local
-                       tilt of the road surface implied by gamma, about radians; central
-                       differences over +-W/32 px) below ``max_road_gamma_gradient`` (or no
-                       higher than the parent's, if it is over: a candidate is not refused for
-                       what production already does, measured on a creeping kitti-like drive
-                       where the base sits at 0.37 and a better candidate at 0.26)
-``canary_gamma``       canary gamma Abs Diff <= parent's ``* (1 + canary_margin) + floor``
-``canary_depth``       canary depth Abs Rel <= parent's ``* (1 + canary_depth_margin) + floor``
-=====================  ==========================================================================
+==========================  ==========================================================================
+check                       passes when
+==========================  ==========================================================================
+``finite_weights``          no parameter or buffer of the candidate holds NaN / inf (value: count)
+``weights_changed``         at least one tensor differs from the parent's (value: count); a candidate
+                            bitwise identical to its parent had no applied step and is no new version
+``finite_outputs``          every held-out gamma / normal and the photometric error are finite
+``photometric``             relative gain ``(e_parent - e_cand) / e_parent > margin`` (strict: ties
+                            fail); ``e`` is the depth-path min-reprojection error of ``L_photo``
+                            (:func:`adaptation.step.photometric_maps`, one forward, no_grad, fixed
+                            seed) averaged over the pixels that *both* networks' masks keep (in-image,
+                            auto-masked: :func:`common_mask_errors`; its share is reported)
+``reference_photometric``   with a reference (held-out triplets of the jobs that made the parent,
+                            :func:`reference_batch`): the candidate's error there, on the common mask,
+                            at most ``reference_margin`` above the parent's (relative); else skipped
+``normal``                  predicted normal within ``max_normal_deg`` of ``heldout.normal_ref``
+``plane_height``            road plane: depth from the predicted gamma and normal, road ROI pixels
+                            back-projected, RANSAC plane; its camera height over
+                            ``heldout.camera_height`` within ``1 +- height_tolerance`` and no more
+                            than ``height_worsening`` further from 1 than the parent's
+``plane_normal``            that RANSAC plane's normal within ``plane_normal_tolerance_deg`` of the
+                            normal head's prediction (or no further than the parent's, if it is over)
+``road_gamma_flat``         median over ROI pixels of ``max(|dg/du| f_x, |dg/dv| f_y)`` (the local
+                            tilt of the road surface implied by gamma, about radians; central
+                            differences over +-W/32 px) below ``max_road_gamma_gradient`` (or no
+                            higher than the parent's, if it is over: a candidate is not refused for
+                            what production already does, measured on a creeping kitti-like drive
+                            where the base sits at 0.37 and a better candidate at 0.26)
+``canary_gamma``            canary gamma Abs Diff <= parent's ``* (1 + canary_margin) + floor``
+``canary_depth``            canary depth Abs Rel <= parent's ``* (1 + canary_depth_margin) + floor``
+==========================  ==========================================================================
 
 Each geometric number is the median over the held-out frames where it was measured, and a
 check fails when fewer than half were (:func:`_robust`): one frame with a truck, the bonnet or a
@@ -83,6 +86,7 @@ from adaptation.gate.evaluate import (
     plane_height_allowed,
 )
 from adaptation.gate.photometric_score import common_mask_errors
+from adaptation.gate.reference import reference_batch
 from adaptation.gate.road_geometry import road_geometry
 
 __all__ = [
@@ -99,5 +103,6 @@ __all__ = [
     "no_worse_than",
     "nonfinite_tensors",
     "plane_height_allowed",
+    "reference_batch",
     "road_geometry",
 ]

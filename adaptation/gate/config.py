@@ -8,8 +8,8 @@ from dataclasses import dataclass
 __all__ = ["CHECK_NAMES", "GateConfig"]
 
 CHECK_NAMES = (
-    "finite_weights", "weights_changed", "finite_outputs", "photometric", "normal", "plane_height",
-    "plane_normal", "road_gamma_flat", "canary_gamma", "canary_depth",
+    "finite_weights", "weights_changed", "finite_outputs", "photometric", "reference_photometric", "normal",
+    "plane_height", "plane_normal", "road_gamma_flat", "canary_gamma", "canary_depth",
 )
 """Every check, in report order."""
 
@@ -27,6 +27,14 @@ class GateConfig:
             re-expressed plane) fails; 0.5 % is well above the run-to-run noise of the fixed-seed
             score (exactly 0 on identical weights) and far below what a real adaptation gains
             (tens of percent on a new camera). Negative values tolerate a loss.
+        reference_margin: largest relative rise of the photometric error on the camera's
+            reference triplets (held-out triplets of the jobs that made production, kept
+            across jobs; :func:`adaptation.gate.reference_batch`) over the parent's: ``(e_cand
+            - e_parent) / e_parent <= reference_margin``. The held-out gain is scored on the new
+            clip's road alone; a candidate that wins there by forgetting the road production was
+            adapted on loses here. Skipped (passing) when the gate is given no reference. Default
+            ``inf``: recorded in every report, never a refusal, until a chain of jobs shows a
+            limit that refuses the bad candidates and keeps the good ones (``docs/BENCHMARKS.md``).
         max_normal_deg: largest angle (degrees) between the predicted normal and the mounting
             normal on any held-out frame. 5 degrees is the paper's L_norm hinge; suspension
             motion is ~0.5 degrees, and each degree costs ~0.017 of road gamma at every depth.
@@ -79,6 +87,7 @@ class GateConfig:
     """
 
     margin: float = 0.005
+    reference_margin: float = math.inf
     max_normal_deg: float = 5.0
     height_tolerance: float = 0.10
     height_worsening: float = 0.05
@@ -97,6 +106,8 @@ class GateConfig:
     def __post_init__(self) -> None:
         if not (-1.0 <= self.margin < 1.0):
             raise ValueError(f"GateConfig.margin: must be in [-1, 1), got {self.margin}")
+        if not (self.reference_margin >= 0):  # inf allowed: record the reference score, never refuse on it
+            raise ValueError(f"GateConfig.reference_margin: must be >= 0, got {self.reference_margin}")
         if not (0 < self.max_normal_deg <= 180):
             raise ValueError(f"GateConfig.max_normal_deg: must be in (0, 180], got {self.max_normal_deg}")
         if not (0 < self.plane_normal_tolerance_deg <= 90):

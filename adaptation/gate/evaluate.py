@@ -177,8 +177,31 @@ def _fmt(x: float | None, spec: str = ".4f") -> str:
     return "n/a" if x is None or not math.isfinite(x) else format(x, spec)
 
 
+def _reference_check(candidate: torch.nn.Module, parent: torch.nn.Module, reference: TripletBatch | None,
+                     loss_cfg: LossConfig, cfg: GateConfig, metrics: dict[str, float | int | None]) -> GateCheck:
+    """``reference_photometric``: the candidate's photometric error on the camera's reference
+    triplets no more than ``cfg.reference_margin`` above the parent's, on their common mask."""
+    if reference is None:
+        return GateCheck("reference_photometric", None, None, True, "reference_photometric: skipped (no reference given)")
+    if reference.poses is None:
+        raise GeometryInputError("reference: the gate scores both networks with fixed poses; the batch has none")
+    e_par, e_cand, fraction = common_mask_errors(_score(parent, reference, loss_cfg, cfg).maps,
+                                                 _score(candidate, reference, loss_cfg, cfg).maps)
+    rise = (e_cand - e_par) / max(e_par, 1e-12) if math.isfinite(e_par) else math.nan
+    metrics.update(reference_triplets=int(reference.frames.shape[0]), parent_reference_photometric=e_par,
+                   candidate_reference_photometric=e_cand, reference_mask_fraction=fraction,
+                   reference_change=rise)
+    ok = math.isfinite(rise) and rise <= cfg.reference_margin
+    return GateCheck(
+        "reference_photometric", rise, cfg.reference_margin, ok,
+        f"photometric error on {int(reference.frames.shape[0])} reference triplets of earlier jobs "
+        f"{_fmt(e_cand, '.5f')} vs parent {_fmt(e_par, '.5f')} on the {fraction:.1%} of pixels both keep: "
+        f"change {rise:+.2%} {'within' if ok else 'over'} the allowed {cfg.reference_margin:+.2%}")
+
+
 def evaluate_gate(candidate: torch.nn.Module, parent: torch.nn.Module, heldout: TripletBatch,
-                  loss_cfg: LossConfig, cfg: GateConfig, canary: Canary | None = None) -> GateResult:
+                  loss_cfg: LossConfig, cfg: GateConfig, canary: Canary | None = None,
+                  reference: TripletBatch | None = None) -> GateResult:
     """Compare ``candidate`` with ``parent``; see the module docstring for every check.
 
     Args:
@@ -190,6 +213,9 @@ def evaluate_gate(candidate: torch.nn.Module, parent: torch.nn.Module, heldout: 
         cfg: thresholds.
         canary: frames with ground truth (:func:`load_canary`); None skips the canary checks
             (recorded as skipped, passing).
+        reference: the camera's reference triplets (:func:`adaptation.gate.reference_batch`:
+            held-out triplets of the jobs that made the parent, with fixed poses); None skips
+            the ``reference_photometric`` check (recorded as skipped, passing).
 
     Returns:
         :class:`GateResult` with every check, and one reason per failed check.
@@ -232,6 +258,8 @@ def evaluate_gate(candidate: torch.nn.Module, parent: torch.nn.Module, heldout: 
         "photometric", gain, cfg.margin, ok,
         f"held-out photometric error {_fmt(e_cand, '.5f')} vs parent {_fmt(e_par, '.5f')} on the {fraction:.1%} of "
         f"pixels both keep: gain {gain:+.2%} {'>' if ok else 'is not above'} the required {cfg.margin:+.2%}"))
+
+    checks.append(_reference_check(candidate, parent, reference, loss_cfg, cfg, metrics))
 
     pg, cg = par.geometry, cand.geometry
     for prefix, geo in (("parent", pg), ("candidate", cg)):

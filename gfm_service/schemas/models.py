@@ -33,10 +33,16 @@ network (the default: the same file format as a full version's), or the adapter 
 
 
 class HeldoutRef(BaseModel):
-    """A frame the gate held out: the centre of a held-out triplet."""
+    """A frame the gate held out: the centre of a held-out triplet, with the triplet's other two
+    frames and the fixed poses the gate scored it with, so that later jobs of the camera can
+    score their candidates on it again (the gate's reference triplets)."""
 
     clip_id: int
     frame: int
+    prev: int | None = Field(None, description="the triplet's previous frame (null in versions made before it was kept)")
+    next: int | None = Field(None, description="the triplet's next frame")
+    poses: list[list[list[float]]] | None = Field(
+        None, description="2x4x4 rigid transforms target -> [prev, next] (m) the gate scored with")
 
 
 class Provenance(BaseModel):

@@ -13,6 +13,7 @@ An upload that also starts a job is checked for the job too before anything is s
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -175,6 +176,14 @@ class ClipService:
 
     def camera_of(self, clip_id: int) -> str:
         return str(self._row(clip_id)["camera_id"])
+
+    def frames(self, clip_id: int, indices: Sequence[int]) -> list[np.ndarray]:
+        """Decode only the frames ``indices`` of a stored clip (404 ``clip_not_found`` when it is
+        gone, 422 ``frame_out_of_range`` when an index is outside it)."""
+        shas = loads(self._row(clip_id)["frames"])
+        if any(not 0 <= i < len(shas) for i in indices):
+            raise BadInput(f"clip {clip_id} has {len(shas)} frames; asked for {list(indices)}", code="frame_out_of_range")
+        return [decode_image(self.store.blobs.get(shas[i]), self.settings.max_image_pixels) for i in indices]
 
     def load(self, clip_id: int) -> DecodedFrames:
         """Decode all frames of a stored clip."""

@@ -3,7 +3,8 @@
 Reads the job from the database (SQLite or PostgreSQL), loads the base version's weights
 and the clips from the blob store, and runs the library's one adaptation entry point
 (:func:`adaptation.adapt.adapt`: the triplet source with its pose mode and motion gate, the
-training loop, the gate on held-out triplets) with callbacks that write progress and stop on cancel (or when the
+training loop, the gate on held-out triplets and on the camera's reference triplets from earlier
+jobs, :mod:`gfm_service.worker.reference`) with callbacks that write progress and stop on cancel (or when the
 parent API process is gone). In the default ``adapter`` mode (``JobSpec.adapt_mode``) the
 candidate is stored as an adapter on the parent's base (the full version at the root of its
 lineage); in ``full`` mode as a whole checkpoint, which, when accepted, is first exported for
@@ -31,6 +32,7 @@ import numpy as np
 import torch
 
 from adaptation.adapt import AdaptConfig, AdapterStart, AdaptOutcome, adapt, weights_digest
+from adaptation.batch import TripletBatch
 from adaptation.gate import GateResult
 from adaptation.losses import LossConfig
 from adaptation.training import StepLog, TrainConfig
@@ -48,6 +50,7 @@ from gfm_service.services.weights import adapter_to_bytes, checkpoint_to_bytes, 
 from gfm_service.settings import Settings
 from gfm_service.store import Database, DataStore, sha256_hex
 from gfm_service.store.repositories import JobRepository
+from gfm_service.worker.reference import reference_triplets
 from models.adapters import AdaptMode
 from models.checks import GeometryInputError
 from models.gfm import GfM
@@ -139,6 +142,7 @@ class JobInputs:
     source: TripletSource
     root: ModelVersionPublic
     start: AdapterStart | None = None
+    reference: TripletBatch | None = None
 
 
 def load_inputs(settings: Settings, store: DataStore, spec: JobSpec,
@@ -163,20 +167,25 @@ def load_inputs(settings: Settings, store: DataStore, spec: JobSpec,
                          poses=d.poses, name=f"clip {cid}")
               for cid, d in ((cid, clips.load(cid)) for cid in spec.clip_ids)]
     source = TripletSource(frames, size, source_config(settings, spec.pose_mode), progress=pose_progress)
-    return JobInputs(parent=parent, source=source, root=root, start=start)
+    reference = reference_triplets(registry, clips, spec.base_version, settings.gate_reference_jobs,
+                                   settings.gate_max_triplets, K, camera.camera_height, normal_ref, size)
+    return JobInputs(parent=parent, source=source, root=root, start=start, reference=reference)
 
 
 def provenance(job_id: int, spec: JobSpec, outcome: AdaptOutcome, source: TripletSource) -> Provenance:
     """What an adapted version records about how it was made."""
     summary = outcome.summary
     last = summary.history[-1] if summary.history else {}
+    heldout_poses = source.heldout_batch().poses if source.heldout else None  # the gate's fixed poses
     return Provenance(
         trained=True, source="adaptation", parent_version=spec.base_version, job_id=job_id,
         camera_id=spec.camera_id, clip_ids=spec.clip_ids, steps=summary.steps_done,
         applied_steps=summary.applied_steps, skipped_steps=summary.skipped_steps,
         pose_mode=spec.pose_mode.value, learning_rate=spec.learning_rate, seed=spec.seed,
         weights_digest=weights_digest(outcome.model), triplets=outcome.source,
-        heldout_frames=[HeldoutRef(clip_id=spec.clip_ids[r.clip], frame=r.target) for r in source.heldout],
+        heldout_frames=[HeldoutRef(clip_id=spec.clip_ids[r.clip], frame=r.target, prev=r.prev, next=r.next,
+                                   poses=None if heldout_poses is None else heldout_poses[i].tolist())
+                        for i, r in enumerate(source.heldout)],
         final_terms={k: v for k, v in last.items() if k != "step" and math.isfinite(v)},
     )
 
@@ -254,7 +263,7 @@ def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None 
         inputs = load_inputs(settings, store, spec, pose_progress=progress.pose_pair)
         progress.start = time.monotonic()  # steps per second count from the first step
         outcome = adapt(inputs.parent, inputs.source, adapt_config(settings, spec), callbacks=[progress],
-                        should_stop=progress.should_stop, start=inputs.start)
+                        should_stop=progress.should_stop, start=inputs.start, reference=inputs.reference)
         progress.should_stop()  # re-check before the gate's result is written
         return record_outcome(settings, store, job_id, token, spec, outcome, inputs)
     except _Stop as stop:

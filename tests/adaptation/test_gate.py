@@ -378,3 +378,57 @@ def test_flatness_is_held_to_the_limit_or_to_a_parent_already_over_it(base, held
     assert own.value < parent_value and against_worse.passed and against_worse.threshold == parent_value
     reverse = evaluate_gate(worse, tilted, heldout, LOSS, CFG, canary).check("road_gamma_flat")
     assert not reverse.passed  # worse than its (over-the-limit) parent: refused
+
+
+# ------------------------------------------------------------------ the camera's reference triplets
+
+
+def _batch_marked(n: int, mark: float, size: tuple[int, int] = (8, 4)) -> TripletBatch:
+    """``n`` triplets whose every pixel of triplet ``i`` is ``mark + i / 100``, identity poses."""
+    w, h = size
+    frames = (mark + torch.arange(n, dtype=torch.float32) / 100).view(n, 1, 1, 1, 1).expand(n, 3, 3, h, w)
+    K = torch.tensor([[4.0, 0.0, 3.5], [0.0, 4.0, 1.5], [0.0, 0.0, 1.0]]).expand(n, 3, 3)
+    return TripletBatch(frames=frames.contiguous(), K=K.contiguous(), camera_height=torch.full((n,), 1.5),
+                        normal_ref=torch.tensor([[0.0, -1.0, 0.0]]).expand(n, 3).contiguous(),
+                        poses=torch.eye(4).expand(n, 2, 4, 4).contiguous())
+
+
+def test_reference_batch_spreads_over_jobs_oldest_included():
+    from adaptation.gate import reference_batch
+    from models.checks import GeometryInputError
+
+    jobs = [_batch_marked(5, 0.1), _batch_marked(2, 0.5), _batch_marked(1, 0.8)]
+    ref = reference_batch(jobs, max_triplets=6)
+    marks = [round(float(v), 2) for v in ref.frames[:, 0, 0, 0, 0]]
+    assert marks == [0.1, 0.11, 0.12, 0.5, 0.51, 0.8]  # 3 + 2 + 1: every job, oldest first
+    assert [round(float(v), 2) for v in reference_batch(jobs, 2).frames[:, 0, 0, 0, 0]] == [0.1, 0.5]
+    assert reference_batch(jobs, 100).frames.shape[0] == 8
+    assert reference_batch([], 8) is None
+    with pytest.raises(GeometryInputError, match="sizes differ"):
+        reference_batch([_batch_marked(1, 0.1), _batch_marked(1, 0.1, size=(16, 8))])
+    no_poses = _batch_marked(1, 0.1)
+    with pytest.raises(GeometryInputError, match="poses"):
+        reference_batch([TripletBatch(no_poses.frames, no_poses.K, no_poses.camera_height, no_poses.normal_ref)])
+
+
+def test_reference_check_refuses_a_candidate_worse_on_earlier_jobs(base, heldout, cameras):
+    """A candidate that loses on the reference triplets fails ``reference_photometric`` (the
+    halved gamma: a worse warp everywhere), with its rise; an unchanged parent passes it at 0;
+    ``reference_margin=inf`` records the numbers and never refuses; no reference skips it."""
+    half = Perturbed(base, "half", cameras)
+    strict = GateConfig(reference_margin=0.02)
+    r = evaluate_gate(half, base, heldout, LOSS, strict, reference=heldout)
+    c = r.check("reference_photometric")
+    assert not c.passed and c.value > 0.05 and c.threshold == 0.02
+    assert r.metrics["candidate_reference_photometric"] > r.metrics["parent_reference_photometric"]
+    assert r.metrics["reference_triplets"] == heldout.frames.shape[0]
+    assert c.detail in r.reasons and "reference triplets" in c.detail
+    lenient = evaluate_gate(half, base, heldout, LOSS, CFG, reference=heldout)  # the default: inf, record only
+    assert CFG.reference_margin == math.inf and lenient.check("reference_photometric").passed
+    assert lenient.check("reference_photometric").value == pytest.approx(c.value)
+    same = evaluate_gate(base, base, heldout, LOSS, GateConfig(reference_margin=0.0), reference=heldout)
+    assert same.check("reference_photometric").passed and same.check("reference_photometric").value == 0.0
+    skipped = evaluate_gate(half, base, heldout, LOSS, strict).check("reference_photometric")
+    assert skipped.passed and "skipped" in skipped.detail
+    with pytest.raises(ValueError):
+        GateConfig(reference_margin=-0.1)

@@ -1,0 +1,52 @@
+"""A camera's reference triplets: held-out triplets of earlier jobs, kept across jobs for the gate."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from adaptation.batch import TripletBatch
+from models.checks import GeometryInputError
+
+__all__ = ["reference_batch"]
+
+
+def reference_batch(batches: Sequence[TripletBatch], max_triplets: int = 8) -> TripletBatch | None:
+    """At most ``max_triplets`` triplets spread evenly over ``batches`` (oldest first), as one batch.
+
+    Each batch is the held-out split of one job that production was adapted on; every batch
+    contributes about the same number of triplets (the first of each, then the second, ...),
+    so the reference keeps the oldest road as well as the newest, as a replay memory would.
+
+    Args:
+        batches: held-out batches of one camera, each ``B_i`` triplets at one frame size
+            ``H x W``, with poses (the gate scores with fixed poses).
+        max_triplets: the reference's size (the gate's cost: two forwards per triplet).
+
+    Returns:
+        ``(min(max_triplets, sum B_i), ...)`` triplets, or None when ``batches`` is empty.
+
+    Raises:
+        GeometryInputError: if a batch has no poses or the frame sizes differ.
+    """
+    if max_triplets < 1:
+        raise ValueError(f"max_triplets must be >= 1, got {max_triplets}")
+    if not batches:
+        return None
+    sizes = {tuple(b.frames.shape[-2:]) for b in batches}
+    if len(sizes) != 1:
+        raise GeometryInputError(f"reference batches: frame sizes differ {sorted(sizes)}")
+    if any(b.poses is None for b in batches):
+        raise GeometryInputError("reference batches: every batch needs poses (the gate scores with fixed poses)")
+    # round robin over the batches: (batch, index) pairs in the order (0, 0), (1, 0), ..., (0, 1), ...
+    order = [(j, i) for i in range(max(int(b.frames.shape[0]) for b in batches))
+             for j, b in enumerate(batches) if i < int(b.frames.shape[0])][:max_triplets]
+    order.sort()
+    pick = {j: torch.tensor([i for jj, i in order if jj == j]) for j in sorted({j for j, _ in order})}
+
+    def cat(field: str) -> torch.Tensor:
+        return torch.cat([getattr(batches[j], field)[idx] for j, idx in pick.items()])
+
+    return TripletBatch(frames=cat("frames"), K=cat("K"), camera_height=cat("camera_height"),
+                        normal_ref=cat("normal_ref"), poses=cat("poses"))

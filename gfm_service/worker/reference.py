@@ -1,0 +1,78 @@
+"""The gate's reference triplets for a job: the held-out triplets of the jobs that made its parent.
+
+A job's own held-out triplets come from its new clip alone, so its photometric gain says
+nothing about the road production was adapted on before. Every adapted version records its
+held-out triplets (frames and the fixed poses the gate used: ``Provenance.heldout_frames``);
+a new job walks its parent's lineage back ``Settings.gate_reference_jobs`` versions and gives
+the gate up to ``Settings.gate_max_triplets`` of those triplets, spread over the jobs
+(:func:`adaptation.gate.reference_batch`). Clips a kept version needs cannot be deleted, so the
+frames are there; a version made before the poses were recorded contributes nothing.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from adaptation.batch import TripletBatch
+from adaptation.gate import reference_batch
+from adaptation.triplets import ClipFrames, MotionConfig, PoseMode, SourceConfig, StaticClipError, TripletSource
+from gfm_service.errors import ServiceError
+from gfm_service.schemas.models import HeldoutRef
+from gfm_service.services.clips import ClipService
+from gfm_service.services.registry import ModelRegistry
+
+__all__ = ["reference_triplets"]
+
+log = logging.getLogger(__name__)
+
+_AS_RECORDED = SourceConfig(pose_mode=PoseMode.given, motion=MotionConfig(min_motion=0.0, min_translation_m=0.0),
+                            heldout_fraction=0.0, keyframes=None)
+"""Recorded triplets are taken as they are: they passed the motion gate and the pose checks when
+their job ran."""
+
+
+def _triplet_clip(frames: list[np.ndarray], ref: HeldoutRef, K: np.ndarray, camera_height: float,
+                  normal_ref: np.ndarray) -> ClipFrames:
+    """One recorded triplet as a 3-frame clip with given camera-to-world poses (the target at the
+    origin), so that the one batch builder makes its batch: ``inv(P_s) @ P_t`` is the stored pose."""
+    rel = np.asarray(ref.poses, dtype=np.float64)  # (2, 4, 4) target -> [prev, next]
+    poses = np.stack([np.linalg.inv(rel[0]), np.eye(4), np.linalg.inv(rel[1])])
+    return ClipFrames(frames=frames, K=K, camera_height=camera_height, normal_ref=normal_ref, poses=poses,
+                      name=f"clip {ref.clip_id} frame {ref.frame}")
+
+
+def reference_triplets(registry: ModelRegistry, clips: ClipService, parent_version: int, jobs: int, max_triplets: int,
+                       K: np.ndarray, camera_height: float, normal_ref: np.ndarray,
+                       size: tuple[int, int]) -> TripletBatch | None:
+    """Up to ``max_triplets`` recorded held-out triplets of the ``jobs`` newest adapted versions in
+    ``parent_version``'s lineage (itself first), at model ``size``; None when there are none.
+
+    The camera's current ``K`` (px, at its clips' size), ``camera_height`` (m) and ``normal_ref``
+    apply: they are the camera's, as for the job's own triplets.
+    """
+    per_job: list[TripletBatch] = []
+    version_id: int | None = parent_version
+    for _ in range(jobs):
+        if version_id is None:
+            break
+        version = registry.get(version_id)
+        recorded = [r for r in version.provenance.heldout_frames or []
+                    if r.poses is not None and r.prev is not None and r.next is not None]
+        minis = []
+        for ref in recorded:
+            try:
+                frames = clips.frames(ref.clip_id, [ref.prev, ref.frame, ref.next])
+            except ServiceError as e:  # a clip that is gone or changed: that triplet is skipped
+                log.warning("reference triplet skipped", extra={"version": version_id, "why": str(e)})
+                continue
+            minis.append(_triplet_clip(frames, ref, K, camera_height, normal_ref))
+        if minis:
+            try:
+                source = TripletSource(minis, size, _AS_RECORDED)
+                per_job.append(source.batch(range(len(source))))
+            except StaticClipError as e:
+                log.warning("reference triplets skipped", extra={"version": version_id, "why": str(e)})
+        version_id = version.parent_id
+    return reference_batch(per_job[::-1], max_triplets) if per_job else None
