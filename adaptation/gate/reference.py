@@ -9,7 +9,18 @@ import torch
 from adaptation.batch import TripletBatch
 from models.checks import GeometryInputError
 
-__all__ = ["reference_batch"]
+__all__ = ["reference_batch", "spread_evenly"]
+
+
+def spread_evenly(counts: Sequence[int], max_items: int) -> list[tuple[int, int]]:
+    """``(job, index)`` pairs of at most ``max_items`` items taken round robin over jobs holding
+    ``counts`` items (the first of each job, then the second, ...), sorted by job then index.
+
+    >>> spread_evenly([5, 2, 1], 6)
+    [(0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (2, 0)]
+    """
+    order = [(j, i) for i in range(max(counts, default=0)) for j, n in enumerate(counts) if i < n]
+    return sorted(order[:max_items])
 
 
 def reference_batch(batches: Sequence[TripletBatch], max_triplets: int = 8) -> TripletBatch | None:
@@ -39,10 +50,7 @@ def reference_batch(batches: Sequence[TripletBatch], max_triplets: int = 8) -> T
         raise GeometryInputError(f"reference batches: frame sizes differ {sorted(sizes)}")
     if any(b.poses is None for b in batches):
         raise GeometryInputError("reference batches: every batch needs poses (the gate scores with fixed poses)")
-    # round robin over the batches: (batch, index) pairs in the order (0, 0), (1, 0), ..., (0, 1), ...
-    order = [(j, i) for i in range(max(int(b.frames.shape[0]) for b in batches))
-             for j, b in enumerate(batches) if i < int(b.frames.shape[0])][:max_triplets]
-    order.sort()
+    order = spread_evenly([int(b.frames.shape[0]) for b in batches], max_triplets)
     pick = {j: torch.tensor([i for jj, i in order if jj == j]) for j in sorted({j for j, _ in order})}
 
     def cat(field: str) -> torch.Tensor:

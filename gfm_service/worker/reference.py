@@ -4,8 +4,8 @@ A job's own held-out triplets come from its new clip alone, so its photometric g
 nothing about the road production was adapted on before. Every adapted version records its
 held-out triplets (frames and the fixed poses the gate used: ``Provenance.heldout_frames``);
 a new job walks its parent's lineage back ``Settings.gate_reference_jobs`` versions and gives
-the gate up to ``Settings.gate_max_triplets`` of those triplets, spread over the jobs
-(:func:`adaptation.gate.reference_batch`). Clips a kept version needs cannot be deleted, so the
+the gate up to ``Settings.gate_max_triplets`` of those triplets, spread over the jobs as
+:func:`adaptation.gate.reference_batch` spreads them (only those frames are decoded). Clips a kept version needs cannot be deleted, so the
 frames are there; a version made before the poses were recorded contributes nothing.
 """
 
@@ -16,7 +16,7 @@ import logging
 import numpy as np
 
 from adaptation.batch import TripletBatch
-from adaptation.gate import reference_batch
+from adaptation.gate.reference import spread_evenly
 from adaptation.triplets import ClipFrames, MotionConfig, PoseMode, SourceConfig, StaticClipError, TripletSource
 from gfm_service.errors import ServiceError
 from gfm_service.schemas.models import HeldoutRef
@@ -52,27 +52,30 @@ def reference_triplets(registry: ModelRegistry, clips: ClipService, parent_versi
     The camera's current ``K`` (px, at its clips' size), ``camera_height`` (m) and ``normal_ref``
     apply: they are the camera's, as for the job's own triplets.
     """
-    per_job: list[TripletBatch] = []
+    recorded: list[list[HeldoutRef]] = []  # per version, newest first
     version_id: int | None = parent_version
     for _ in range(jobs):
         if version_id is None:
             break
         version = registry.get(version_id)
-        recorded = [r for r in version.provenance.heldout_frames or []
-                    if r.poses is not None and r.prev is not None and r.next is not None]
-        minis = []
-        for ref in recorded:
-            try:
-                frames = clips.frames(ref.clip_id, [ref.prev, ref.frame, ref.next])
-            except ServiceError as e:  # a clip that is gone or changed: that triplet is skipped
-                log.warning("reference triplet skipped", extra={"version": version_id, "why": str(e)})
-                continue
-            minis.append(_triplet_clip(frames, ref, K, camera_height, normal_ref))
-        if minis:
-            try:
-                source = TripletSource(minis, size, _AS_RECORDED)
-                per_job.append(source.batch(range(len(source))))
-            except StaticClipError as e:
-                log.warning("reference triplets skipped", extra={"version": version_id, "why": str(e)})
+        recorded.append([r for r in version.provenance.heldout_frames or []
+                         if r.poses is not None and r.prev is not None and r.next is not None])
         version_id = version.parent_id
-    return reference_batch(per_job[::-1], max_triplets) if per_job else None
+    recorded = [refs for refs in recorded[::-1] if refs]  # oldest first
+    minis = []
+    for job, index in spread_evenly([len(refs) for refs in recorded], max_triplets):  # decode only these
+        ref = recorded[job][index]
+        try:
+            frames = clips.frames(ref.clip_id, [ref.prev, ref.frame, ref.next])
+        except ServiceError as e:  # a clip that is gone or changed: that triplet is skipped
+            log.warning("reference triplet skipped", extra={"clip": ref.clip_id, "frame": ref.frame, "why": str(e)})
+            continue
+        minis.append(_triplet_clip(frames, ref, K, camera_height, normal_ref))
+    if not minis:
+        return None
+    try:
+        source = TripletSource(minis, size, _AS_RECORDED)
+    except StaticClipError as e:
+        log.warning("reference triplets skipped", extra={"why": str(e)})
+        return None
+    return source.batch(range(len(source)))
