@@ -33,8 +33,12 @@ class GateConfig:
             - e_parent) / e_parent <= reference_margin``. The held-out gain is scored on the new
             clip's road alone; a candidate that wins there by forgetting the road production was
             adapted on loses here. Skipped (passing) when the gate is given no reference. Default
-            ``inf``: recorded in every report, never a refusal, until a chain of jobs shows a
-            limit that refuses the bad candidates and keeps the good ones (``docs/BENCHMARKS.md``).
+            ``inf``: recorded in every report, never a refusal. Measured on three 10-job chains
+            (``benchmarks/results/adaptation-chain-reference/``): the change has no rank
+            correlation with ground truth (Spearman -0.04 with the depth change, -0.18 with the
+            gamma change, 27 candidates); 9 of the 11 accepted candidates that ground truth calls
+            worse got *better* on the reference, and a margin of 0 would refuse 2 of those 11 and
+            4 of the 7 good ones.
         max_normal_deg: largest angle (degrees) between the predicted normal and the mounting
             normal on any held-out frame. 5 degrees is the paper's L_norm hinge; suspension
             motion is ~0.5 degrees, and each degree costs ~0.017 of road gamma at every depth.
