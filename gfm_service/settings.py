@@ -7,6 +7,8 @@ Nothing is read at import time: :func:`gfm_service.app.create_app` takes an inst
 
 from __future__ import annotations
 
+import math
+
 from pathlib import Path
 from typing import Literal
 
@@ -153,8 +155,10 @@ class Settings(BaseSettings):
     gate_canary: bool = Field(True, description="score the shipped synthetic canary")
     gate_reference_jobs: int = Field(4, ge=0, description="earlier jobs of the parent's lineage whose held-out "
                                      "triplets the gate scores again (the camera's reference; 0: none)")
-    gate_reference_margin: float = Field(GateConfig.reference_margin, ge=0, description="allowed relative rise of "
-                                         "the photometric error on the reference triplets (inf: record, never refuse)")
+    gate_reference_margin: float | None = Field(None, ge=0, description="allowed relative rise of the photometric "
+                                                "error on the reference triplets; null (the default): record it, "
+                                                "never refuse (kept as null, not inf: the worker gets its settings "
+                                                "as JSON)")
 
     log_json: bool = True
     log_level: str = "INFO"
@@ -215,7 +219,7 @@ class Settings(BaseSettings):
             max_road_gamma_gradient=self.gate_max_road_gamma_gradient,
             canary_margin=self.gate_canary_margin,
             canary_depth_margin=self.gate_canary_depth_margin,
-            reference_margin=self.gate_reference_margin,
+            reference_margin=math.inf if self.gate_reference_margin is None else self.gate_reference_margin,
         )
 
     @property

@@ -191,7 +191,8 @@ def _reference_check(candidate: torch.nn.Module, parent: torch.nn.Module, refere
     metrics.update(reference_triplets=int(reference.frames.shape[0]), parent_reference_photometric=e_par,
                    candidate_reference_photometric=e_cand, reference_mask_fraction=fraction,
                    reference_change=rise)
-    ok = math.isfinite(rise) and rise <= cfg.reference_margin
+    # record only (inf) never refuses, not even where the parent's own score is not finite
+    ok = rise <= cfg.reference_margin if math.isfinite(rise) else math.isinf(cfg.reference_margin)
     return GateCheck(
         "reference_photometric", rise, cfg.reference_margin, ok,
         f"photometric error on {int(reference.frames.shape[0])} reference triplets of earlier jobs "

@@ -167,7 +167,7 @@ def load_inputs(settings: Settings, store: DataStore, spec: JobSpec,
                          poses=d.poses, name=f"clip {cid}")
               for cid, d in ((cid, clips.load(cid)) for cid in spec.clip_ids)]
     source = TripletSource(frames, size, source_config(settings, spec.pose_mode), progress=pose_progress)
-    reference = reference_triplets(registry, clips, spec.base_version, settings.gate_reference_jobs,
+    reference = reference_triplets(registry, clips, spec.base_version, spec.camera_id, settings.gate_reference_jobs,
                                    settings.gate_max_triplets, K, camera.camera_height, normal_ref, size)
     return JobInputs(parent=parent, source=source, root=root, start=start, reference=reference)
 

@@ -18,7 +18,7 @@ import numpy as np
 from adaptation.batch import TripletBatch
 from adaptation.gate.reference import spread_evenly
 from adaptation.triplets import ClipFrames, MotionConfig, PoseMode, SourceConfig, StaticClipError, TripletSource
-from gfm_service.errors import ServiceError
+from gfm_service.errors import NotFound, ServiceError
 from gfm_service.schemas.models import HeldoutRef
 from gfm_service.services.clips import ClipService
 from gfm_service.services.registry import ModelRegistry
@@ -38,16 +38,19 @@ def _triplet_clip(frames: list[np.ndarray], ref: HeldoutRef, K: np.ndarray, came
     """One recorded triplet as a 3-frame clip with given camera-to-world poses (the target at the
     origin), so that the one batch builder makes its batch: ``inv(P_s) @ P_t`` is the stored pose."""
     rel = np.asarray(ref.poses, dtype=np.float64)  # (2, 4, 4) target -> [prev, next]
-    poses = np.stack([np.linalg.inv(rel[0]), np.eye(4), np.linalg.inv(rel[1])])
+    if rel.shape != (2, 4, 4) or not np.isfinite(rel).all():
+        raise ValueError(f"recorded poses: need finite 2x4x4 transforms, got shape {rel.shape}")
+    poses = np.stack([np.linalg.inv(rel[0]), np.eye(4), np.linalg.inv(rel[1])])  # LinAlgError: a ValueError
     return ClipFrames(frames=frames, K=K, camera_height=camera_height, normal_ref=normal_ref, poses=poses,
                       name=f"clip {ref.clip_id} frame {ref.frame}")
 
 
-def reference_triplets(registry: ModelRegistry, clips: ClipService, parent_version: int, jobs: int, max_triplets: int,
-                       K: np.ndarray, camera_height: float, normal_ref: np.ndarray,
+def reference_triplets(registry: ModelRegistry, clips: ClipService, parent_version: int, camera_id: str, jobs: int,
+                       max_triplets: int, K: np.ndarray, camera_height: float, normal_ref: np.ndarray,
                        size: tuple[int, int]) -> TripletBatch | None:
-    """Up to ``max_triplets`` recorded held-out triplets of the ``jobs`` newest adapted versions in
-    ``parent_version``'s lineage (itself first), at model ``size``; None when there are none.
+    """Up to ``max_triplets`` recorded held-out triplets of the ``jobs`` newest versions in
+    ``parent_version``'s lineage (itself first) that belong to ``camera_id`` (or to no camera), at
+    model ``size``; None when there are none. The walk ends at a deleted ancestor.
 
     The camera's current ``K`` (px, at its clips' size), ``camera_height`` (m) and ``normal_ref``
     apply: they are the camera's, as for the job's own triplets.
@@ -57,9 +60,13 @@ def reference_triplets(registry: ModelRegistry, clips: ClipService, parent_versi
     for _ in range(jobs):
         if version_id is None:
             break
-        version = registry.get(version_id)
-        recorded.append([r for r in version.provenance.heldout_frames or []
-                         if r.poses is not None and r.prev is not None and r.next is not None])
+        try:
+            version = registry.get(version_id)
+        except NotFound:  # an ancestor deleted (a swept candidate): the lineage ends there
+            break
+        if version.camera_id in (None, camera_id):  # another camera's frames are not this camera's road
+            recorded.append([r for r in version.provenance.heldout_frames or []
+                             if r.poses is not None and r.prev is not None and r.next is not None])
         version_id = version.parent_id
     recorded = [refs for refs in recorded[::-1] if refs]  # oldest first
     minis = []
@@ -67,10 +74,11 @@ def reference_triplets(registry: ModelRegistry, clips: ClipService, parent_versi
         ref = recorded[job][index]
         try:
             frames = clips.frames(ref.clip_id, [ref.prev, ref.frame, ref.next])
-        except ServiceError as e:  # a clip that is gone or changed: that triplet is skipped
+            minis.append(_triplet_clip(frames, ref, K, camera_height, normal_ref))
+        except (ServiceError, KeyError, ValueError) as e:
+            # a clip that is gone, a blob missing or damaged (BlobNotFound, BlobCorrupt), poses an
+            # imported checkpoint recorded malformed: that triplet is skipped, the job goes on
             log.warning("reference triplet skipped", extra={"clip": ref.clip_id, "frame": ref.frame, "why": str(e)})
-            continue
-        minis.append(_triplet_clip(frames, ref, K, camera_height, normal_ref))
     if not minis:
         return None
     try:

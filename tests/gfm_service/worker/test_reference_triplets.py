@@ -57,11 +57,13 @@ def test_the_next_job_is_gated_on_the_held_out_triplets_of_the_last(service, syn
     K = np.array(camera.intrinsics.matrix(), dtype=np.float64)
     normal_ref = np.asarray(camera.mounting.reference_normal(), dtype=np.float64)
     size = (settings.model_width, settings.model_height)
-    ref = reference_triplets(registry, clips, v1["id"], 4, 8, K, camera.camera_height, normal_ref, size)
+    ref = reference_triplets(registry, clips, v1["id"], "cam", 4, 8, K, camera.camera_height, normal_ref, size)
     assert ref is not None and ref.frames.shape[0] == len(refs) and tuple(ref.frames.shape[-2:]) == size[::-1]
     np.testing.assert_allclose(ref.poses.numpy(), np.asarray([r["poses"] for r in refs]), atol=1e-5)
-    assert reference_triplets(registry, clips, v1["id"], 0, 8, K, camera.camera_height, normal_ref, size) is None
-    assert reference_triplets(registry, clips, 1, 4, 8, K, camera.camera_height, normal_ref, size) is None  # the base
+    assert reference_triplets(registry, clips, v1["id"], "cam", 0, 8, K, camera.camera_height, normal_ref, size) is None
+    assert reference_triplets(registry, clips, 1, "cam", 4, 8, K, camera.camera_height, normal_ref, size) is None  # the base
+    # another camera's lineage is not this camera's road
+    assert reference_triplets(registry, clips, v1["id"], "other", 4, 8, K, camera.camera_height, normal_ref, size) is None
 
     second = _job(settings, client, clip)
     assert second["state"] == "succeeded", second["error"]
