@@ -28,8 +28,9 @@ def service(tmp_path, synthetic_clip):  # noqa: ANN001, ANN201
         yield settings, client, clip
 
 
-def _job(settings, client, clip: int) -> dict:  # noqa: ANN001
-    job = client.post("/v1/adaptations", json={"camera_id": "cam", "clip_ids": [clip], "steps": 2, "promote": True})
+def _job(settings, client, clip: int, body: dict | None = None) -> dict:  # noqa: ANN001
+    body = body or {"camera_id": "cam", "clip_ids": [clip], "steps": 2, "promote": True}
+    job = client.post("/v1/adaptations", json=body)
     job_id, token = job_states.claim_next(client.app.state.ctx.store.db)
     assert job_id == job.json()["id"]
     run_job(settings, job_id, token)
@@ -71,3 +72,18 @@ def test_the_next_job_is_gated_on_the_held_out_triplets_of_the_last(service, syn
     assert check["value"] is not None and np.isfinite(check["value"]) and "reference triplets" in check["detail"]
     assert second["gate"]["metrics"]["reference_triplets"] == len(refs)
     assert second["gate"]["metrics"]["parent_reference_photometric"] > 0
+
+
+def test_a_deleted_ancestor_ends_the_lineage_and_the_job_goes_on(service):  # noqa: ANN001
+    """v1 (never production) is the parent of v2; once v1 is deleted, a job from v2 finds v2's
+    own triplets and stops its walk at the gap instead of failing."""
+    settings, client, clip = service
+    body = {"camera_id": "cam", "clip_ids": [clip], "steps": 2}
+    first = _job(settings, client, clip, {**body, "promote": False})
+    second = _job(settings, client, clip, {**body, "base_version": first["version_id"], "promote": True})
+    assert second["state"] == "succeeded" and second["gate"]["metrics"]["reference_triplets"] > 0
+    assert client.delete(f"/v1/models/{first['version_id']}").status_code == 204
+    third = _job(settings, client, clip, {**body, "promote": True})
+    assert third["state"] == "succeeded", third["error"]
+    n_second = len(client.get(f"/v1/models/{second['version_id']}").json()["provenance"]["heldout_frames"])
+    assert third["gate"]["metrics"]["reference_triplets"] == n_second  # v2's alone: v1 is gone
