@@ -130,8 +130,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=Path("/tmp/gfm-pose-benchmark"))
     ap.add_argument("--out", type=Path, default=RESULTS / "poses.json")
     ap.add_argument("--skip-kitti", action="store_true")
+    ap.add_argument("--smooth-speeds", action="store_true", help="PoseEstimationConfig.smooth_speeds (off by default)")
     args = ap.parse_args(argv)
-    cfg = PoseEstimationConfig()
+    cfg = PoseEstimationConfig(smooth_speeds=args.smooth_speeds)
     t_start = time.perf_counter()
     sets: dict[str, dict] = {}
     if not args.skip_kitti and KITTI.is_dir():
