@@ -402,6 +402,14 @@ class TripletSource:
             self._cache[key] = img.astype(np.float32).transpose(2, 0, 1) / 255.0
         return self._cache[key]
 
+    def relative_poses(self, ref: TripletRef) -> np.ndarray:
+        """``(2, 4, 4)`` rigid transforms target -> ``[prev, next]`` of ``ref`` (m), the poses its
+        batch carries (given or estimated: ``P_s^-1 P_t`` of the camera-to-world poses)."""
+        P = self._clips[ref.clip].poses
+        if P is None:
+            raise GeometryInputError(f"clip {ref.clip}: no poses (a PoseNet alone provides them)")
+        return np.stack([np.linalg.inv(P[i]) @ P[ref.target] for i in (ref.prev, ref.next)])
+
     def batch_of(self, refs: Sequence[TripletRef]) -> TripletBatch:
         """The triplets ``refs`` as one :class:`TripletBatch` (in the order given)."""
         frames, Ks, heights, normals, poses = [], [], [], [], []
@@ -413,8 +421,7 @@ class TripletSource:
             heights.append(fr.camera_height)
             normals.append(fr.normal_ref)
             if clip.poses is not None:
-                P = clip.poses
-                poses.append(np.stack([np.linalg.inv(P[i]) @ P[ref.target] for i in (ref.prev, ref.next)]))
+                poses.append(self.relative_poses(ref))
         B = len(refs)
         return TripletBatch(
             frames=torch.from_numpy(np.stack(frames)).float(),

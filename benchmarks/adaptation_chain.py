@@ -54,7 +54,7 @@ def _job(parent: torch.nn.Module, start: AdapterStart | None, clips: list[ClipFr
          steps: int, seed: int, gate: GateConfig, reference: TripletBatch | None = None):  # noqa: ANN202
     source = TripletSource(clips, size, SourceConfig(pose_mode=PoseMode.estimated))
     cfg = AdaptConfig(train=TrainConfig(steps=steps, seed=seed, checkpoint_every=10**9), gate=gate)
-    return adapt(parent, source, cfg, start=start, reference=reference), source.heldout_batch()
+    return adapt(parent, source, cfg, start=start, reference=reference), source
 
 
 def main() -> None:
@@ -97,7 +97,7 @@ def main() -> None:
                                   "before": _score(production, held_out)}
         try:
             reference = reference_batch(references, args.reference) if args.reference > 0 else None
-            outcome, heldout = _job(production, start, [chunk] + [chunks[k] for k in replayed], size, args.steps,
+            outcome, source = _job(production, start, [chunk] + [chunks[k] for k in replayed], size, args.steps,
                                     args.seed + j, gate, reference)
         except StaticClipError as e:
             row.update(refused=str(e), accepted=False, after=row["before"])
@@ -109,7 +109,7 @@ def main() -> None:
                    gate_metrics=dict(outcome.gate.metrics), triplets=outcome.source, seconds=time.perf_counter() - t0)
         if accepted:
             adapted_on.append(j)
-            references.append(heldout)
+            references.append(source.heldout_batch())
             production = outcome.model
             start = AdapterStart(base=base, adapter=Adapter(tensors=outcome.adapter, base_sha256=base_sha,
                                                             config=outcome.model.config, provenance={}))

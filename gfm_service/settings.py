@@ -7,8 +7,6 @@ Nothing is read at import time: :func:`gfm_service.app.create_app` takes an inst
 
 from __future__ import annotations
 
-import math
-
 from pathlib import Path
 from typing import Literal
 
@@ -35,7 +33,8 @@ class Settings(BaseSettings):
     ``admin_tokens`` may also write. With none configured, auth is off.
     """
 
-    model_config = SettingsConfigDict(env_prefix="GFM_", extra="forbid", frozen=True)
+    # inf survives the JSON the worker process gets its settings in (gate_reference_margin)
+    model_config = SettingsConfigDict(env_prefix="GFM_", extra="forbid", frozen=True, ser_json_inf_nan="constants")
 
     data_dir: Path = Field(Path("./gfm-data"), description="SQLite database and blob store")
     # Scale-out engines (the `scale` extra; docs/SCALING.md). None: the embedded defaults in data_dir.
@@ -155,10 +154,8 @@ class Settings(BaseSettings):
     gate_canary: bool = Field(True, description="score the shipped synthetic canary")
     gate_reference_jobs: int = Field(4, ge=0, description="earlier jobs of the parent's lineage whose held-out "
                                      "triplets the gate scores again (the camera's reference; 0: none)")
-    gate_reference_margin: float | None = Field(None, ge=0, description="allowed relative rise of the photometric "
-                                                "error on the reference triplets; null (the default): record it, "
-                                                "never refuse (kept as null, not inf: the worker gets its settings "
-                                                "as JSON)")
+    gate_reference_margin: float = Field(GateConfig.reference_margin, ge=0, description="allowed relative rise of "
+                                         "the photometric error on the reference triplets (inf: record, never refuse)")
 
     log_json: bool = True
     log_level: str = "INFO"
@@ -219,7 +216,7 @@ class Settings(BaseSettings):
             max_road_gamma_gradient=self.gate_max_road_gamma_gradient,
             canary_margin=self.gate_canary_margin,
             canary_depth_margin=self.gate_canary_depth_margin,
-            reference_margin=math.inf if self.gate_reference_margin is None else self.gate_reference_margin,
+            reference_margin=self.gate_reference_margin,
         )
 
     @property

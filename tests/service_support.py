@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import tarfile
 import zipfile
 from dataclasses import dataclass
@@ -79,7 +80,7 @@ class StoreBackend(Protocol):
 
 RELAXED_GATE = dict(gate_margin=-1.0, gate_max_normal_deg=180.0, gate_height_tolerance=1000.0,
                     gate_plane_normal_tolerance_deg=90.0, gate_max_road_gamma_gradient=1e6, gate_canary=False,
-                    gate_reference_margin=None)
+                    gate_reference_margin=math.inf)
 """Settings that let every finite candidate through the gate: for tests of the job machinery on
 clips too small or steps too few for a real gain (the gate itself is tested in tests/adaptation)."""
 

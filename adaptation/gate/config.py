@@ -35,8 +35,8 @@ class GateConfig:
             adapted on loses here. Skipped (passing) when the gate is given no reference. Default
             ``inf``: recorded in every report, never a refusal. Measured on three 10-job chains
             (``benchmarks/results/adaptation-chain-reference/``): the change has no rank
-            correlation with ground truth (Spearman -0.04 with the depth change, -0.18 with the
-            gamma change, 27 candidates); 9 of the 11 accepted candidates that ground truth calls
+            correlation with the ground-truth depth and gamma changes (Spearman -0.04 and -0.18,
+            27 candidates), only with the road normal's (+0.47); 9 of the 11 accepted candidates that ground truth calls
             worse got *better* on the reference, and a margin of 0 would refuse 2 of those 11 and
             4 of the 7 good ones.
         max_normal_deg: largest angle (degrees) between the predicted normal and the mounting

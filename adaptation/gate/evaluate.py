@@ -127,7 +127,8 @@ class _Score:
     geometry: RoadGeometry | None
 
 
-def _score(model: torch.nn.Module, batch: TripletBatch, loss_cfg: LossConfig, cfg: GateConfig) -> _Score:
+def _score(model: torch.nn.Module, batch: TripletBatch, loss_cfg: LossConfig, cfg: GateConfig,
+           with_geometry: bool = True) -> _Score:
     def forward():
         output = model(batch.target)  # one forward: the photometric maps and the road geometry read it
         # Auto-masking breaks ties with random noise: both networks get the same draw.
@@ -143,7 +144,7 @@ def _score(model: torch.nn.Module, batch: TripletBatch, loss_cfg: LossConfig, cf
     gamma, normal = out.gamma[0], out.normal
     bad = int((~torch.isfinite(gamma)).sum()) + int((~torch.isfinite(normal)).sum())
     finite = bad == 0 and maps is not None and all(bool(torch.isfinite(m.error[m.valid]).all()) for m in maps)
-    geometry = road_geometry(gamma, normal, batch, cfg) if bad == 0 else None
+    geometry = road_geometry(gamma, normal, batch, cfg) if bad == 0 and with_geometry else None
     return _Score(maps=maps, finite_outputs=finite, nonfinite_outputs=bad, geometry=geometry)
 
 
@@ -185,8 +186,8 @@ def _reference_check(candidate: torch.nn.Module, parent: torch.nn.Module, refere
         return GateCheck("reference_photometric", None, None, True, "reference_photometric: skipped (no reference given)")
     if reference.poses is None:
         raise GeometryInputError("reference: the gate scores both networks with fixed poses; the batch has none")
-    e_par, e_cand, fraction = common_mask_errors(_score(parent, reference, loss_cfg, cfg).maps,
-                                                 _score(candidate, reference, loss_cfg, cfg).maps)
+    e_par, e_cand, fraction = common_mask_errors(_score(parent, reference, loss_cfg, cfg, with_geometry=False).maps,
+                                                 _score(candidate, reference, loss_cfg, cfg, with_geometry=False).maps)
     rise = (e_cand - e_par) / max(e_par, 1e-12) if math.isfinite(e_par) else math.nan
     metrics.update(reference_triplets=int(reference.frames.shape[0]), parent_reference_photometric=e_par,
                    candidate_reference_photometric=e_cand, reference_mask_fraction=fraction,

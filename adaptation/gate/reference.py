@@ -51,10 +51,9 @@ def reference_batch(batches: Sequence[TripletBatch], max_triplets: int = 8) -> T
     if any(b.poses is None for b in batches):
         raise GeometryInputError("reference batches: every batch needs poses (the gate scores with fixed poses)")
     order = spread_evenly([int(b.frames.shape[0]) for b in batches], max_triplets)
-    pick = {j: torch.tensor([i for jj, i in order if jj == j]) for j in sorted({j for j, _ in order})}
 
     def cat(field: str) -> torch.Tensor:
-        return torch.cat([getattr(batches[j], field)[idx] for j, idx in pick.items()])
+        return torch.cat([getattr(batches[j], field)[i:i + 1] for j, i in order])
 
     return TripletBatch(frames=cat("frames"), K=cat("K"), camera_height=cat("camera_height"),
                         normal_ref=cat("normal_ref"), poses=cat("poses"))

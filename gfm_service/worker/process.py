@@ -176,7 +176,6 @@ def provenance(job_id: int, spec: JobSpec, outcome: AdaptOutcome, source: Triple
     """What an adapted version records about how it was made."""
     summary = outcome.summary
     last = summary.history[-1] if summary.history else {}
-    heldout_poses = source.heldout_batch().poses if source.heldout else None  # the gate's fixed poses
     return Provenance(
         trained=True, source="adaptation", parent_version=spec.base_version, job_id=job_id,
         camera_id=spec.camera_id, clip_ids=spec.clip_ids, steps=summary.steps_done,
@@ -184,8 +183,8 @@ def provenance(job_id: int, spec: JobSpec, outcome: AdaptOutcome, source: Triple
         pose_mode=spec.pose_mode.value, learning_rate=spec.learning_rate, seed=spec.seed,
         weights_digest=weights_digest(outcome.model), triplets=outcome.source,
         heldout_frames=[HeldoutRef(clip_id=spec.clip_ids[r.clip], frame=r.target, prev=r.prev, next=r.next,
-                                   poses=None if heldout_poses is None else heldout_poses[i].tolist())
-                        for i, r in enumerate(source.heldout)],
+                                   poses=source.relative_poses(r).tolist())  # the gate's fixed poses
+                        for r in source.heldout],
         final_terms={k: v for k, v in last.items() if k != "step" and math.isfinite(v)},
     )
 

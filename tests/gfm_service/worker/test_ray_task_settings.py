@@ -17,6 +17,7 @@ def test_the_task_argument_carries_no_secret():
     back = Settings.model_validate_json(text)
     assert back.database_url == "postgresql://gfm@db:5432/gfm?sslmode=require"
     assert (back.blob_url, back.runner, back.admin_tokens) == ("s3://bucket/prefix", "ray", [])
+    assert back.gate_config() == settings.gate_config()  # inf (the reference margin's default) included
 
 
 def test_without_password_keeps_urls_that_have_none():
