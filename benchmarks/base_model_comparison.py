@@ -3,8 +3,10 @@
     python benchmarks/base_model_comparison.py runs/base/gfm-lite-mono-8m.safetensors \
         runs/base/gfm-effnet-lite0.safetensors runs/base/depth-lite-mono-8m.safetensors
 
-Evaluation clips use world seed 999, which base training never renders (it uses seeds
-1000+), so even the training domains are scored on unseen roads. KITTI: frames 41-50
+Evaluation clips use world seed 999 (``--world-seed``), which base training never renders (it
+uses seeds 1000+), so even the training domains are scored on unseen roads; a second seed
+below 1000 that adaptation does not use either (998) is an independent draw to confirm a
+choice made on 999. KITTI: frames 41-50
 against LiDAR (Eigen crop, 80 m cap, gamma from RANSAC on the LiDAR points).
 Writes benchmarks/results/base_models.json.
 
@@ -42,6 +44,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoints", type=Path, nargs="+")
     p.add_argument("--eval-frames", type=int, default=6)
+    p.add_argument("--world-seed", type=int, default=999, help="world seed of the synthetic evaluation clips")
     p.add_argument("--data", type=Path, default=Path("runs/bench-data"))
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--eval-size", type=_size, default=None, metavar="WxH",
@@ -49,14 +52,15 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=RESULTS / "base_models.json")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    results: dict[str, object] = {"held_out_domains": list(HELD_OUT_DOMAINS), "models": {}}
+    results: dict[str, object] = {"held_out_domains": list(HELD_OUT_DOMAINS), "world_seed": args.world_seed,
+                                  "eval_frames": args.eval_frames, "models": {}}
     for ckpt in args.checkpoints:
         loaded = load_checkpoint(ckpt)
         size = args.eval_size or (loaded.config.width, loaded.config.height)
         entry: dict[str, object] = {"provenance": loaded.meta.provenance, "input_size": [loaded.config.width, loaded.config.height],
                                     "eval_size": list(size), "synthetic": {}}
         for domain in DOMAINS:
-            clip = synthetic_clip(args.data, domain, args.eval_frames, 999, *size)
+            clip = synthetic_clip(args.data, domain, args.eval_frames, args.world_seed, *size)
             entry["synthetic"][domain] = summarise(evaluate_model(loaded.model, [clip], EvalConfig()))
         if KITTI.exists():
             kitti = read_clip(KITTI).frames(41, 51)

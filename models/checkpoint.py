@@ -23,7 +23,9 @@ Example:
 from __future__ import annotations
 
 import json
+import math
 import os
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Union
@@ -380,19 +382,33 @@ def load_checkpoint(source: Source) -> LoadedCheckpoint:
     return LoadedCheckpoint(model=model.eval(), config=config, meta=meta)
 
 
-def average_state_dicts(states: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
-    """The element-wise mean of state dicts of one architecture (a uniform model soup, as
-    ``scripts/average_checkpoints.py`` writes it): floating tensors averaged, integer buffers
-    (BatchNorm's batch counters) from the first.
+def average_state_dicts(states: list[dict[str, torch.Tensor]],
+                        weights: Sequence[float] | None = None) -> dict[str, torch.Tensor]:
+    """The element-wise (weighted) mean of state dicts of one architecture, as
+    ``scripts/average_checkpoints.py`` writes it: a uniform model soup, or with ``weights`` a
+    weight-space interpolation such as WiSE-FT (Wortsman et al. 2022: ``[1 - a, a]`` of a
+    start and its fine-tune). Floating tensors are averaged; integer buffers (BatchNorm's
+    batch counters) come from the first.
+
+    Args:
+        states: the state dicts.
+        weights: one non-negative weight per state, summing to 1; default uniform.
 
     Raises:
-        ValueError: the states differ in their keys or shapes.
+        ValueError: the states differ in their keys or shapes, or the weights are not one
+            non-negative finite number per state summing to 1.
     """
     if not states:
         raise ValueError("no state dicts to average")
+    if weights is None:
+        weights = [1.0 / len(states)] * len(states)
+    w = [float(x) for x in weights]
+    if len(w) != len(states) or not all(math.isfinite(x) and x >= 0 for x in w) or abs(sum(w) - 1.0) > 1e-6:
+        raise ValueError(f"weights: expected {len(states)} non-negative numbers summing to 1, got {list(weights)}")
     keys = list(states[0])
     for state in states[1:]:
         if set(state) != set(keys) or any(state[k].shape != states[0][k].shape for k in keys):
             raise ValueError("state dicts differ in their tensors: not one architecture")
-    return {k: torch.stack([s[k].float() for s in states]).mean(dim=0).to(states[0][k].dtype)
+    mix = torch.tensor(w, dtype=torch.float64)
+    return {k: torch.einsum("n,n...->...", mix, torch.stack([s[k].double() for s in states])).to(states[0][k].dtype)
             if states[0][k].is_floating_point() else states[0][k] for k in keys}

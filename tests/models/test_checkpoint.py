@@ -168,3 +168,43 @@ def test_average_state_dicts_is_the_mean_of_floats_and_keeps_integer_buffers():
     assert mean["n"].item() == 3 and mean["n"].dtype == torch.int64
     with pytest.raises(ValueError, match="architecture"):
         average_state_dicts([a, {"w": torch.zeros(3), "n": torch.tensor(1)}])
+
+
+def test_weighted_average_interpolates_and_rejects_bad_weights():
+    from models.checkpoint import average_state_dicts
+
+    a = {"w": torch.tensor([1.0, 2.0]), "n": torch.tensor(3)}
+    b = {"w": torch.tensor([3.0, 6.0]), "n": torch.tensor(7)}
+    # WiSE-FT: a quarter of the start, three quarters of the fine-tune.
+    mix = average_state_dicts([a, b], [0.25, 0.75])
+    torch.testing.assert_close(mix["w"], torch.tensor([2.5, 5.0]))
+    assert mix["n"].item() == 3
+    torch.testing.assert_close(average_state_dicts([a, b], [1.0, 0.0])["w"], a["w"])
+    for bad in ([0.5], [0.7, 0.7], [-0.5, 1.5], [float("nan"), 1.0]):
+        with pytest.raises(ValueError, match="weights"):
+            average_state_dicts([a, b], bad)
+
+
+def test_average_checkpoints_script_writes_the_interpolation(model, tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    start, tuned = tmp_path / "start.safetensors", tmp_path / "tuned.safetensors"
+    save_checkpoint(start, model, {**PROVENANCE, "seed": "0"})
+    moved = GfM(model.config)
+    moved.load_state_dict({k: v + 1.0 if v.is_floating_point() else v for k, v in model.state_dict().items()})
+    save_checkpoint(tuned, moved, {**PROVENANCE, "seed": "1", "real_clip": "kitti"})
+    out = tmp_path / "mix.safetensors"
+    script = Path(__file__).resolve().parents[2] / "scripts" / "average_checkpoints.py"
+    subprocess.run([sys.executable, str(script), str(start), str(tuned), "--weights", "0.25", "0.75", "--out", str(out)],
+                   check=True, capture_output=True)
+    mixed = load_checkpoint(out)
+    name = "normal_head.fc.bias"
+    want = model.state_dict()[name] + 0.75
+    torch.testing.assert_close(mixed.model.state_dict()[name], want, atol=2e-3, rtol=1e-3)  # stored fp16
+    prov = mixed.meta.provenance
+    assert prov["averaging_weights"] == "0.25,0.75" and prov["real_clip"] == "kitti"
+    bad = subprocess.run([sys.executable, str(script), str(start), str(tuned), "--weights", "0.5", "--out", str(out)],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "weights" in bad.stderr
