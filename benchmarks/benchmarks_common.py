@@ -8,7 +8,7 @@ from pathlib import Path
 
 from adaptation.data.clips import Clip, read_clip
 from adaptation.evaluation.evaluate import EvaluationReport
-from adaptation.synthetic.domains import write_domain_clip
+from adaptation.synthetic.domains import cached_domain_clip
 
 RESULTS = Path(__file__).resolve().parent / "results"
 KITTI = Path(os.environ.get("GFM_KITTI_DIR")
@@ -19,11 +19,11 @@ beside the clone, where this project keeps it."""
 
 def synthetic_clip(root: Path, domain: str, frames: int, seed: int, width: int, height: int) -> Clip:
     """A rendered clip with its mounting metadata (reference normal), cached by domain, seed, size
-    (``domain`` may name a speed, :func:`adaptation.synthetic.domains.get_domain`)."""
-    path = root / f"{domain}-seed{seed}-{width}x{height}-{frames}f"
-    if not (path / "clip.json").exists():
-        write_domain_clip(path, domain, frames, seed, width=width, height=height)
-    return read_clip(path)
+    and the code that rendered it (``domain`` may name a speed,
+    :func:`adaptation.synthetic.domains.get_domain`; a render by older code is made again:
+    :func:`adaptation.synthetic.domains.cached_domain_clip`)."""
+    return read_clip(cached_domain_clip(root / f"{domain}-seed{seed}-{width}x{height}-{frames}f", domain, frames,
+                                        seed, width, height))
 
 
 def summarise(report: EvaluationReport) -> dict[str, object]:

@@ -25,7 +25,7 @@ from adaptation.augment import base_training_augment, colour_jitter
 from adaptation.losses import LossConfig
 from adaptation.data.clips import read_clip
 from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, TripletSource
-from adaptation.synthetic.domains import TRAINING_DOMAINS, get_domain, write_domain_clip
+from adaptation.synthetic.domains import TRAINING_DOMAINS, cached_domain_clip, get_domain
 from adaptation.synthetic.randomize import randomized_domain
 from adaptation.training import (
     StepLog,
@@ -54,14 +54,11 @@ def render_training_clips(root: Path, domains: tuple[str, ...], clips_per_domain
     paths = []
     for name in domains:
         for k in range(clips_per_domain):
-            path = root / f"{name}-{k:02d}"
-            if not (path / "clip.json").exists():
-                seed = 1000 + 97 * k + TRAINING_DOMAINS.index(name)
-                domain = get_domain(name)
-                if randomize != "none" and k > 0:
-                    domain = randomized_domain(domain, np.random.default_rng([seed, 11]), rig=randomize == "full")
-                write_domain_clip(path, domain, frames, seed, width=width, height=height)
-            paths.append(path)
+            seed = 1000 + 97 * k + TRAINING_DOMAINS.index(name)
+            domain = get_domain(name)
+            if randomize != "none" and k > 0:
+                domain = randomized_domain(domain, np.random.default_rng([seed, 11]), rig=randomize == "full")
+            paths.append(cached_domain_clip(root / f"{name}-{k:02d}", domain, frames, seed, width, height))
     return paths
 
 

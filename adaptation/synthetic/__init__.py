@@ -7,9 +7,11 @@ from adaptation.synthetic.domains import (
     HELD_OUT_DOMAINS,
     TRAINING_DOMAINS,
     DomainConfig,
+    cached_domain_clip,
     get_domain,
     iter_clip,
     render_clip,
+    render_fingerprint,
     write_domain_clip,
 )
 from adaptation.synthetic.render import RenderSettings, SyntheticFrame, render_frame
@@ -45,7 +47,9 @@ __all__ = [
     "camera_pose",
     "get_domain",
     "iter_clip",
+    "cached_domain_clip",
     "render_clip",
+    "render_fingerprint",
     "render_frame",
     "write_domain_clip",
 ]

@@ -6,6 +6,9 @@ out of base training to test adaptation to an unseen camera/road.
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from collections.abc import Callable, Iterator
@@ -281,5 +284,42 @@ def write_domain_clip(path: str | Path, domain: str | DomainConfig, n_frames: in
     return write_clip(path, frames, normal_ref=n_ref, pitch_deg=cam.pitch_deg, roll_deg=cam.roll_deg,
                       gamma_range=(rng.min, rng.max), domain=dom.name,
                       provenance={"generator": "adaptation.synthetic", "domain": dom.name, "seed": int(seed),
-                                  "width": width, "height": height, "speed_m_per_frame": cam.speed},
+                                  "width": width, "height": height, "speed_m_per_frame": cam.speed,
+                                  "render_fingerprint": render_fingerprint(dom, settings)},
                       overwrite=overwrite)
+
+
+@functools.lru_cache(maxsize=1)
+def _code_digest() -> str:
+    h = hashlib.sha256()
+    for source in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(source.name.encode() + b"\0" + source.read_bytes())
+    return h.hexdigest()
+
+
+def render_fingerprint(domain: str | DomainConfig, settings: RenderSettings | None = None) -> str:
+    """What a rendered clip depends on besides its seed, size and length: the synthetic world's
+    code (every module of this package) and the domain and renderer settings it was rendered
+    with. 16 hex digits; a cached render whose fingerprint differs is out of date."""
+    h = hashlib.sha256(_code_digest().encode())
+    h.update(repr(get_domain(domain)).encode())
+    h.update(repr(settings).encode())
+    return h.hexdigest()[:16]
+
+
+def cached_domain_clip(path: str | Path, domain: str | DomainConfig, n_frames: int, seed: int, width: int = 640,
+                       height: int = 192) -> Path:
+    """:func:`write_domain_clip` unless ``path`` already holds this render, made by the same code
+    (:func:`render_fingerprint`), seed, size and length; a render left by older code is
+    replaced, so a benchmark never scores a world that is no longer the one the code describes."""
+    path = Path(path)
+    try:
+        meta = json.loads((path / "clip.json").read_text())
+        made = meta.get("provenance") or {}
+        current = (made.get("render_fingerprint") == render_fingerprint(domain) and made.get("seed") == int(seed)
+                   and (meta.get("width"), meta.get("height"), meta.get("n_frames")) == (width, height, n_frames))
+    except (OSError, ValueError, AttributeError):
+        current = False
+    if current:
+        return path
+    return write_domain_clip(path, domain, n_frames, seed, width=width, height=height, overwrite=path.exists())
