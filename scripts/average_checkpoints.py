@@ -44,13 +44,12 @@ def main() -> None:
         p.error(str(e))
     model = loaded[0].model
     model.load_state_dict(state)
-    weights = args.weights or [1.0 / len(loaded)] * len(loaded)
     # The last checkpoint's provenance leads: for an interpolation it is the fine-tune's recipe.
     provenance = {**loaded[-1].meta.provenance, "averaged_from": ",".join(c.name for c in args.checkpoints),
-                  "averaging_weights": ",".join(f"{w:g}" for w in weights),
+                  "averaging_weights": "uniform" if args.weights is None else ",".join(f"{w:g}" for w in args.weights),
                   "seed": ",".join(c.meta.provenance.get("seed", "?") for c in loaded)}
     save_checkpoint(args.out, model, provenance, dtype=torch.float16)
-    print(f"wrote {args.out}: mean of {len(loaded)} checkpoints, weights {weights}")
+    print(f"wrote {args.out}: mean of {len(loaded)} checkpoints, weights {provenance['averaging_weights']}")
 
 
 if __name__ == "__main__":

@@ -38,7 +38,9 @@ class GateConfig:
             correlation with the ground-truth depth and gamma changes (Spearman -0.04 and -0.18,
             27 candidates), only with the road normal's (+0.47); 9 of the 11 accepted candidates that ground truth calls
             worse got *better* on the reference, and a margin of 0 would refuse 2 of those 11 and
-            4 of the 7 good ones.
+            4 of the 7 good ones. From the shipped base (``adaptation-chain-shipped-base/``) it
+            ranks weakly the right way (Spearman +0.22 depth, +0.32 gamma, +0.23 normal, not
+            significant at 27), and a margin of 0 would refuse 3 of 11 worse and 3 of 8 others.
         max_normal_deg: largest angle (degrees) between the predicted normal and the mounting
             normal on any held-out frame. 5 degrees is the paper's L_norm hinge; suspension
             motion is ~0.5 degrees, and each degree costs ~0.017 of road gamma at every depth.
