@@ -33,7 +33,7 @@ from models.adapters import Adapter, AdaptMode, adapter_ready, extract_adapter, 
 from models.config import PoseNetConfig
 from models.registry import build_model
 
-__all__ = ["DEVICE_PATTERN", "AdaptConfig", "AdaptMode", "AdapterStart", "AdaptOutcome", "adapt", "build_posenet", "weights_digest"]
+__all__ = ["DEVICE_PATTERN", "AdaptConfig", "AdaptMode", "AdapterStart", "AdaptOutcome", "adapt", "build_posenet", "lineage_step_weight", "weights_digest"]
 
 DEVICE_PATTERN = r"auto|cpu|cuda(?::\d+)?"
 """The device names :attr:`AdaptConfig.device` takes (a full match)."""
@@ -60,6 +60,11 @@ class AdaptConfig:
         adapter_lr_scale: the learning-rate multiplier of ``adapter`` mode (per-channel
             affines move less per unit of LR than kernels do; chosen by
             ``benchmarks/adapter_modes.py``).
+        step_weight: the candidate is ``start + step_weight * (trained - start)`` in the
+            trained tensors (1: the trained network itself). A camera's later jobs each fit
+            their own chunk of road; taking ``1 / (n + 1)`` of the step after ``n`` adapted
+            ancestors makes production the running mean of those fits (iterate averaging),
+            so one chunk's noise moves it by a fraction. The gate scores what is returned.
     """
 
     train: TrainConfig
@@ -69,12 +74,15 @@ class AdaptConfig:
     device: str = "auto"
     mode: AdaptMode = AdaptMode.adapter
     adapter_lr_scale: float = 6.0
+    step_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if self.mode is AdaptMode.adapter and not self.train.freeze_batchnorm:
             raise ValueError("mode adapter needs freeze_batchnorm: an adapter keeps the base's BatchNorm statistics")
         if not (self.adapter_lr_scale > 0 and math.isfinite(self.adapter_lr_scale)):
             raise ValueError(f"adapter_lr_scale must be a positive number, got {self.adapter_lr_scale}")
+        if not 0 < self.step_weight <= 1:
+            raise ValueError(f"step_weight must be in (0, 1], got {self.step_weight}")
 
     def effective_train(self) -> TrainConfig:
         """The loop's options with ``adapter`` mode's learning-rate multiplier applied."""
@@ -160,6 +168,33 @@ class AdapterStart:
     adapter: Adapter
 
 
+def lineage_step_weight(adapted_ancestors: int, min_weight: float) -> float:
+    """The :attr:`AdaptConfig.step_weight` of a camera's job whose parent descends from
+    ``adapted_ancestors`` adaptations of that camera: ``1 / (n + 1)``, so that production is
+    the running mean of the jobs' fits, but never below ``min_weight`` (in (0, 1]; 1: every job
+    takes its whole step), so that a camera whose road changes still follows it.
+
+    Example:
+        >>> [lineage_step_weight(n, 0.25) for n in range(5)]
+        [1.0, 0.5, 0.3333333333333333, 0.25, 0.25]
+    """
+    if adapted_ancestors < 0:
+        raise ValueError(f"adapted_ancestors must be >= 0, got {adapted_ancestors}")
+    if not 0 < min_weight <= 1:
+        raise ValueError(f"min_weight must be in (0, 1], got {min_weight}")
+    return max(1.0 / (adapted_ancestors + 1), min_weight)
+
+
+def _shorten_step(model: torch.nn.Module, initial: dict[str, torch.Tensor], weight: float) -> None:
+    """Move ``model``'s trained parameters back to ``initial + weight * (trained - initial)``, in
+    place. In adapter mode that interpolates the LoRA factors too, which is the interpolation of
+    their product to first order in the step (the factors move little in one job)."""
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            if name in initial:
+                p.copy_(torch.lerp(initial[name], p, weight))
+
+
 def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
           callbacks: list[Callback] | None = None, should_stop: ShouldStop | None = None,
           start: AdapterStart | None = None, reference: TripletBatch | None = None) -> AdaptOutcome:
@@ -193,11 +228,14 @@ def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
     model = model.to(device)
     set_trainable(model, cfg.mode)
     posenet = build_posenet(source.size).to(device) if source.cfg.pose_mode is PoseMode.learned else None
+    initial = {n: p.detach().clone() for n, p in model.named_parameters() if p.requires_grad}
     summary = train(
         model, source, cfg.effective_train(), self_supervised_step(model, cfg.loss, posenet),
         extra=posenet,
         callbacks=callbacks, should_stop=should_stop,
     )
+    if cfg.step_weight < 1:
+        _shorten_step(model, initial, cfg.step_weight)
     model = model.cpu().eval()  # the gate, the weights file and serving are on the CPU
     adapter = None
     if cfg.mode is AdaptMode.adapter:

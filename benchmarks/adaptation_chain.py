@@ -20,7 +20,11 @@ held-out triplets of the accepted jobs so far, spread over them
 (:func:`adaptation.gate.reference_batch`), and refuses a candidate whose photometric error there
 rises more than ``--reference-margin`` over production's (``inf``: record it, never refuse).
 
-Writes ``benchmarks/results/adaptation-chain/<domain>-seed<S>[-replay<N>][-ref<N>-m<M>].json``.
+With ``--min-step-weight W`` below 1, a job whose production descends from n accepted jobs
+keeps ``max(1 / (n + 1), W)`` of its step (:func:`adaptation.adapt.lineage_step_weight`, the
+service's ``GFM_ADAPT_MIN_STEP_WEIGHT``): production becomes a running mean of the jobs' fits.
+
+Writes ``benchmarks/results/adaptation-chain/<domain>-seed<S>[-replay<N>][-ref<N>-m<M>][-msw<W>].json``.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from pathlib import Path
 import torch
 from benchmarks_common import RESULTS, summarise, synthetic_clip, write_json
 
-from adaptation.adapt import AdaptConfig, AdapterStart, adapt
+from adaptation.adapt import AdaptConfig, AdapterStart, adapt, lineage_step_weight
 from adaptation.batch import TripletBatch
 from adaptation.evaluation.evaluate import EvalConfig, evaluate_model
 from adaptation.gate import GateConfig, reference_batch
@@ -51,9 +55,11 @@ def _score(model: torch.nn.Module, clip) -> dict:  # noqa: ANN001
 
 
 def _job(parent: torch.nn.Module, start: AdapterStart | None, clips: list[ClipFrames], size: tuple[int, int],
-         steps: int, seed: int, gate: GateConfig, reference: TripletBatch | None = None):  # noqa: ANN202
+         steps: int, seed: int, gate: GateConfig, reference: TripletBatch | None = None,
+         step_weight: float = 1.0):  # noqa: ANN202
     source = TripletSource(clips, size, SourceConfig(pose_mode=PoseMode.estimated))
-    cfg = AdaptConfig(train=TrainConfig(steps=steps, seed=seed, checkpoint_every=10**9), gate=gate)
+    cfg = AdaptConfig(train=TrainConfig(steps=steps, seed=seed, checkpoint_every=10**9), gate=gate,
+                      step_weight=step_weight)
     return adapt(parent, source, cfg, start=start, reference=reference), source
 
 
@@ -71,6 +77,9 @@ def main() -> None:
                    help="the gate also scores up to N held-out triplets of the accepted jobs so far (0: none)")
     p.add_argument("--reference-margin", type=float, default=GateConfig.reference_margin,
                    help="allowed relative rise of the reference photometric error (inf: record only)")
+    p.add_argument("--min-step-weight", type=float, default=1.0, metavar="W",
+                   help="after n accepted jobs a candidate keeps max(1 / (n + 1), W) of its job's step "
+                        "(adaptation.adapt.lineage_step_weight; 1: the whole step)")
     p.add_argument("--no-one-job", action="store_true", help="skip the single job on every chunk")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--data", type=Path, default=Path("runs/bench-data"))
@@ -97,8 +106,10 @@ def main() -> None:
                                   "before": _score(production, held_out)}
         try:
             reference = reference_batch(references, args.reference) if args.reference > 0 else None
+            weight = lineage_step_weight(len(adapted_on), args.min_step_weight)
+            row["step_weight"] = weight
             outcome, source = _job(production, start, [chunk] + [chunks[k] for k in replayed], size, args.steps,
-                                    args.seed + j, gate, reference)
+                                    args.seed + j, gate, reference, weight)
         except StaticClipError as e:
             row.update(refused=str(e), accepted=False, after=row["before"])
             rows.append(row)
@@ -127,11 +138,13 @@ def main() -> None:
         print(f"one job on every chunk: {one_job}", flush=True)
     tag = f"-replay{args.replay}" if args.replay > 0 else ""
     tag += f"-ref{args.reference}-m{args.reference_margin:g}" if args.reference > 0 else ""
+    tag += f"-msw{args.min_step_weight:g}" if args.min_step_weight < 1 else ""
     write_json(args.out / f"{args.domain}-seed{args.seed}{tag}.json", {
         "domain": args.domain, "frames": args.frames, "jobs": args.jobs, "steps_per_job": args.steps, "replay": args.replay,
         "reference": args.reference,
         "reference_margin": args.reference_margin if math.isfinite(args.reference_margin) else None,
-        "seed": args.seed, "base": base_score, "chain": rows, "one_job": one_job,
+        "seed": args.seed, "min_step_weight": args.min_step_weight,
+        "base": base_score, "chain": rows, "one_job": one_job,
         "final_production": rows[-1]["after"] if rows else base_score})
 
 

@@ -66,6 +66,13 @@ def _positive(text: str) -> float:
     return value
 
 
+def _unit_interval(text: str) -> float:
+    value = _finite(text)
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}")
+    return value
+
+
 def _count(text: str) -> int:
     try:
         value = int(text)
@@ -480,7 +487,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     source = _triplet_source(clips, input_size(parent.config), poses,
                              heldout_fraction=args.heldout_fraction, quiet=args.quiet)
     cfg = AdaptConfig(train=_train_config(args, freeze_batchnorm=True), device=args.device,
-                      mode=AdaptMode(args.adapt_mode))
+                      mode=AdaptMode(args.adapt_mode), step_weight=args.step_weight)
     bar = _progress(args.steps, args.command, args.quiet)
     outcome = adapt(parent, source, cfg, callbacks=[_step_callback(bar)], start=start)
     bar.close()
@@ -492,7 +499,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     gate = outcome.gate.as_dict() if outcome.gate is not None else None
     provenance = {
         "command": "gfm adapt", "parent": parent_label, "clip": str(args.clip), "poses": poses,
-        **_camera_provenance(args), "adapt_mode": cfg.mode.value,
+        **_camera_provenance(args), "adapt_mode": cfg.mode.value, "step_weight": str(cfg.step_weight),
         **config_dict(cfg.effective_train()), "applied_steps": str(outcome.summary.applied_steps),
         "weights_digest": weights_digest(outcome.model), "gate_passed": str(gate["passed"] if gate else None),
     }
@@ -729,6 +736,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--adapt-mode", choices=[m.value for m in AdaptMode], default=AdaptConfig.mode.value,
                    help=f"adapter: train the adapter's parameters and write a 0.9 MB adapter file on the parent's base "
                         f"(default: {AdaptConfig.mode.value}); full: every weight, a whole checkpoint")
+    p.add_argument("--step-weight", type=_unit_interval, default=AdaptConfig.step_weight, metavar="W",
+                   help="keep W of the job's step: the candidate is parent + W (trained - parent); 1 / (n + 1) for "
+                        "the n-th adaptation of a camera keeps it the running mean of its jobs (default: 1)")
     p.add_argument("--device", type=_device, default="auto",
                    help="where the training steps run: auto (a GPU when torch sees one, else the CPU), cpu, cuda, cuda:N")
     p.add_argument("--heldout-fraction", type=float, default=SourceConfig.heldout_fraction, metavar="F",

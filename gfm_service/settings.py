@@ -133,6 +133,9 @@ class Settings(BaseSettings):
                                   "parent's base; full: every weight (a 21.8 MB version)")
     adapter_lr_scale: float = Field(AdaptConfig.adapter_lr_scale, gt=0,
                                     description="learning-rate multiplier of adapter mode")
+    adapt_min_step_weight: float = Field(1.0, gt=0, le=1, description="a job whose parent descends from n of the "
+                                         "camera's adaptations keeps max(1 / (n + 1), this) of its step, so that "
+                                         "production is a running mean of the jobs' fits; 1: the whole step")
     batch_size: int = Field(TrainConfig.batch_size, ge=1)
     progress_every_s: float = Field(0.5, gt=0)
     min_motion: float = Field(MotionConfig.min_motion, ge=0, description="mean |dI| in [0,1] below: static")

@@ -69,6 +69,8 @@ class Provenance(BaseModel):
     pose_mode: str | None = Field(None, description="given, estimated or learned")
     learning_rate: float | None = None
     seed: int | None = None
+    step_weight: float | None = Field(None, description="the share of its job's step the version keeps "
+                                      "(1: all of it; less after earlier adaptations of the camera)")
     weights_digest: str | None = Field(None, description="sha256 of the float32 weights (comparable across runs)")
     triplets: dict[str, Any] | None = Field(None, description="the triplet source's report: used and dropped triplets, pose quality")
     heldout_frames: list[HeldoutRef] | None = Field(None, description="the gate's held-out frames (triplet centres)")

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from adaptation.adapt import AdaptConfig, AdapterStart, AdaptOutcome, adapt, weights_digest
+from adaptation.adapt import AdaptConfig, AdapterStart, AdaptOutcome, adapt, lineage_step_weight, weights_digest
 from adaptation.batch import TripletBatch
 from adaptation.gate import GateResult
 from adaptation.losses import LossConfig
@@ -50,6 +50,7 @@ from gfm_service.services.weights import adapter_to_bytes, checkpoint_to_bytes, 
 from gfm_service.settings import Settings
 from gfm_service.store import Database, DataStore, sha256_hex
 from gfm_service.store.repositories import JobRepository
+from gfm_service.worker.lineage import adapted_ancestors
 from gfm_service.worker.reference import reference_triplets
 from models.adapters import AdaptMode
 from models.checks import GeometryInputError
@@ -79,12 +80,14 @@ class _Stop(Exception):
     """The job is no longer ours (cancelled, interrupted, or the API process died)."""
 
 
-def adapt_config(settings: Settings, spec: JobSpec) -> AdaptConfig:
-    """The job's loop, objective and gate settings (the CLI's defaults are the same values)."""
+def adapt_config(settings: Settings, spec: JobSpec, step_weight: float) -> AdaptConfig:
+    """The job's loop, objective and gate settings (the CLI's defaults are the same values);
+    ``step_weight`` from the parent's lineage (:attr:`JobInputs.step_weight`)."""
     train = TrainConfig(steps=spec.steps, batch_size=settings.batch_size, lr=spec.learning_rate, seed=spec.seed,
                         time_budget_s=spec.time_budget_s, checkpoint_every=spec.steps + 1)
     return AdaptConfig(train=train, loss=LossConfig(), gate=settings.gate_config(), use_canary=settings.gate_canary,
-                       device=settings.adapt_device, mode=spec.adapt_mode, adapter_lr_scale=settings.adapter_lr_scale)
+                       device=settings.adapt_device, mode=spec.adapt_mode, adapter_lr_scale=settings.adapter_lr_scale,
+                       step_weight=step_weight)
 
 
 def source_config(settings: Settings, pose_mode: PoseMode) -> SourceConfig:
@@ -143,6 +146,7 @@ class JobInputs:
     root: ModelVersionPublic
     start: AdapterStart | None = None
     reference: TripletBatch | None = None
+    step_weight: float = 1.0
 
 
 def load_inputs(settings: Settings, store: DataStore, spec: JobSpec,
@@ -169,10 +173,14 @@ def load_inputs(settings: Settings, store: DataStore, spec: JobSpec,
     source = TripletSource(frames, size, source_config(settings, spec.pose_mode), progress=pose_progress)
     reference = reference_triplets(registry, clips, spec.base_version, spec.camera_id, settings.gate_reference_jobs,
                                    settings.gate_max_triplets, K, camera.camera_height, normal_ref, size)
-    return JobInputs(parent=parent, source=source, root=root, start=start, reference=reference)
+    ancestors = 0 if settings.adapt_min_step_weight == 1 else adapted_ancestors(
+        registry, spec.base_version, spec.camera_id, math.ceil(1 / settings.adapt_min_step_weight))
+    return JobInputs(parent=parent, source=source, root=root, start=start, reference=reference,
+                     step_weight=lineage_step_weight(ancestors, settings.adapt_min_step_weight))
 
 
-def provenance(job_id: int, spec: JobSpec, outcome: AdaptOutcome, source: TripletSource) -> Provenance:
+def provenance(job_id: int, spec: JobSpec, outcome: AdaptOutcome, source: TripletSource,
+               step_weight: float) -> Provenance:
     """What an adapted version records about how it was made."""
     summary = outcome.summary
     last = summary.history[-1] if summary.history else {}
@@ -180,7 +188,7 @@ def provenance(job_id: int, spec: JobSpec, outcome: AdaptOutcome, source: Triple
         trained=True, source="adaptation", parent_version=spec.base_version, job_id=job_id,
         camera_id=spec.camera_id, clip_ids=spec.clip_ids, steps=summary.steps_done,
         applied_steps=summary.applied_steps, skipped_steps=summary.skipped_steps,
-        pose_mode=spec.pose_mode.value, learning_rate=spec.learning_rate, seed=spec.seed,
+        pose_mode=spec.pose_mode.value, learning_rate=spec.learning_rate, seed=spec.seed, step_weight=step_weight,
         weights_digest=weights_digest(outcome.model), triplets=outcome.source,
         heldout_frames=[HeldoutRef(clip_id=spec.clip_ids[r.clip], frame=r.target, prev=r.prev, next=r.next,
                                    poses=source.relative_poses(r).tolist())  # the gate's fixed poses
@@ -204,7 +212,7 @@ def record_outcome(settings: Settings, store: DataStore, job_id: int, token: str
                                 promote=False, state=JobState.rejected, gate=gate,
                                 error=f"{reason}; no new version")
         return JobState.rejected
-    prov = provenance(job_id, spec, outcome, source)
+    prov = provenance(job_id, spec, outcome, source, inputs.step_weight)
     state = JobState.succeeded if gate.passed else JobState.rejected
     adapter = spec.adapt_mode is AdaptMode.adapter
     if adapter:
@@ -261,7 +269,7 @@ def run_job(settings: Settings, job_id: int, token: str, parent_pid: int | None 
         progress = _Progress(db, job_id, token, spec.steps, settings.progress_every_s, parent_pid)
         inputs = load_inputs(settings, store, spec, pose_progress=progress.pose_pair)
         progress.start = time.monotonic()  # steps per second count from the first step
-        outcome = adapt(inputs.parent, inputs.source, adapt_config(settings, spec), callbacks=[progress],
+        outcome = adapt(inputs.parent, inputs.source, adapt_config(settings, spec, inputs.step_weight), callbacks=[progress],
                         should_stop=progress.should_stop, start=inputs.start, reference=inputs.reference)
         progress.should_stop()  # re-check before the gate's result is written
         return record_outcome(settings, store, job_id, token, spec, outcome, inputs)

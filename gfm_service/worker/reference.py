@@ -18,10 +18,11 @@ import numpy as np
 from adaptation.batch import TripletBatch
 from adaptation.gate.reference import spread_evenly
 from adaptation.triplets import ClipFrames, MotionConfig, PoseMode, SourceConfig, StaticClipError, TripletSource
-from gfm_service.errors import NotFound, ServiceError
+from gfm_service.errors import ServiceError
 from gfm_service.schemas.models import HeldoutRef
 from gfm_service.services.clips import ClipService
 from gfm_service.services.registry import ModelRegistry
+from gfm_service.worker.lineage import lineage
 
 __all__ = ["reference_triplets"]
 
@@ -56,18 +57,10 @@ def reference_triplets(registry: ModelRegistry, clips: ClipService, parent_versi
     apply: they are the camera's, as for the job's own triplets.
     """
     recorded: list[list[HeldoutRef]] = []  # per version, newest first
-    version_id: int | None = parent_version
-    for _ in range(jobs):
-        if version_id is None:
-            break
-        try:
-            version = registry.get(version_id)
-        except NotFound:  # an ancestor deleted (a swept candidate): the lineage ends there
-            break
+    for version in lineage(registry, parent_version, jobs):
         if version.camera_id in (None, camera_id):  # another camera's frames are not this camera's road
             recorded.append([r for r in version.provenance.heldout_frames or []
                              if r.poses is not None and r.prev is not None and r.next is not None])
-        version_id = version.parent_id
     recorded = [refs for refs in recorded[::-1] if refs]  # oldest first
     minis = []
     for job, index in spread_evenly([len(refs) for refs in recorded], max_triplets):  # decode only these

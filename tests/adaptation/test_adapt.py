@@ -200,3 +200,20 @@ def test_adapter_mode_trains_only_the_adapter(big_clip: ClipFrames) -> None:
     assert AdaptConfig(train=train, mode=AdaptMode.full).effective_train() is train
     with pytest.raises(ValueError, match="freeze_batchnorm"):
         AdaptConfig(train=TrainConfig(steps=1, freeze_batchnorm=False))
+
+
+def test_step_weight_returns_that_share_of_the_jobs_step_and_gates_it(clip: ClipFrames, parent: TinyGfM) -> None:
+    """``step_weight`` w: every trained tensor is ``parent + w (trained - parent)`` of the same
+    run, and the gate scores that network, not the full step."""
+    cfg = AdaptConfig(train=TrainConfig(steps=3, batch_size=1, lr=1e-2), loss=LOSS, use_canary=False, mode=FULL)
+    whole = adapt(parent, source(clip, 0.3), cfg)
+    quarter = adapt(parent, source(clip, 0.3), AdaptConfig(**{**cfg.__dict__, "step_weight": 0.25}))
+    start, trained, short = parent.state_dict(), whole.model.state_dict(), quarter.model.state_dict()
+    moved = [n for n in start if not torch.equal(start[n], trained[n])]
+    assert moved
+    for name in moved:
+        torch.testing.assert_close(short[name], start[name] + 0.25 * (trained[name] - start[name]), atol=1e-6, rtol=0)
+    assert quarter.gate.metrics["candidate_photometric"] != whole.gate.metrics["candidate_photometric"]
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="step_weight"):
+            AdaptConfig(train=cfg.train, step_weight=bad)

@@ -139,12 +139,13 @@ def test_adapt_two_steps(work: Path, wide_clip: Path, capsys: pytest.CaptureFixt
 
     out = work / "adapted.safetensors"
     assert _gfm("adapt", "--checkpoint", str(work / "base.safetensors"), "--clip", str(wide_clip),
-                "--steps", "2", "--batch-size", "1", "--out", str(out), "--plot", str(work / "adapt.png")) == 0
+                "--steps", "2", "--batch-size", "1", "--step-weight", "0.5", "--out", str(out),
+                "--plot", str(work / "adapt.png")) == 0
     assert is_adapter(out)  # the default adapt mode: an adapter file on its parent
     provenance = load_adapter(out).provenance
     adapted, parent = load_network(out, base=work / "base.safetensors"), load_checkpoint(work / "base.safetensors")
     assert provenance["parent"] == str(work / "base.safetensors")
-    assert provenance["steps"] == "2" and provenance["poses"] == "given"
+    assert provenance["steps"] == "2" and provenance["poses"] == "given" and provenance["step_weight"] == "0.5"
     report = json.loads(out.with_suffix(".adapt.json").read_text())
     assert report["applied_steps"] == 2 and report["triplets"]["heldout_triplets"] >= 1
     assert {c["name"] for c in report["gate"]["checks"]} >= {"photometric", "normal", "plane_height", "canary_gamma"}
@@ -215,6 +216,9 @@ def test_user_errors_exit_2_with_one_line(work: Path, capsys: pytest.CaptureFixt
         _gfm("predict", "x.png", "--fx", "-3", "--fy", "1", "--cx", "0", "--cy", "0", "--camera-height", "1", "--out", "o")
     assert exc.value.code == 2
     assert "--fx: expected a number > 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        _gfm("adapt", "--clip", "c", "--out", "o", "--step-weight", "0")
+    assert exc.value.code == 2 and "--step-weight: expected a number in (0, 1]" in capsys.readouterr().err
 
 
 @pytest.mark.slow
