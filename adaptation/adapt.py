@@ -33,7 +33,7 @@ from models.adapters import Adapter, AdaptMode, adapter_ready, extract_adapter, 
 from models.config import PoseNetConfig
 from models.registry import build_model
 
-__all__ = ["DEVICE_PATTERN", "AdaptConfig", "AdaptMode", "AdapterStart", "AdaptOutcome", "adapt", "build_posenet", "lineage_step_weight", "weights_digest"]
+__all__ = ["DEVICE_PATTERN", "LINEAGE_MIN_STEP_WEIGHT", "AdaptConfig", "AdaptMode", "AdapterStart", "AdaptOutcome", "adapt", "build_posenet", "lineage_step_weight", "weights_digest"]
 
 DEVICE_PATTERN = r"auto|cpu|cuda(?::\d+)?"
 """The device names :attr:`AdaptConfig.device` takes (a full match)."""
@@ -166,6 +166,14 @@ class AdapterStart:
 
     base: torch.nn.Module
     adapter: Adapter
+
+
+LINEAGE_MIN_STEP_WEIGHT = 0.5
+"""The service's floor of :func:`lineage_step_weight` (``GFM_ADAPT_MIN_STEP_WEIGHT``). On 10-job
+chains over 1000-frame synthetic drives (3 seeds, ``benchmarks/adaptation_chain.py``), 0.5 left 5
+of 22 accepted jobs after the first more than 2 % worse on a metric than the production they
+replaced (largest +7 %), against 11 of 19 (up to +23 %) with the whole step, and ended as good
+or better in depth and gamma on every seed; 0.3 and 0.1 were smoother still but ended worse."""
 
 
 def lineage_step_weight(adapted_ancestors: int, min_weight: float) -> float:

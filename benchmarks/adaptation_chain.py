@@ -20,9 +20,10 @@ held-out triplets of the accepted jobs so far, spread over them
 (:func:`adaptation.gate.reference_batch`), and refuses a candidate whose photometric error there
 rises more than ``--reference-margin`` over production's (``inf``: record it, never refuse).
 
-With ``--min-step-weight W`` below 1, a job whose production descends from n accepted jobs
-keeps ``max(1 / (n + 1), W)`` of its step (:func:`adaptation.adapt.lineage_step_weight`, the
-service's ``GFM_ADAPT_MIN_STEP_WEIGHT``): production becomes a running mean of the jobs' fits.
+A job whose production descends from n accepted jobs keeps ``max(1 / (n + 1), W)`` of its step
+(:func:`adaptation.adapt.lineage_step_weight`; ``--min-step-weight W``, by default the service's
+``GFM_ADAPT_MIN_STEP_WEIGHT``; 1: every job its whole step), so production is a running mean of
+the jobs' fits.
 
 Writes ``benchmarks/results/adaptation-chain/<domain>-seed<S>[-replay<N>][-ref<N>-m<M>][-msw<W>].json``.
 """
@@ -38,7 +39,7 @@ from pathlib import Path
 import torch
 from benchmarks_common import RESULTS, summarise, synthetic_clip, write_json
 
-from adaptation.adapt import AdaptConfig, AdapterStart, adapt, lineage_step_weight
+from adaptation.adapt import LINEAGE_MIN_STEP_WEIGHT, AdaptConfig, AdapterStart, adapt, lineage_step_weight
 from adaptation.batch import TripletBatch
 from adaptation.evaluation.evaluate import EvalConfig, evaluate_model
 from adaptation.gate import GateConfig, reference_batch
@@ -77,9 +78,9 @@ def main() -> None:
                    help="the gate also scores up to N held-out triplets of the accepted jobs so far (0: none)")
     p.add_argument("--reference-margin", type=float, default=GateConfig.reference_margin,
                    help="allowed relative rise of the reference photometric error (inf: record only)")
-    p.add_argument("--min-step-weight", type=float, default=1.0, metavar="W",
+    p.add_argument("--min-step-weight", type=float, default=LINEAGE_MIN_STEP_WEIGHT, metavar="W",
                    help="after n accepted jobs a candidate keeps max(1 / (n + 1), W) of its job's step "
-                        "(adaptation.adapt.lineage_step_weight; 1: the whole step)")
+                        "(adaptation.adapt.lineage_step_weight; default: the service's; 1: the whole step)")
     p.add_argument("--no-one-job", action="store_true", help="skip the single job on every chunk")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--data", type=Path, default=Path("runs/bench-data"))

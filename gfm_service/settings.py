@@ -13,7 +13,7 @@ from typing import Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from adaptation.adapt import DEVICE_PATTERN, AdaptConfig, AdaptMode
+from adaptation.adapt import DEVICE_PATTERN, LINEAGE_MIN_STEP_WEIGHT, AdaptConfig, AdaptMode
 from adaptation.gate import GateConfig
 from adaptation.training import TrainConfig
 from adaptation.triplets import MotionConfig, SourceConfig
@@ -133,7 +133,7 @@ class Settings(BaseSettings):
                                   "parent's base; full: every weight (a 21.8 MB version)")
     adapter_lr_scale: float = Field(AdaptConfig.adapter_lr_scale, gt=0,
                                     description="learning-rate multiplier of adapter mode")
-    adapt_min_step_weight: float = Field(1.0, gt=0, le=1, description="a job whose parent descends from n of the "
+    adapt_min_step_weight: float = Field(LINEAGE_MIN_STEP_WEIGHT, gt=0, le=1, description="a job whose parent descends from n of the "
                                          "camera's adaptations keeps max(1 / (n + 1), this) of its step, so that "
                                          "production is a running mean of the jobs' fits; 1: the whole step")
     batch_size: int = Field(TrainConfig.batch_size, ge=1)

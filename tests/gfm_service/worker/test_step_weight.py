@@ -9,6 +9,7 @@ from contextlib import contextmanager
 
 from fastapi.testclient import TestClient
 
+from adaptation.adapt import LINEAGE_MIN_STEP_WEIGHT
 from gfm_service.app import create_app
 from gfm_service.services import jobs as job_states
 from gfm_service.services.registry import ModelRegistry
@@ -43,6 +44,7 @@ def test_each_job_keeps_one_over_n_plus_one_of_its_step_down_to_the_floor(tmp_pa
 
 
 def _lineage_of_three(settings, client, clip: int) -> None:  # noqa: ANN001
+    assert settings.adapt_min_step_weight == 0.4
     first = _job(settings, client, clip, promote=False)
     assert first["provenance"]["step_weight"] == 1.0  # from the base: the whole step
     second = _job(settings, client, clip, base_version=first["id"], promote=False)
@@ -61,8 +63,13 @@ def _lineage_of_three(settings, client, clip: int) -> None:  # noqa: ANN001
     assert again["provenance"]["step_weight"] == 0.5
 
 
-def test_by_default_every_job_keeps_its_whole_step(tmp_path, synthetic_clip) -> None:  # noqa: ANN001
-    with _service(tmp_path, synthetic_clip) as (settings, client, clip):
+def test_the_default_floor_is_the_librarys_and_one_keeps_every_step_whole(tmp_path, synthetic_clip) -> None:  # noqa: ANN001
+    with _service(tmp_path / "default", synthetic_clip) as (settings, client, clip):
+        assert settings.adapt_min_step_weight == LINEAGE_MIN_STEP_WEIGHT == 0.5
+        first = _job(settings, client, clip, promote=True)
+        second = _job(settings, client, clip, promote=True)  # from production: the first
+        assert (first["provenance"]["step_weight"], second["provenance"]["step_weight"]) == (1.0, 0.5)
+    with _service(tmp_path / "whole", synthetic_clip, adapt_min_step_weight=1.0) as (settings, client, clip):
         first = _job(settings, client, clip, promote=False)
         second = _job(settings, client, clip, base_version=first["id"], promote=False)
         assert first["provenance"]["step_weight"] == second["provenance"]["step_weight"] == 1.0
