@@ -168,12 +168,14 @@ class AdapterStart:
     adapter: Adapter
 
 
-LINEAGE_MIN_STEP_WEIGHT = 0.5
-"""The service's floor of :func:`lineage_step_weight` (``GFM_ADAPT_MIN_STEP_WEIGHT``). On 10-job
-chains over 1000-frame synthetic drives (3 seeds, ``benchmarks/adaptation_chain.py``), 0.5 left 5
-of 22 accepted jobs after the first more than 2 % worse on a metric than the production they
-replaced (largest +7 %), against 11 of 19 (up to +23 %) with the whole step, and ended as good
-or better in depth and gamma on every seed; 0.3 and 0.1 were smoother still but ended worse."""
+LINEAGE_MIN_STEP_WEIGHT = 1.0
+"""The service's floor of :func:`lineage_step_weight` (``GFM_ADAPT_MIN_STEP_WEIGHT``): 1, every job
+its whole step, by measurement (``benchmarks/results/adaptation-chain-running-mean/``, 3 seeds
+each). Where production has converged (10 jobs on a 1000-frame low-pitched-bumpy drive) 0.5 cut
+the accepted jobs worse than the production they replaced from 11 of 19 to 5 of 22 and ended as
+good or better; where it has not (5 jobs on a 500-frame high-wide-potholes drive, a rig far from
+the base's) 0.5 slowed every chain, ended worse on two seeds of three and accepted one job 27 %
+worse in depth, against none with the whole step."""
 
 
 def lineage_step_weight(adapted_ancestors: int, min_weight: float) -> float:

@@ -63,13 +63,13 @@ def _lineage_of_three(settings, client, clip: int) -> None:  # noqa: ANN001
     assert again["provenance"]["step_weight"] == 0.5
 
 
-def test_the_default_floor_is_the_librarys_and_one_keeps_every_step_whole(tmp_path, synthetic_clip) -> None:  # noqa: ANN001
+def test_the_default_is_the_librarys_whole_step_and_a_floor_halves_the_next(tmp_path, synthetic_clip) -> None:  # noqa: ANN001
     with _service(tmp_path / "default", synthetic_clip) as (settings, client, clip):
-        assert settings.adapt_min_step_weight == LINEAGE_MIN_STEP_WEIGHT == 0.5
+        assert settings.adapt_min_step_weight == LINEAGE_MIN_STEP_WEIGHT == 1.0
         first = _job(settings, client, clip, promote=True)
         second = _job(settings, client, clip, promote=True)  # from production: the first
-        assert (first["provenance"]["step_weight"], second["provenance"]["step_weight"]) == (1.0, 0.5)
-    with _service(tmp_path / "whole", synthetic_clip, adapt_min_step_weight=1.0) as (settings, client, clip):
-        first = _job(settings, client, clip, promote=False)
-        second = _job(settings, client, clip, base_version=first["id"], promote=False)
         assert first["provenance"]["step_weight"] == second["provenance"]["step_weight"] == 1.0
+    with _service(tmp_path / "half", synthetic_clip, adapt_min_step_weight=0.5) as (settings, client, clip):
+        first = _job(settings, client, clip, promote=True)
+        second = _job(settings, client, clip, promote=True)
+        assert (first["provenance"]["step_weight"], second["provenance"]["step_weight"]) == (1.0, 0.5)
