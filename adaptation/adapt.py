@@ -30,6 +30,7 @@ from adaptation.losses import LossConfig
 from adaptation.training import Callback, ShouldStop, TrainConfig, TrainSummary, self_supervised_step, train
 from adaptation.triplets import PoseMode, TripletSource
 from models.adapters import Adapter, AdaptMode, adapter_ready, extract_adapter, merge_lora, set_trainable
+from models.checkpoint import average_state_dicts
 from models.config import PoseNetConfig
 from models.registry import build_model
 
@@ -174,8 +175,9 @@ its whole step, by measurement (``benchmarks/results/adaptation-chain-running-me
 each). Where production has converged (10 jobs on a 1000-frame low-pitched-bumpy drive) 0.5 cut
 the accepted jobs worse than the production they replaced from 11 of 19 to 5 of 22 and ended as
 good or better; where it has not (5 jobs on a 500-frame high-wide-potholes drive, a rig far from
-the base's) 0.5 slowed every chain, ended worse on two seeds of three and accepted one job 27 %
-worse in depth, against none with the whole step."""
+the base's) 0.5 was worse in depth, gamma and the normal averaged over the chain on every seed,
+ended worse on two seeds of three and accepted one job 27 % worse in depth, against none with
+the whole step."""
 
 
 def lineage_step_weight(adapted_ancestors: int, min_weight: float) -> float:
@@ -193,16 +195,6 @@ def lineage_step_weight(adapted_ancestors: int, min_weight: float) -> float:
     if not 0 < min_weight <= 1:
         raise ValueError(f"min_weight must be in (0, 1], got {min_weight}")
     return max(1.0 / (adapted_ancestors + 1), min_weight)
-
-
-def _shorten_step(model: torch.nn.Module, initial: dict[str, torch.Tensor], weight: float) -> None:
-    """Move ``model``'s trained parameters back to ``initial + weight * (trained - initial)``, in
-    place. In adapter mode that interpolates the LoRA factors too, which is the interpolation of
-    their product to first order in the step (the factors move little in one job)."""
-    with torch.no_grad():
-        for name, p in model.named_parameters():
-            if name in initial:
-                p.copy_(torch.lerp(initial[name], p, weight))
 
 
 def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
@@ -238,14 +230,18 @@ def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
     model = model.to(device)
     set_trainable(model, cfg.mode)
     posenet = build_posenet(source.size).to(device) if source.cfg.pose_mode is PoseMode.learned else None
-    initial = {n: p.detach().clone() for n, p in model.named_parameters() if p.requires_grad}
+    # what the step starts from, for a candidate that keeps only part of it
+    initial = ({n: p.detach().clone() for n, p in model.named_parameters() if p.requires_grad}
+               if cfg.step_weight < 1 else None)
     summary = train(
         model, source, cfg.effective_train(), self_supervised_step(model, cfg.loss, posenet),
         extra=posenet,
         callbacks=callbacks, should_stop=should_stop,
     )
-    if cfg.step_weight < 1:
-        _shorten_step(model, initial, cfg.step_weight)
+    if initial is not None:  # in adapter mode the LoRA factors too: their product's interpolation to first order
+        trained = {n: p.detach() for n, p in model.named_parameters() if n in initial}
+        model.load_state_dict(average_state_dicts([initial, trained], [1 - cfg.step_weight, cfg.step_weight]),
+                              strict=False)
     model = model.cpu().eval()  # the gate, the weights file and serving are on the CPU
     adapter = None
     if cfg.mode is AdaptMode.adapter:

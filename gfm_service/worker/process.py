@@ -173,8 +173,8 @@ def load_inputs(settings: Settings, store: DataStore, spec: JobSpec,
     source = TripletSource(frames, size, source_config(settings, spec.pose_mode), progress=pose_progress)
     reference = reference_triplets(registry, clips, spec.base_version, spec.camera_id, settings.gate_reference_jobs,
                                    settings.gate_max_triplets, K, camera.camera_height, normal_ref, size)
-    ancestors = 0 if settings.adapt_min_step_weight == 1 else adapted_ancestors(
-        registry, spec.base_version, spec.camera_id, math.ceil(1 / settings.adapt_min_step_weight))
+    ancestors = adapted_ancestors(registry, spec.base_version, spec.camera_id,
+                                  math.ceil(1 / settings.adapt_min_step_weight))  # more cannot lower the weight
     return JobInputs(parent=parent, source=source, root=root, start=start, reference=reference,
                      step_weight=lineage_step_weight(ancestors, settings.adapt_min_step_weight))
 

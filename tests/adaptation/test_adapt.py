@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import importlib.util
 
 import pytest
@@ -207,7 +208,7 @@ def test_step_weight_returns_that_share_of_the_jobs_step_and_gates_it(clip: Clip
     run, and the gate scores that network, not the full step."""
     cfg = AdaptConfig(train=TrainConfig(steps=3, batch_size=1, lr=1e-2), loss=LOSS, use_canary=False, mode=FULL)
     whole = adapt(parent, source(clip, 0.3), cfg)
-    quarter = adapt(parent, source(clip, 0.3), AdaptConfig(**{**cfg.__dict__, "step_weight": 0.25}))
+    quarter = adapt(parent, source(clip, 0.3), dataclasses.replace(cfg, step_weight=0.25))
     start, trained, short = parent.state_dict(), whole.model.state_dict(), quarter.model.state_dict()
     moved = [n for n in start if not torch.equal(start[n], trained[n])]
     assert moved

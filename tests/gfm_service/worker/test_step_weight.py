@@ -40,27 +40,22 @@ def _job(settings, client, clip: int, **body) -> dict:  # noqa: ANN001, ANN003
 
 def test_each_job_keeps_one_over_n_plus_one_of_its_step_down_to_the_floor(tmp_path, synthetic_clip) -> None:  # noqa: ANN001
     with _service(tmp_path, synthetic_clip, adapt_min_step_weight=0.4) as (settings, client, clip):
-        _lineage_of_three(settings, client, clip)
-
-
-def _lineage_of_three(settings, client, clip: int) -> None:  # noqa: ANN001
-    assert settings.adapt_min_step_weight == 0.4
-    first = _job(settings, client, clip, promote=False)
-    assert first["provenance"]["step_weight"] == 1.0  # from the base: the whole step
-    second = _job(settings, client, clip, base_version=first["id"], promote=False)
-    assert second["provenance"]["step_weight"] == 0.5
-    third = _job(settings, client, clip, base_version=second["id"], promote=False)
-    assert third["provenance"]["step_weight"] == 0.4  # 1/3 is below the floor
-    registry = ModelRegistry(client.app.state.ctx.store)
-    assert adapted_ancestors(registry, third["id"], "cam", 10) == 3
-    assert adapted_ancestors(registry, third["id"], "cam", 2) == 2  # counted up to the limit
-    assert adapted_ancestors(registry, third["id"], "other", 10) == 0  # another camera's lineage
-    assert adapted_ancestors(registry, first["parent_id"], "cam", 10) == 0  # the base
-    # a deleted ancestor ends the walk: second's lineage is then second alone
-    assert client.delete(f"/v1/models/{first['id']}").status_code == 204
-    assert adapted_ancestors(registry, second["id"], "cam", 10) == 1
-    again = _job(settings, client, clip, base_version=second["id"], promote=False)
-    assert again["provenance"]["step_weight"] == 0.5
+        first = _job(settings, client, clip, promote=False)
+        assert first["provenance"]["step_weight"] == 1.0  # from the base: the whole step
+        second = _job(settings, client, clip, base_version=first["id"], promote=False)
+        assert second["provenance"]["step_weight"] == 0.5
+        third = _job(settings, client, clip, base_version=second["id"], promote=False)
+        assert third["provenance"]["step_weight"] == 0.4  # 1/3 is below the floor
+        registry = ModelRegistry(client.app.state.ctx.store)
+        assert adapted_ancestors(registry, third["id"], "cam", 10) == 3
+        assert adapted_ancestors(registry, third["id"], "cam", 2) == 2  # counted up to the limit
+        assert adapted_ancestors(registry, third["id"], "other", 10) == 0  # another camera's lineage
+        assert adapted_ancestors(registry, first["parent_id"], "cam", 10) == 0  # the base
+        # a deleted ancestor ends the walk: second's lineage is then second alone
+        assert client.delete(f"/v1/models/{first['id']}").status_code == 204
+        assert adapted_ancestors(registry, second["id"], "cam", 10) == 1
+        again = _job(settings, client, clip, base_version=second["id"], promote=False)
+        assert again["provenance"]["step_weight"] == 0.5
 
 
 def test_the_default_is_the_librarys_whole_step_and_a_floor_halves_the_next(tmp_path, synthetic_clip) -> None:  # noqa: ANN001
