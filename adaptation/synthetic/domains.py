@@ -6,6 +6,7 @@ out of base training to test adaptation to an unseen camera/road.
 
 from __future__ import annotations
 
+import ast
 import functools
 import hashlib
 import json
@@ -289,19 +290,40 @@ def write_domain_clip(path: str | Path, domain: str | DomainConfig, n_frames: in
                       overwrite=overwrite)
 
 
+def _is_docstring(node: ast.stmt) -> bool:
+    return isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str)
+
+
+def _is_export_list(node: ast.stmt) -> bool:
+    targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
+    return any(isinstance(t, ast.Name) and t.id == "__all__" for t in targets)
+
+
+def code_digest(source: str) -> str:
+    """sha256 of what a module's source *does*: its syntax tree without comments, docstrings and
+    ``__all__``, so a reworded docstring or a reordered export list keeps every cached render
+    (each such edit used to re-render the 1000-frame drives, 14 minutes, to identical frames)."""
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body:
+            node.body = [n for n in node.body[:1] if not _is_docstring(n)] + node.body[1:] or [ast.Pass()]
+    tree.body = [n for n in tree.body if not _is_export_list(n)]
+    return hashlib.sha256(ast.dump(tree).encode()).hexdigest()
+
+
 @functools.lru_cache(maxsize=1)
-def _code_digest() -> str:
+def _package_digest() -> str:
     h = hashlib.sha256()
     for source in sorted(Path(__file__).parent.glob("*.py")):
-        h.update(source.name.encode() + b"\0" + source.read_bytes())
+        h.update(source.name.encode() + b"\0" + code_digest(source.read_text()).encode())
     return h.hexdigest()
 
 
 def render_fingerprint(domain: str | DomainConfig, settings: RenderSettings | None = None) -> str:
     """What a rendered clip depends on besides its seed, size and length: the synthetic world's
-    code (every module of this package) and the domain and renderer settings it was rendered
+    code (every module of this package, by :func:`code_digest`) and the domain and renderer settings it was rendered
     with. 16 hex digits; a cached render whose fingerprint differs is out of date."""
-    h = hashlib.sha256(_code_digest().encode())
+    h = hashlib.sha256(_package_digest().encode())
     h.update(repr(get_domain(domain)).encode())
     h.update(repr(settings).encode())
     return h.hexdigest()[:16]

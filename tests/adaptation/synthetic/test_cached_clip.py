@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from adaptation.data.clips import read_clip
-from adaptation.synthetic.domains import cached_domain_clip, get_domain, render_fingerprint
+from adaptation.synthetic.domains import cached_domain_clip, code_digest, get_domain, render_fingerprint
 
 ARGS = ("kitti-like", 3, 5)  # domain, frames, seed
 SIZE = (64, 32)
@@ -46,3 +46,12 @@ def test_the_fingerprint_follows_the_domain(tmp_path: Path) -> None:
     path = cached_domain_clip(tmp_path / "q", dom, 3, 1, *SIZE)
     cached_domain_clip(path, edited, 3, 1, *SIZE)
     assert _meta(path)["provenance"]["render_fingerprint"] == render_fingerprint(edited)
+
+
+def test_the_code_digest_ignores_what_cannot_change_a_render() -> None:
+    source = '"""A module."""\n__all__ = ["f", "g"]\n\n\ndef f(x):\n    """Twice x."""\n    return 2 * x  # double\n'
+    reworded = ('"""The module, reworded."""\n__all__ = ["g", "f"]\n\n\ndef f(x):\n    """x, doubled."""\n\n'
+                '    return 2 * x\n')
+    assert code_digest(source) == code_digest(reworded)
+    assert code_digest(source) != code_digest(source.replace("2 * x", "3 * x"))
+    assert code_digest('def f():\n    """Only a docstring."""\n') != code_digest("def f():\n    return None\n")
