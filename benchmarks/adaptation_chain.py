@@ -86,6 +86,10 @@ def main() -> None:
     p.add_argument("--data", type=Path, default=Path("runs/bench-data"))
     p.add_argument("--out", type=Path, default=RESULTS / "adaptation-chain")
     args = p.parse_args()
+    try:  # a W outside (0, 1] is refused now, not after the drive has rendered
+        lineage_step_weight(0, args.min_step_weight)
+    except ValueError as e:
+        p.error(str(e))
     torch.set_num_threads(args.threads)
 
     base = load_checkpoint(args.gfm).model.eval()

@@ -1,7 +1,7 @@
 """Where the road is expected in an image: a centred lower trapezoid, and the regions the code uses.
 
 One definition (:class:`RoadRegion`) for every place that looks for the road by position
-alone; the three named regions differ on purpose, each for the reason its docstring gives.
+alone; the named regions differ on purpose, each for the reason its docstring gives.
 
 Convention: pixel centres at integer coordinates (row ``v`` grows downwards), the region is
 centred at ``u = W / 2``; fractions of the image's own height and width, so a region is the
@@ -20,7 +20,7 @@ import numpy as np
 
 from models.checks import GeometryInputError
 
-__all__ = ["GATE_ROAD_REGION", "PAPER_ROAD_REGION", "PRIOR_ROAD_REGION", "RoadRegion"]
+__all__ = ["GATE_ROAD_REGION", "LANE_ROAD_REGION", "PAPER_ROAD_REGION", "PRIOR_ROAD_REGION", "RoadRegion"]
 
 
 @dataclass(frozen=True)
@@ -68,3 +68,12 @@ GATE_ROAD_REGION = RoadRegion(top=0.6, top_width=0.3, bottom_width=0.7)
 Within ~20 m on a level KITTI-like camera, a few metres ahead on a 12-degree-pitched one;
 narrower than the paper's trapezoid to keep most curbs, sidewalks and parked cars out of a
 check that must not fail a good candidate."""
+
+LANE_ROAD_REGION = RoadRegion(top=0.55, top_width=0.3, bottom_width=0.6)
+"""Where pose estimation fits the road plane first: the paper's trapezoid without its verges
+(0.3 W wide at the top, 0.6 W at the bottom), because the bottom corners hold curbs, sidewalks,
+grass and parked cars a few centimetres to decimetres off the road, which pull the plane, and so
+the metric scale, with them. On KITTI 04 with the true poses, keeping only what its LiDAR puts
+within 10 cm of the road moves the plane's mean speed ratio 0.985 -> 0.995. Chosen of three
+widths (bottom 1.0, 0.6, 0.5) on KITTI 04 and four synthetic rigs (docs/BENCHMARKS_FINDINGS.md):
+the narrowest is better on KITTI and worse on the queue, whose lead vehicle fills the lane."""

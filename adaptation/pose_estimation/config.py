@@ -10,7 +10,7 @@ from typing import Literal
 
 import numpy as np
 
-from models.road_region import PAPER_ROAD_REGION, RoadRegion
+from models.road_region import LANE_ROAD_REGION, PAPER_ROAD_REGION, RoadRegion
 
 __all__ = ["EstimatedPoses", "PairEstimate", "PoseEstimationConfig", "failed_pair"]
 
@@ -42,8 +42,12 @@ class PoseEstimationConfig:
             (``|p_{k+1} - K R K^-1 p_k|``) below this -> ``"low_parallax"`` (pure rotation).
         min_inliers: essential-matrix inliers (after cheirality) below this -> ``"few_inliers"``.
         min_inlier_ratio: inliers / tracks below this -> ``"low_inlier_ratio"``.
-        road_region: where road corners are added and the road is aligned
-            (:data:`models.road_region.PAPER_ROAD_REGION`).
+        road_region: where road corners are added
+            (:data:`models.road_region.PAPER_ROAD_REGION`), and where the road plane is fitted
+            when ``plane_region`` gives none.
+        plane_region: where the road plane is fitted first
+            (:data:`models.road_region.LANE_ROAD_REGION`, the middle of the trapezoid: its
+            verges pull the scale). Set it to ``road_region`` for the wide trapezoid alone.
         max_road_depth: road points farther than this many camera heights are not used
             (their triangulated depth is too noisy).
         min_road_points: plane inliers below this -> ``"few_road_points"``.
@@ -78,12 +82,14 @@ class PoseEstimationConfig:
             speed that the ok pairs within ``speed_window`` pairs of it fit (Huber, then Tukey
             IRLS), after the drop above: a sliding-window refinement of the per-pair road scale.
             On KITTI 04 it cuts the per-pair speed-ratio sd from 0.049 to 0.024 (scale error p90
-            0.076 -> 0.039) and moves the mean from 0.989 to 0.992 (``benchmarks/pose_benchmark.py``,
-            ``benchmarks/pose_scale_sources.py``). Off by default: adapting on KITTI 04 with it
-            (3 seeds, 100 steps) ends at depth Abs Rel 0.147 +- 0.001 and a road normal 0.73 deg
-            off, against 0.141 +- 0.003 and 0.54 deg without; gamma 0.0149 against 0.0150, and
-            the held-out synthetic rigs unchanged. Better scales, worse adapted depth: not
-            understood (``docs/BENCHMARKS_FINDINGS.md``).
+            0.076 -> 0.039) and moved the mean from 0.989 to 0.992 with the plane fitted in the
+            whole trapezoid (``benchmarks/pose_benchmark.py``, ``benchmarks/pose_scale_sources.py``);
+            with the lane's plane (``plane_region``) the mean is 0.993 without it and 0.991 with
+            it. Off by default: adapting on KITTI 04 with it (whole-trapezoid plane, 3 seeds, 100
+            steps) ends at depth Abs Rel 0.147 +- 0.001 and a road normal 0.73 deg off, against
+            0.141 +- 0.003 and 0.54 deg without; gamma 0.0149 against 0.0150, and the held-out
+            synthetic rigs unchanged. Better scales, worse adapted depth: not understood
+            (``docs/BENCHMARKS_FINDINGS.md``).
         dense_tukey: Tukey (redescending) instead of Huber weights in the dense alignment. On
             KITTI 04 (measured with the plain RANSAC essential matrix) Tukey keeps 50 of 50
             pairs (scale error median 0.041, p90 0.130), Huber 44 (0.035, 0.101): Huber's pairs
@@ -113,6 +119,7 @@ class PoseEstimationConfig:
     min_inliers: int = 30
     min_inlier_ratio: float = 0.3
     road_region: RoadRegion = PAPER_ROAD_REGION
+    plane_region: RoadRegion = LANE_ROAD_REGION
     max_road_depth: float = 25.0
     min_road_points: int = 15
     plane_threshold: float = 0.03

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 
 from adaptation.pose_estimation.config import EstimatedPoses, PairEstimate, PoseEstimationConfig, failed_pair
-from adaptation.pose_estimation.road_plane import road_plane
+from adaptation.pose_estimation.road_plane import pair_road_plane
 from adaptation.pose_estimation.tracking import gray, road_roi, track
 from adaptation.pose_estimation.two_view import angle_deg, check_inputs, rigid, rotation_angle_deg
 
@@ -92,7 +92,7 @@ def estimate_pair(
     if rotation_angle_deg(R) > cfg.max_rotation_deg:
         return failed_pair("implausible_rotation", **common)
 
-    plane = road_plane(K, R, t, pa[inl], pb[inl], roi, n_ref, cfg, ga, gb)
+    plane = pair_road_plane(K, R, t, pa[inl], pb[inl], ga, gb, n_ref, cfg)
     if isinstance(plane, str):
         return failed_pair(plane, **common)
     n, road_pts, plane_model, fitted = plane.normal, plane.road_points, plane.model, plane.fitted_normal
@@ -162,7 +162,7 @@ def road_plane_from_pose(
     num = np.einsum("ij,ij->i", xb, Fx) ** 2
     den = Fx[:, 0] ** 2 + Fx[:, 1] ** 2 + Ftx[:, 0] ** 2 + Ftx[:, 1] ** 2
     keep = num / np.maximum(den, 1e-18) < cfg.ransac_threshold_px**2
-    plane = road_plane(K, R, tu, pa[keep], pb[keep], roi, n_ref, cfg, ga, gb)
+    plane = pair_road_plane(K, R, tu, pa[keep], pb[keep], ga, gb, n_ref, cfg)
     if isinstance(plane, str):
         return None
     return plane.normal, float(plane.height * tn)

@@ -16,7 +16,7 @@ from models.camera import scale_intrinsics
 from models.checks import GeometryInputError
 from models.ransac import fit_road_plane
 
-__all__ = ["RoadPlane", "road_plane"]
+__all__ = ["RoadPlane", "pair_road_plane", "road_plane"]
 
 
 class RoadPlane(NamedTuple):
@@ -243,6 +243,18 @@ def road_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb: 
     if sparse is None or n_pts < cfg.min_road_points:
         return "few_road_points"
     return RoadPlane(sparse[0], sparse[1], n_pts, "sparse", sparse[0])
+
+
+def pair_road_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb: np.ndarray, ga: np.ndarray,
+                    gb: np.ndarray, normal_ref: np.ndarray, cfg: PoseEstimationConfig) -> RoadPlane | str:
+    """:func:`road_plane` of a frame pair in ``cfg.plane_region`` (the lane), and in the wider
+    ``cfg.road_region`` when the lane gives none (too little texture there, or too few tracks):
+    a :class:`RoadPlane`, or the wide region's failure reason."""
+    h, w = ga.shape
+    plane = road_plane(K, R, t, pa, pb, cfg.plane_region.mask(h, w), normal_ref, cfg, ga, gb)
+    if isinstance(plane, str) and cfg.plane_region != cfg.road_region:
+        plane = road_plane(K, R, t, pa, pb, cfg.road_region.mask(h, w), normal_ref, cfg, ga, gb)
+    return plane
 
 
 def _sparse_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa_r: np.ndarray, pb_r: np.ndarray, normal_ref: np.ndarray,

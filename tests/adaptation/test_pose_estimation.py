@@ -151,6 +151,19 @@ class TestRoadPlaneFromPose:
         res2 = road_plane_from_pose(frames[1].image, frames[2].image, frames[1].K, T2, n_ref, PoseEstimationConfig())
         assert res2 is not None and res2[1] == pytest.approx(2 * h, rel=0.02)
 
+    def test_the_plane_falls_back_to_the_whole_trapezoid_when_the_lane_has_no_texture(self, clip):
+        frames, n_ref = clip
+        cfg = PoseEstimationConfig()
+        lane = cfg.plane_region.mask(H, W)
+        assert lane.sum() < cfg.road_region.mask(H, W).sum()  # the lane is the trapezoid's middle
+        a, b = frames[1].image.copy(), frames[2].image.copy()
+        a[lane] = b[lane] = 128  # nothing to align or track in the lane
+        T_gt = _gt_rel(frames, 1)
+        lane_only = dataclasses.replace(cfg, road_region=cfg.plane_region)
+        assert road_plane_from_pose(a, b, frames[1].K, T_gt, n_ref, lane_only) is None
+        res = road_plane_from_pose(a, b, frames[1].K, T_gt, n_ref, cfg)
+        assert res is not None and res[1] == pytest.approx(frames[1].camera_height, rel=0.05)
+
     def test_zero_translation_is_none(self, clip):
         frames, n_ref = clip
         assert road_plane_from_pose(frames[0].image, frames[1].image, frames[0].K, np.eye(4), n_ref) is None

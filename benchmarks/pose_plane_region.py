@@ -1,0 +1,130 @@
+"""Where in the image the road plane is fitted, and what it does to the metric scale.
+
+    python benchmarks/pose_plane_region.py
+
+Each pair's metric scale is ``camera_height / h`` of its road plane
+(``adaptation.pose_estimation.road_plane.pair_road_plane``). This runs the whole estimator
+(``estimate_poses``) with the plane fitted in road regions of three bottom widths (the paper's
+trapezoid, bottom 1.0 W; 0.6 W, the shipped ``LANE_ROAD_REGION``; 0.5 W), each falling back to the
+whole trapezoid, and reports the speed ratio ``|t_est| / |t_gt|`` over the ok pairs (mean, median,
+sd, and the scale error ``|ratio - 1|`` median and p90) with the dropped pairs' reasons. Sets:
+KITTI odometry 04 (51 frames, full resolution), the nine synthetic rigs (world seeds 0-2, 12
+frames at 640x192; the queue: keyframes of 41 frames, world seeds 100-102, as adaptation picks
+them). The diagnosis row ``kitti_true_pose_lidar_road``: with KITTI's true poses, the plane
+fitted in the whole trapezoid with and without the pixels that the frame's LiDAR puts more than
+10 cm off its road plane (dilated 9 px).
+
+Writes benchmarks/results/lane-plane/plane_regions.json.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+from benchmarks_common import KITTI, RESULTS, synthetic_clip, write_json
+
+from adaptation.data.clips import Clip, read_clip
+from adaptation.keyframes import KeyframeConfig
+from adaptation.pose_estimation import PoseEstimationConfig, estimate_poses
+from adaptation.pose_estimation.road_plane import road_plane
+from adaptation.pose_estimation.tracking import gray, road_roi, track
+from adaptation.synthetic import DOMAINS
+from adaptation.triplets import keyframe_indices
+from models.ransac import fit_road_plane, pixel_points
+from models.road_region import LANE_ROAD_REGION, RoadRegion
+
+REGIONS = {"trapezoid": None, "lane": LANE_ROAD_REGION, "lane-0.5": RoadRegion(top=0.55, top_width=0.2, bottom_width=0.5)}
+CACHE = Path("/tmp/gfm-pose-benchmark")
+
+
+def _step(clip: Clip, a: int, b: int) -> float:
+    return float(np.linalg.norm((np.linalg.inv(clip.poses[b]) @ clip.poses[a])[:3, 3]))
+
+
+def _stats(ratios: list[float], reasons: Counter, pairs: int) -> dict[str, object]:
+    r = np.asarray(ratios)
+    err = np.abs(r - 1.0)
+    return {"pairs": pairs, "pairs_ok": int(r.size), "dropped_reasons": dict(reasons),
+            **({"mean": float(r.mean()), "median": float(np.median(r)), "sd": float(r.std()),
+                "scale_error_median": float(np.median(err)), "scale_error_p90": float(np.percentile(err, 90))}
+               if r.size else {})}
+
+
+def speed_ratios(clips: list[tuple[Clip, list[int]]], cfg: PoseEstimationConfig) -> dict[str, object]:
+    """The estimator's speed ratios over ``clips`` (each with the frames it estimates on)."""
+    ratios, reasons, pairs = [], Counter(), 0
+    for clip, keys in clips:
+        n_ref = clip.normal_ref if clip.normal_ref is not None else np.array([0.0, -1.0, 0.0])
+        est = estimate_poses([clip.load_image(i) for i in keys], clip.K, clip.camera_height, n_ref, cfg,
+                             frame_gaps=np.diff(keys))
+        for k, p in enumerate(est.pairs):
+            pairs += 1
+            if p.ok:
+                ratios.append(p.scale / _step(clip, keys[k], keys[k + 1]))
+            else:
+                reasons[p.reason] += 1
+    return _stats(ratios, reasons, pairs)
+
+
+def _off_road(clip: Clip, i: int, tolerance_m: float = 0.10) -> np.ndarray:
+    """``(H, W)`` pixels near a LiDAR return more than ``tolerance_m`` off the frame's LiDAR road plane."""
+    depth = clip.load_ground_truth(i).depth
+    H, W = depth.shape
+    v, u = np.nonzero(depth > 0)
+    X = pixel_points(depth, clip.K)[v, u]
+    road = (v > 0.55 * H) & (X[:, 2] < 20) & (np.abs(u - W / 2) < 0.25 * W)
+    plane = fit_road_plane(X[road], 500, 0.05, 0, up=np.array([0.0, -1.0, 0.0]), max_angle_deg=10)
+    off = np.zeros((H, W), np.uint8)
+    far = np.abs(plane.height(X)) > tolerance_m
+    off[v[far], u[far]] = 1
+    return cv2.dilate(off, np.ones((9, 9), np.uint8)).astype(bool)
+
+
+def kitti_lidar_diagnosis(clip: Clip, cfg: PoseEstimationConfig) -> dict[str, object]:
+    """The plane's speed ratio with KITTI's true poses, in the trapezoid with and without what is off the road."""
+    n_ref = np.array([0.0, -1.0, 0.0])
+    found: dict[str, list[float]] = {"trapezoid": [], "trapezoid_without_lidar_off_road": []}
+    for k in range(len(clip) - 1):
+        ga, gb = gray(clip.load_image(k)), gray(clip.load_image(k + 1))
+        T = np.linalg.inv(clip.poses[k + 1]) @ clip.poses[k]
+        step = float(np.linalg.norm(T[:3, 3]))
+        roi = road_roi(*ga.shape, cfg)
+        pa, pb = track(ga, gb, roi, cfg)
+        for name, region in (("trapezoid", roi), ("trapezoid_without_lidar_off_road", roi & ~_off_road(clip, k))):
+            plane = road_plane(clip.K, T[:3, :3], T[:3, 3] / step, pa, pb, region, n_ref, cfg, ga, gb)
+            if not isinstance(plane, str):
+                found[name].append(clip.camera_height / plane.height / step)
+    return {name: _stats(v, Counter(), len(clip) - 1) for name, v in found.items()}
+
+
+def main() -> None:
+    kitti = read_clip(KITTI)
+    sets: dict[str, list[tuple[Clip, list[int]]]] = {"kitti-odometry-04": [(kitti, list(range(len(kitti))))]}
+    for domain in DOMAINS:
+        if domain == "queued-traffic":  # the car creeps: consecutive frames barely move
+            clips = [synthetic_clip(Path("runs/bench-data"), domain, 41, seed, 640, 192) for seed in (100, 101, 102)]
+            sets[domain] = [(c, keyframe_indices([c.load_image(i) for i in range(len(c))], KeyframeConfig()))
+                            for c in clips]
+        else:
+            sets[domain] = [(c, list(range(len(c))))
+                            for c in (synthetic_clip(CACHE, domain, 12, seed, 640, 192) for seed in (0, 1, 2))]
+    base = PoseEstimationConfig()
+    out: dict[str, object] = {"regions": {name: None if r is None else vars(r) for name, r in REGIONS.items()}, "sets": {}}
+    for name, clips in sets.items():
+        out["sets"][name] = {region: speed_ratios(clips, replace(base, plane_region=r or base.road_region))
+                             for region, r in REGIONS.items()}
+        for region, row in out["sets"][name].items():
+            print(f"{name:20s} {region:10s} ok {row['pairs_ok']:3d}/{row['pairs']:3d} mean {row.get('mean', float('nan')):.4f} "
+                  f"scale error {row.get('scale_error_median', float('nan')):.3f} / {row.get('scale_error_p90', float('nan')):.3f} "
+                  f"{row['dropped_reasons']}", flush=True)
+    out["kitti_true_pose_lidar_road"] = kitti_lidar_diagnosis(kitti, base)
+    print(out["kitti_true_pose_lidar_road"])
+    write_json(RESULTS / "lane-plane" / "plane_regions.json", out)
+
+
+if __name__ == "__main__":
+    main()
