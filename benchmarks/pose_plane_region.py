@@ -6,13 +6,15 @@ Each pair's metric scale is ``camera_height / h`` of its road plane
 (``adaptation.pose_estimation.road_plane.pair_road_plane``). This runs the whole estimator
 (``estimate_poses``) with the plane fitted in road regions of three bottom widths (the paper's
 trapezoid, bottom 1.0 W; 0.6 W, the shipped ``LANE_ROAD_REGION``; 0.5 W), each falling back to the
-whole trapezoid, and reports the speed ratio ``|t_est| / |t_gt|`` over the ok pairs (mean, median,
-sd, and the scale error ``|ratio - 1|`` median and p90) with the dropped pairs' reasons. Sets:
+whole trapezoid, and in the lane without the plane's auto-mask
+(``PoseEstimationConfig.dense_static_mask`` off; the three regions have it on), and reports the
+speed ratio ``|t_est| / |t_gt|`` over the ok pairs (mean, median, sd, and the scale error
+``|ratio - 1|`` median and p90) with the dropped pairs' reasons. Sets:
 KITTI odometry 04 (51 frames, full resolution), the nine synthetic rigs (world seeds 0-2, 12
 frames at 640x192; the queue: keyframes of 41 frames, world seeds 100-102, as adaptation picks
 them). The diagnosis row ``kitti_true_pose_lidar_road``: with KITTI's true poses, the plane
-fitted in the whole trapezoid with and without the pixels that the frame's LiDAR puts more than
-10 cm off its road plane (dilated 9 px).
+fitted in the whole trapezoid (auto-mask off, as first measured) with and without the pixels
+that the frame's LiDAR puts more than 10 cm off its road plane (dilated 9 px).
 
 Writes benchmarks/results/lane-plane/plane_regions.json.
 """
@@ -35,9 +37,15 @@ from adaptation.pose_estimation.tracking import gray, road_roi, track
 from adaptation.synthetic import DOMAINS
 from adaptation.triplets import keyframe_indices
 from models.ransac import fit_road_plane, pixel_points
-from models.road_region import LANE_ROAD_REGION, RoadRegion
+from models.road_region import RoadRegion
 
-REGIONS = {"trapezoid": None, "lane": LANE_ROAD_REGION, "lane-0.5": RoadRegion(top=0.55, top_width=0.2, bottom_width=0.5)}
+BASE = PoseEstimationConfig()
+VARIANTS = {
+    "trapezoid": replace(BASE, plane_region=BASE.road_region),
+    "lane": BASE,
+    "lane-0.5": replace(BASE, plane_region=RoadRegion(top=0.55, top_width=0.2, bottom_width=0.5)),
+    "lane-without-auto-mask": replace(BASE, dense_static_mask=False),
+}
 CACHE = Path("/tmp/gfm-pose-benchmark")
 
 
@@ -112,16 +120,17 @@ def main() -> None:
         else:
             sets[domain] = [(c, list(range(len(c))))
                             for c in (synthetic_clip(CACHE, domain, 12, seed, 640, 192) for seed in (0, 1, 2))]
-    base = PoseEstimationConfig()
-    out: dict[str, object] = {"regions": {name: None if r is None else vars(r) for name, r in REGIONS.items()}, "sets": {}}
+    out: dict[str, object] = {"variants": {name: {"plane_region": vars(cfg.plane_region),
+                                                  "dense_static_mask": cfg.dense_static_mask}
+                                           for name, cfg in VARIANTS.items()}, "sets": {}}
     for name, clips in sets.items():
-        out["sets"][name] = {region: speed_ratios(clips, replace(base, plane_region=r or base.road_region))
-                             for region, r in REGIONS.items()}
-        for region, row in out["sets"][name].items():
-            print(f"{name:20s} {region:10s} ok {row['pairs_ok']:3d}/{row['pairs']:3d} mean {row.get('mean', float('nan')):.4f} "
+        out["sets"][name] = {variant: speed_ratios(clips, cfg) for variant, cfg in VARIANTS.items()}
+        for variant, row in out["sets"][name].items():
+            print(f"{name:20s} {variant:22s} ok {row['pairs_ok']:3d}/{row['pairs']:3d} mean {row.get('mean', float('nan')):.4f} "
                   f"scale error {row.get('scale_error_median', float('nan')):.3f} / {row.get('scale_error_p90', float('nan')):.3f} "
                   f"{row['dropped_reasons']}", flush=True)
-    out["kitti_true_pose_lidar_road"] = kitti_lidar_diagnosis(kitti, base)
+    # as first measured, before the auto-mask: the verges' pull alone
+    out["kitti_true_pose_lidar_road"] = kitti_lidar_diagnosis(kitti, VARIANTS["lane-without-auto-mask"])
     print(out["kitti_true_pose_lidar_road"])
     write_json(RESULTS / "lane-plane" / "plane_regions.json", out)
 

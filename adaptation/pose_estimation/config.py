@@ -94,6 +94,9 @@ class PoseEstimationConfig:
             KITTI 04 (measured with the plain RANSAC essential matrix) Tukey keeps 50 of 50
             pairs (scale error median 0.041, p90 0.130), Huber 44 (0.035, 0.101): Huber's pairs
             are a little better, Tukey's six more pass.
+        dense_static_mask: fit the dense plane a second time without the road pixels that the
+            unwarped frame b explains at least as well as the first plane does (an auto-mask:
+            a lead vehicle that holds its distance keeps its place in the image).
         dense_min_gradient: road pixels whose gradient magnitude (8-bit levels per px) is
             below this carry no information and are skipped.
         max_speed: plausible translation per frame (m); above -> ``"implausible_speed"``.
@@ -131,6 +134,7 @@ class PoseEstimationConfig:
     dense_max_width: int = 640
     dense_min_gradient: float = 0.5
     dense_tukey: bool = True
+    dense_static_mask: bool = True
     consistent_tilt_deg: float = 1.5
     speed_window: int = 10
     smooth_speeds: bool = False

@@ -4,7 +4,7 @@ through the plane homography; its height gives the pair's metric scale."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import cv2
@@ -75,6 +75,22 @@ class _Level:
     stackB: np.ndarray  # (H, W, 3): I_b, dI_b/du, dI_b/dv
     r: np.ndarray  # (M, 3)
     Ia: np.ndarray  # (M,)
+
+
+def _without_static(level: _Level, R: np.ndarray, t: np.ndarray, m: np.ndarray) -> _Level:
+    """``level`` without the pixels that the unwarped frame b explains at least as well as the
+    plane ``m`` does, in 5 x 5 windows (Monodepth2's auto-mask, for the plane): what keeps its
+    place in the image while the road moves, a lead vehicle holding its distance, is not road."""
+    H = level.Ks @ (R - np.outer(t, m)) @ np.linalg.inv(level.Ks)  # a px -> b px through the plane
+    Hh, Ww = level.A.shape
+    warped = cv2.warpPerspective(level.B, H, (Ww, Hh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                 borderMode=cv2.BORDER_REPLICATE)
+    err_warped = cv2.blur(np.abs(warped - level.A), (5, 5))
+    err_unwarped = cv2.blur(np.abs(level.B - level.A), (5, 5))
+    p = level.r @ level.Ks.T  # the pixels themselves (r_z = 1)
+    u, v = np.round(p[:, 0]).astype(np.int64), np.round(p[:, 1]).astype(np.int64)
+    keep = err_warped[v, u] < err_unwarped[v, u]
+    return replace(level, r=level.r[keep], Ia=level.Ia[keep])
 
 
 def _levels(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, roi: np.ndarray, cfg: PoseEstimationConfig) -> list[_Level]:
@@ -177,7 +193,8 @@ def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.nda
     Minimises ``sum_p rho(g * I_b(proj(K (R - t m^T) K^-1 p)) + b - I_a(p))`` over road-trapezoid
     pixels ``p`` of frame a with texture, for ``m = n / h``, gain ``g`` and bias ``b``;
     Gauss-Newton with Tukey weights (4.685 x the residuals' MAD sigma; Huber, 1.345 sigma, with
-    ``cfg.dense_tukey`` off), coarse to fine. A free plane (``m`` in 3-D) first; when its normal
+    ``cfg.dense_tukey`` off), coarse to fine. A free plane (``m`` in 3-D) first, fitted a second
+    time without what keeps its place in the image (``cfg.dense_static_mask``); when its normal
     lies beyond ``cfg.max_normal_angle_deg`` of the mounting normal, the mounting normal's plane
     (its height alone) instead. Such a free fit is far more often a fit that wandered than a road
     that steep: on synthetic kitti-like drives whose road stays within 0.15 degrees of the
@@ -210,6 +227,11 @@ def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.nda
     model, m = "free", _gauss_newton(levels, R, t, m0, np.eye(3), cfg)
     if m is None:
         return None
+    if cfg.dense_static_mask:  # fit again without what the first plane shows to keep its place
+        levels = [lev for lev in (_without_static(L, R, t, m) for L in levels) if lev.r.shape[0] >= 50]
+        m = _gauss_newton(levels, R, t, m, np.eye(3), cfg) if levels else None
+        if m is None:
+            return None
     free_normal = m / float(np.linalg.norm(m))
     if angle_deg(free_normal, normal_ref) > cfg.max_normal_angle_deg:
         # from the start plane's height and from the free fit's: the better-fitting of the two

@@ -164,6 +164,26 @@ class TestRoadPlaneFromPose:
         res = road_plane_from_pose(a, b, frames[1].K, T_gt, n_ref, cfg)
         assert res is not None and res[1] == pytest.approx(frames[1].camera_height, rel=0.05)
 
+    def test_a_lead_vehicle_that_keeps_its_place_does_not_move_the_plane(self, clip):
+        # a textured "vehicle" over the upper 45 % of the lane, at the same pixels in both
+        # frames (it holds its distance while the road moves under the camera)
+        frames, n_ref = clip
+        cfg = PoseEstimationConfig()
+        assert cfg.dense_static_mask
+        rows = np.nonzero(cfg.plane_region.mask(H, W).any(axis=1))[0]
+        top, bottom = rows[0], int(rows[0] + 0.45 * (rows[-1] - rows[0]))
+        blocks = np.random.default_rng(0).integers(0, 255, ((bottom - top) // 4 + 1, 50, 3), dtype=np.uint8)
+        vehicle = np.kron(blocks, np.ones((4, 4, 1), np.uint8))[: bottom - top]
+        errors = {True: [], False: []}
+        for k in range(N - 1):
+            a, b = frames[k].image.copy(), frames[k + 1].image.copy()
+            a[top:bottom, 220:420] = b[top:bottom, 220:420] = vehicle
+            for masked in errors:
+                res = road_plane_from_pose(a, b, frames[k].K, _gt_rel(frames, k), n_ref,
+                                           dataclasses.replace(cfg, dense_static_mask=masked))
+                errors[masked].append(math.inf if res is None else abs(res[1] / frames[k].camera_height - 1))
+        assert max(errors[True]) < 0.04, errors
+        assert max(errors[False]) > 0.2, errors  # without the auto-mask the vehicle wins a pair
     def test_zero_translation_is_none(self, clip):
         frames, n_ref = clip
         assert road_plane_from_pose(frames[0].image, frames[1].image, frames[0].K, np.eye(4), n_ref) is None
