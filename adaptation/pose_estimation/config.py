@@ -62,8 +62,9 @@ class PoseEstimationConfig:
             right both limits keep 50, where the plain RANSAC of ``essential_estimator`` kept 46
             at 3 degrees).
         dense_refine: refine the plane ``m = n / h`` by dense photometric alignment of the
-            road trapezoid through the plane homography (coarse to fine, Gauss-Newton, Tukey,
-            with a gain/bias brightness model). Uses every textured road pixel instead of the
+            road (``plane_region``, then ``road_region``) through the plane homography (coarse
+            to fine, Gauss-Newton, Tukey, with a gain/bias brightness model; twice with
+            ``dense_static_mask``). Uses every textured road pixel instead of the
             ~100 tracked corners; on KITTI 04 with its GT poses it cuts the spread of the
             fitted camera height from ~8 % to ~2 %.
         dense_levels: pyramid levels of the dense alignment.
@@ -95,8 +96,14 @@ class PoseEstimationConfig:
             pairs (scale error median 0.041, p90 0.130), Huber 44 (0.035, 0.101): Huber's pairs
             are a little better, Tukey's six more pass.
         dense_static_mask: fit the dense plane a second time without the road pixels that the
-            unwarped frame b explains at least as well as the first plane does (an auto-mask:
-            a lead vehicle that holds its distance keeps its place in the image).
+            unwarped frame b explains at least as well as the first plane does, in 5 x 5 windows
+            (Monodepth2's auto-mask, for the plane: a lead vehicle that holds its distance keeps
+            its place in the image). Scale error median / p90 without -> with it
+            (``benchmarks/pose_plane_region.py``): the synthetic queue 0.045 / 0.082 -> 0.022 /
+            0.063, urban-traffic 0.063 / 0.152 -> 0.040 / 0.145, KITTI 04 0.027 / 0.053 -> 0.025
+            / 0.058 (mean 0.9929 -> 0.9927); worse in the tail on kitti-like (p90 0.121 -> 0.130)
+            and low-pitched-bumpy (0.026 -> 0.042). A per-pixel comparison, without the windows,
+            dropped two more kitti-like pairs and moved its mean 0.991 -> 0.977.
         dense_min_gradient: road pixels whose gradient magnitude (8-bit levels per px) is
             below this carry no information and are skipped.
         max_speed: plausible translation per frame (m); above -> ``"implausible_speed"``.

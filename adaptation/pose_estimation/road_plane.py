@@ -187,14 +187,15 @@ def _gauss_newton(levels: list[_Level], R: np.ndarray, t: np.ndarray, m: np.ndar
 
 def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
                         inits: list[tuple[np.ndarray, float]], roi: np.ndarray, normal_ref: np.ndarray,
-                        cfg: PoseEstimationConfig) -> tuple[np.ndarray, float, str] | None:
+                        cfg: PoseEstimationConfig) -> tuple[np.ndarray, float, str, np.ndarray] | None:
     """Refine the road plane by dense photometric alignment through its homography.
 
     Minimises ``sum_p rho(g * I_b(proj(K (R - t m^T) K^-1 p)) + b - I_a(p))`` over road-trapezoid
     pixels ``p`` of frame a with texture, for ``m = n / h``, gain ``g`` and bias ``b``;
     Gauss-Newton with Tukey weights (4.685 x the residuals' MAD sigma; Huber, 1.345 sigma, with
     ``cfg.dense_tukey`` off), coarse to fine. A free plane (``m`` in 3-D) first, fitted a second
-    time without what keeps its place in the image (``cfg.dense_static_mask``); when its normal
+    time without what keeps its place in the image (``cfg.dense_static_mask``; a region that this
+    leaves with too few pixels gives no plane, so the caller's wider region is tried); when its normal
     lies beyond ``cfg.max_normal_angle_deg`` of the mounting normal, the mounting normal's plane
     (its height alone) instead. Such a free fit is far more often a fit that wandered than a road
     that steep: on synthetic kitti-like drives whose road stays within 0.15 degrees of the

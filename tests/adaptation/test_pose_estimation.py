@@ -184,6 +184,7 @@ class TestRoadPlaneFromPose:
                 errors[masked].append(math.inf if res is None else abs(res[1] / frames[k].camera_height - 1))
         assert max(errors[True]) < 0.04, errors
         assert max(errors[False]) > 0.2, errors  # without the auto-mask the vehicle wins a pair
+
     def test_zero_translation_is_none(self, clip):
         frames, n_ref = clip
         assert road_plane_from_pose(frames[0].image, frames[1].image, frames[0].K, np.eye(4), n_ref) is None
