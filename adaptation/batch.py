@@ -33,6 +33,9 @@ class TripletBatch:
             ``[prev, next]`` (``P_s = poses[:, i] @ P_t``), metres: given with the clip or
             estimated from it (``adaptation.pose_estimation``). None only for a batch whose
             poses a PoseNet alone provides. With a PoseNet they are its translation anchor.
+        static_mask: ``(B, 1, H, W)`` bool, True where the camera sees no scene (its bonnet, a
+            logo: :class:`models.static_mask.StaticMask`), left out of every loss and of the
+            gate; None: the whole image is scene.
 
     Raises:
         GeometryInputError: on wrong shapes, dtypes, or values (non-unit normal, height <= 0,
@@ -44,6 +47,7 @@ class TripletBatch:
     camera_height: torch.Tensor
     normal_ref: torch.Tensor
     poses: torch.Tensor | None = None
+    static_mask: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         check_shape(self.frames, ["B", "3", "3", "H", "W"], "frames")
@@ -63,7 +67,18 @@ class TripletBatch:
             if not bool(torch.isfinite(self.poses).all()) or not bool((self.poses[..., 3, :] == bottom).all()):
                 raise GeometryInputError("poses: must be finite rigid transforms with bottom row [0, 0, 0, 1]")
             named.append(("poses", self.poses))
+        if self.static_mask is not None:
+            check_shape(self.static_mask, ["B", "1", "H", "W"], "static_mask")
+            if self.static_mask.dtype != torch.bool or self.static_mask.shape[-2:] != self.frames.shape[-2:]:
+                raise GeometryInputError(f"static_mask: expected bool at the frames' size {tuple(self.frames.shape[-2:])}, "
+                                         f"got {self.static_mask.dtype} {tuple(self.static_mask.shape[-2:])}")
+            named.append(("static_mask", self.static_mask))
         check_same_batch(*named)
+
+    @property
+    def scene(self) -> torch.Tensor | None:
+        """``(B, 1, H, W)`` bool, True where the frames show the scene; None without a static mask."""
+        return None if self.static_mask is None else ~self.static_mask
 
     @property
     def target(self) -> torch.Tensor:
@@ -90,4 +105,5 @@ class TripletBatch:
             camera_height=self.camera_height.to(device),
             normal_ref=self.normal_ref.to(device),
             poses=None if self.poses is None else self.poses.to(device),
+            static_mask=None if self.static_mask is None else self.static_mask.to(device),
         )

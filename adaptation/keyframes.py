@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from adaptation.pose_estimation.tracking import gray
+from models.static_mask import StaticMask
 
 __all__ = ["KeyframeConfig", "select_keyframes"]
 
@@ -76,13 +77,15 @@ def _median_displacement(corners: np.ndarray | None, ga: np.ndarray, gb: np.ndar
     return float(np.median(np.linalg.norm((moved - corners).reshape(-1, 2)[ok], axis=1)))
 
 
-def select_keyframes(frames: Sequence[np.ndarray], cfg: KeyframeConfig = KeyframeConfig()) -> list[int]:
+def select_keyframes(frames: Sequence[np.ndarray], cfg: KeyframeConfig = KeyframeConfig(),
+                     static_mask: StaticMask | None = None) -> list[int]:
     """Indices of the keyframes of ``frames`` (``(H, W, 3)`` uint8 RGB), increasing, frame 0 first.
 
     Greedy: frame ``j`` becomes a keyframe when the median displacement of the last keyframe's
     corners tracked into it reaches ``cfg.min_parallax_px``, or ``cfg.max_gap`` frames have passed.
     Every pose mode uses them: estimated poses need the baseline, and the motion gate refuses
-    steps of a few centimetres whatever the poses.
+    steps of a few centimetres whatever the poses. No corner is taken on the camera's
+    ``static_mask`` (a bonnet never moves).
     """
     if len(frames) == 0:
         return []
@@ -90,10 +93,11 @@ def select_keyframes(frames: Sequence[np.ndarray], cfg: KeyframeConfig = Keyfram
     threshold = cfg.min_parallax_px * width / cfg.width
     keys = [0]
     last = _grey(frames[0], width)
-    corners = cv2.goodFeaturesToTrack(last, **_CORNERS)
+    scene = None if static_mask is None else (~static_mask.mask(*last.shape)).astype(np.uint8) * 255
+    corners = cv2.goodFeaturesToTrack(last, mask=scene, **_CORNERS)
     for j in range(1, len(frames)):
         grey = _grey(frames[j], width)
         if j - keys[-1] >= cfg.max_gap or _median_displacement(corners, last, grey) >= threshold:
             keys.append(j)
-            last, corners = grey, cv2.goodFeaturesToTrack(grey, **_CORNERS)
+            last, corners = grey, cv2.goodFeaturesToTrack(grey, mask=scene, **_CORNERS)
     return keys

@@ -271,13 +271,15 @@ def depth_path_errors(
     K: torch.Tensor,
     camera_height: torch.Tensor,
     cfg: LossConfig,
+    scene: torch.Tensor | None = None,
 ) -> list[PathError]:
     """The depth-path photometric error maps of ``L_photo``, one per scale of ``cfg.scales``
     (full resolution, ``(B, 1, H, W)``), without reducing them: the gate scores two networks on
     the pixels both of their masks keep (arguments as :func:`compute_losses`)."""
     identity = _identity_errors(target, sources, cfg)
-    return [_photometric_at_scale(gamma[s], target, sources, K, normal, camera_height, identity, cfg)
-            for s in cfg.scales]
+    paths = [_photometric_at_scale(gamma[s], target, sources, K, normal, camera_height, identity, cfg)
+             for s in cfg.scales]
+    return paths if scene is None else [PathError(error=p.error, valid=p.valid & scene) for p in paths]
 
 
 def road_gamma_trend(gamma: torch.Tensor, K: torch.Tensor, weight: torch.Tensor, robust_scale: float = 0.01,
@@ -382,6 +384,7 @@ def compute_losses(
     camera_height: torch.Tensor,
     normal_ref: torch.Tensor,
     cfg: LossConfig,
+    scene: torch.Tensor | None = None,
 ) -> LossTerms:
     """The full self-supervised objective for one batch.
 
@@ -395,6 +398,9 @@ def compute_losses(
         camera_height: ``(B,)`` camera height (m).
         normal_ref: ``(B, 3)`` reference normal for ``L_norm``.
         cfg: weights and switches.
+        scene: ``(B, 1, H, W)`` bool, the pixels that show the scene
+            (:attr:`adaptation.batch.TripletBatch.scene`); the others (a bonnet, a logo) are
+            left out of the photometric, homography and plane terms. None: every pixel.
 
     Returns:
         :class:`LossTerms` (``pose_anchor`` is added by the caller that owns the PoseNet).
@@ -404,7 +410,7 @@ def compute_losses(
         raise GeometryInputError("sources: need at least one source view")
     if max(cfg.scales) >= min(len(gamma), len(sigmoid)):
         raise GeometryInputError(f"gamma: {len(gamma)} scales given, LossConfig.scales needs {cfg.scales}")
-    photo = depth_path_errors(target, sources, gamma, normal_pred, K, camera_height, cfg)
+    photo = depth_path_errors(target, sources, gamma, normal_pred, K, camera_height, cfg, scene)
     photo_depth = torch.stack([masked_mean(d.error, d.valid) for d in photo]).mean()
     total = photo_depth
     smooth = _multiscale_smoothness(sigmoid, target, cfg.scales)
@@ -412,6 +418,8 @@ def compute_losses(
     total = total + cfg.w_norm * norm + cfg.w_smooth * smooth
     gamma_full = _upsample(gamma[0], target)
     mask = _road_weights(gamma_full, K, normal_pred, camera_height, cfg)
+    if scene is not None:
+        mask = mask * scene
     homo = torch.zeros((), dtype=total.dtype, device=total.device)
     if cfg.use_homography_loss:
         homo = _homography_loss(target, sources, K, normal_pred, camera_height, mask, cfg)
@@ -438,6 +446,7 @@ def compute_depth_losses(
     disparity: Sequence[torch.Tensor],
     K: torch.Tensor,
     cfg: LossConfig,
+    scene: torch.Tensor | None = None,
 ) -> LossTerms:
     """Monodepth2's objective for the depth-only baseline: the depth-path photometric term
     (min over sources, auto-masked, every scale upsampled) plus edge-aware smoothness of the
@@ -450,6 +459,7 @@ def compute_depth_losses(
         disparity: the matching sigmoid disparities.
         K: ``(B, 3, 3)`` intrinsics at full resolution (px).
         cfg: weights and switches (``w_smooth``, ``automask``, ``scales``).
+        scene: as in :func:`compute_losses`.
     """
     check_shape(target, ["B", "3", "H", "W"], "target")
     if not sources:
@@ -459,7 +469,8 @@ def compute_depth_losses(
     for s in cfg.scales:
         d = _upsample(depth[s], target)
         warps = [warp_depth_path(src.image, d, K, K, src.R, src.t) for src in sources]
-        paths.append(_path_error(warps, target, cfg.ssim_alpha, identity))
+        path = _path_error(warps, target, cfg.ssim_alpha, identity)
+        paths.append(path if scene is None else PathError(error=path.error, valid=path.valid & scene))
     photo = torch.stack([masked_mean(p.error, p.valid) for p in paths]).mean()
     smooth = _multiscale_smoothness(disparity, target, cfg.scales)
     total = photo + cfg.w_smooth * smooth

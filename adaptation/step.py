@@ -112,7 +112,7 @@ def photometric_maps(output: GfMOutput, batch: TripletBatch, cfg: LossConfig) ->
     """The depth-path photometric error maps of a network's ``output`` on ``batch`` with the
     batch's fixed poses, per scale (:func:`adaptation.losses.depth_path_errors`)."""
     return depth_path_errors(batch.target, source_views(batch), output.gamma, output.normal, batch.K,
-                             batch.camera_height, cfg)
+                             batch.camera_height, cfg, batch.scene)
 
 
 def losses_of(
@@ -129,6 +129,7 @@ def losses_of(
             disparity=output.disparity,
             K=batch.K,
             cfg=cfg,
+            scene=batch.scene,
         )
     else:
         terms = compute_losses(
@@ -141,6 +142,7 @@ def losses_of(
             camera_height=batch.camera_height,
             normal_ref=batch.normal_ref,
             cfg=cfg,
+            scene=batch.scene,
         )
     anchor = pose_anchor_loss(views, batch) if posenet is not None else None
     if anchor is None:

@@ -44,6 +44,7 @@ from models.images import resize_rgb
 from adaptation.pose_estimation import PoseEstimationConfig, estimate_poses
 from models.checks import GeometryInputError
 from models.geometry import LEVEL_NORMAL
+from models.static_mask import StaticMask
 
 __all__ = [
     "ClipFrames",
@@ -120,10 +121,16 @@ def _grey_small(frame: np.ndarray) -> np.ndarray:
     return cv2.resize(grey, _MOTION_SIZE, interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
 
 
-def frame_motion(frames: Sequence[np.ndarray]) -> np.ndarray:
-    """Mean absolute difference between consecutive frames, ``(N - 1,)`` in [0, 1]."""
+def frame_motion(frames: Sequence[np.ndarray], static_mask: StaticMask | None = None) -> np.ndarray:
+    """Mean absolute difference between consecutive frames, ``(N - 1,)`` in [0, 1], over the
+    pixels off the camera's ``static_mask`` (all without one)."""
     small = [_grey_small(f) for f in frames]
-    return np.array([float(np.abs(a - b).mean()) for a, b in zip(small[:-1], small[1:])])
+    if static_mask is None:
+        return np.array([float(np.abs(a - b).mean()) for a, b in zip(small[:-1], small[1:])])
+    scene = ~static_mask.mask(*_MOTION_SIZE[::-1])
+    if not scene.any():
+        return np.zeros(max(len(frames) - 1, 0))
+    return np.array([float(np.abs(a - b)[scene].mean()) for a, b in zip(small[:-1], small[1:])])
 
 
 def pose_steps(poses: np.ndarray) -> np.ndarray:
@@ -132,32 +139,37 @@ def pose_steps(poses: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.diff(centres, axis=0), axis=-1)
 
 
-def moving_targets(frames: Sequence[np.ndarray], poses: np.ndarray | None, cfg: MotionConfig) -> list[int]:
-    """Target indices ``t`` (1..N-2) whose steps ``t-1 -> t`` and ``t -> t+1`` both move."""
+def moving_targets(frames: Sequence[np.ndarray], poses: np.ndarray | None, cfg: MotionConfig,
+                   static_mask: StaticMask | None = None) -> list[int]:
+    """Target indices ``t`` (1..N-2) whose steps ``t-1 -> t`` and ``t -> t+1`` both move (the
+    image off the camera's ``static_mask``)."""
     if len(frames) < 3:
         return []
-    moving = frame_motion(frames) >= cfg.min_motion
+    moving = frame_motion(frames, static_mask) >= cfg.min_motion
     if poses is not None:
         moving &= pose_steps(poses) >= cfg.min_translation_m
     return [t for t in range(1, len(frames) - 1) if moving[t - 1] and moving[t]]
 
 
-def keyframe_indices(frames: Sequence[np.ndarray], cfg: KeyframeConfig | None) -> list[int]:
+def keyframe_indices(frames: Sequence[np.ndarray], cfg: KeyframeConfig | None,
+                     static_mask: StaticMask | None = None) -> list[int]:
     """The frames triplets are built from: ``cfg``'s keyframes, or every frame when None."""
-    return list(range(len(frames))) if cfg is None else select_keyframes(frames, cfg)
+    return list(range(len(frames))) if cfg is None else select_keyframes(frames, cfg, static_mask)
 
 
 def require_motion(frames: Sequence[np.ndarray], poses: np.ndarray | None, cfg: MotionConfig,
-                   min_targets: int = 1, keyframes: KeyframeConfig | None = KeyframeConfig()) -> list[int]:
+                   min_targets: int = 1, keyframes: KeyframeConfig | None = KeyframeConfig(),
+                   static_mask: StaticMask | None = None) -> list[int]:
     """:func:`moving_targets` over the keyframes (the triplet source's default ones), as positions
     among them, raising :class:`StaticClipError` when fewer than ``min_targets``: the check a
-    clip passes at upload is the one its triplets pass in the worker."""
-    keys = keyframe_indices(frames, keyframes)
+    clip passes at upload is the one its triplets pass in the worker (with the camera's
+    ``static_mask``)."""
+    keys = keyframe_indices(frames, keyframes, static_mask)
     frames = [frames[i] for i in keys]
     poses = None if poses is None else np.asarray(poses)[keys]
-    targets = moving_targets(frames, poses, cfg)
+    targets = moving_targets(frames, poses, cfg, static_mask)
     if len(targets) < min_targets:
-        motion = frame_motion(frames) if len(frames) >= 2 else np.zeros(0)
+        motion = frame_motion(frames, static_mask) if len(frames) >= 2 else np.zeros(0)
         detail = f"median frame change {float(np.median(motion)) if motion.size else 0.0:.4f} (min {cfg.min_motion})"
         if poses is not None and len(poses) >= 2:
             detail += f", median camera step {float(np.median(pose_steps(poses))):.4f} m (min {cfg.min_translation_m} m)"
@@ -211,6 +223,7 @@ class ClipFrames:
         poses: ``(N, 4, 4)`` camera-to-world poses (m), or None.
         ground_truth: per-frame ground truth loader (synthetic clips), or None.
         name: for messages.
+        static_mask: where the camera sees no scene (its bonnet, a logo), or None.
     """
 
     frames: Sequence[np.ndarray]
@@ -220,6 +233,7 @@ class ClipFrames:
     poses: np.ndarray | None = None
     ground_truth: Callable[[int], GroundTruth | None] | None = None
     name: str = "clip"
+    static_mask: StaticMask | None = None
 
     @classmethod
     def from_clip(cls, clip: Clip) -> ClipFrames:
@@ -298,7 +312,7 @@ class _PreparedClip:
 
 def _prepare(clip: ClipFrames, cfg: SourceConfig, progress: Callable[[int, int], None] | None) -> _PreparedClip:
     n = len(clip.frames)
-    keys = keyframe_indices(clip.frames, cfg.keyframes)
+    keys = keyframe_indices(clip.frames, cfg.keyframes, clip.static_mask)
     frames = [clip.frames[i] for i in keys]
     report: dict[str, object] = {"name": clip.name, "frames": n, "keyframes": len(keys),
                                  "triplets": max(len(keys) - 2, 0)}
@@ -309,14 +323,16 @@ def _prepare(clip: ClipFrames, cfg: SourceConfig, progress: Callable[[int, int],
         return _PreparedClip(frames=clip, keys=keys, poses=None, targets=[], report=report)
     if cfg.pose_mode is PoseMode.given:
         key_poses = np.asarray(clip.poses, dtype=np.float64)[keys]
-        targets = moving_targets(frames, key_poses, cfg.motion)
+        targets = moving_targets(frames, key_poses, cfg.motion, clip.static_mask)
         report["moving"] = len(targets)
     else:
+        w, h = clip.size
         estimated = estimate_poses(frames, clip.K, clip.camera_height, clip.normal_ref, cfg.pose_estimation,
-                                   progress=progress, frame_gaps=np.diff(keys))
+                                   progress=progress, frame_gaps=np.diff(keys),
+                                   static_mask=None if clip.static_mask is None else clip.static_mask.mask(h, w))
         key_poses = estimated.poses
         usable = set(estimated.usable_targets())
-        moving = moving_targets(frames, key_poses, cfg.motion)
+        moving = moving_targets(frames, key_poses, cfg.motion, clip.static_mask)
         targets = [t for t in moving if t in usable]
         report.update(moving=len(moving), pose_estimation=estimated.summary())
     report["usable"] = len(targets)
@@ -423,12 +439,16 @@ class TripletSource:
             if clip.poses is not None:
                 poses.append(self.relative_poses(ref))
         B = len(refs)
+        masks = [self._clips[ref.clip].frames.static_mask for ref in refs]
+        W, H = self.size
         return TripletBatch(
             frames=torch.from_numpy(np.stack(frames)).float(),
             K=torch.from_numpy(np.stack(Ks)).float(),
             camera_height=torch.tensor(heights, dtype=torch.float32),
             normal_ref=torch.from_numpy(np.stack(normals)).float(),
             poses=torch.from_numpy(np.stack(poses)).float() if len(poses) == B else None,
+            static_mask=None if all(m is None for m in masks) else torch.from_numpy(np.stack(
+                [np.zeros((H, W), bool) if m is None else m.mask(H, W) for m in masks])[:, None]),
         )
 
     def batch(self, indices: Sequence[int]) -> TripletBatch:

@@ -97,6 +97,22 @@ def _wxh(text: str) -> tuple[int, int]:
     return int(m[1]), int(m[2])
 
 
+def _static_mask(path: str) -> Any:
+    """A camera's :class:`~models.static_mask.StaticMask` from a JSON file: ``[[[x, y], ...], ...]``,
+    the API's ``static_mask``."""
+    from models.checks import GeometryInputError
+    from models.static_mask import StaticMask
+
+    try:
+        return StaticMask.from_lists(json.loads(Path(path).read_text(encoding="utf-8")))
+    except OSError as err:
+        raise argparse.ArgumentTypeError(f"cannot read {path!r}: {err.strerror}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise argparse.ArgumentTypeError(f"{path!r} is not JSON: {err}") from None
+    except GeometryInputError as err:
+        raise argparse.ArgumentTypeError(f"{path!r}: {err}") from None
+
+
 # ----------------------------------------------------------------------------- shared helpers
 def _progress(total: int, desc: str, quiet: bool) -> Any:
     from tqdm import tqdm
@@ -352,8 +368,9 @@ def _step_callback(bar: Any) -> Callable[[Any], bool]:
 
 
 def _triplet_source(clips: list[Any], size: tuple[int, int], poses: str, *, heldout_fraction: float,
-                    quiet: bool) -> Any:
-    """The library's one triplet source over the clips, with a progress bar for pose estimation."""
+                    quiet: bool, static_mask: Any = None) -> Any:
+    """The library's one triplet source over the clips (with the camera's ``static_mask``, a
+    :class:`~models.static_mask.StaticMask` or None), with a progress bar for pose estimation."""
     from adaptation.triplets import ClipFrames, TripletSource
 
     if poses == "given" and not all(c.poses is not None for c in clips):
@@ -367,7 +384,8 @@ def _triplet_source(clips: list[Any], size: tuple[int, int], poses: str, *, held
             bar = _progress(total, "estimating poses", quiet)
         bar.update(1)
 
-    source = TripletSource([ClipFrames.from_clip(c) for c in clips], size,
+    frames = [replace(ClipFrames.from_clip(c), static_mask=static_mask) for c in clips]
+    source = TripletSource(frames, size,
                            SourceConfig(pose_mode=PoseMode(poses), heldout_fraction=heldout_fraction), progress=tick)
     if bar is not None:
         bar.close()
@@ -485,7 +503,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     clips = [_open_clip(args, args.clip)]
     poses = _resolved_poses(args, clips)
     source = _triplet_source(clips, input_size(parent.config), poses,
-                             heldout_fraction=args.heldout_fraction, quiet=args.quiet)
+                             heldout_fraction=args.heldout_fraction, quiet=args.quiet, static_mask=args.static_mask)
     cfg = AdaptConfig(train=_train_config(args, freeze_batchnorm=True), device=args.device,
                       mode=AdaptMode(args.adapt_mode), step_weight=args.step_weight)
     bar = _progress(args.steps, args.command, args.quiet)
@@ -502,6 +520,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
         **_camera_provenance(args), "adapt_mode": cfg.mode.value, "step_weight": str(cfg.step_weight),
         **config_dict(cfg.effective_train()), "applied_steps": str(outcome.summary.applied_steps),
         "weights_digest": weights_digest(outcome.model), "gate_passed": str(gate["passed"] if gate else None),
+        **({} if args.static_mask is None else {"static_mask": json.dumps(args.static_mask.to_lists())}),
     }
     if outcome.adapter is not None:  # 0.9 MB on the root base; gfm predict --checkpoint takes it as is
         atomic_write_bytes(out, adapter_bytes(outcome.adapter, outcome.model.config, root_sha, provenance))
@@ -731,6 +750,10 @@ def build_parser() -> argparse.ArgumentParser:
     _camera_options(p, "the clip's frames", required="for a folder of images or a video; on a gfm/KITTI clip they "
                                                         "override its own",
                     mounting="gives the reference normal the gate's normal check compares with")
+    p.add_argument("--static-mask", type=_static_mask, default=None, metavar="JSON",
+                   help="a JSON file of polygons where the camera sees no scene (its bonnet, a logo), [[[x, y], ...], "
+                        "...] in fractions of the image, (0, 0) top left, as the API's static_mask: no pose, loss or "
+                        "gate check looks there")
     p.add_argument("--out", required=True, metavar="C2", help="adapted checkpoint to write (and C2's .adapt.json: "
                                                               "gate report, triplets, loss history)")
     p.add_argument("--adapt-mode", choices=[m.value for m in AdaptMode], default=AdaptConfig.mode.value,

@@ -104,9 +104,10 @@ class GfMClient:
     # --- cameras ------------------------------------------------------------------
     def put_camera(self, camera_id: str, intrinsics: dict[str, float], camera_height: float,
                    mounting: dict[str, Any] | None = None, gamma_min: float | None = None,
-                   gamma_max: float | None = None, online_adaptation_every: int = 0) -> CameraPublic:
+                   gamma_max: float | None = None, online_adaptation_every: int = 0,
+                   static_mask: list[list[list[float]]] | None = None) -> CameraPublic:
         body: dict[str, Any] = {"intrinsics": intrinsics, "camera_height": camera_height,
-                                "online_adaptation_every": online_adaptation_every}
+                                "online_adaptation_every": online_adaptation_every, "static_mask": static_mask}
         if mounting is not None:
             body["mounting"] = mounting
         if gamma_min is not None or gamma_max is not None:

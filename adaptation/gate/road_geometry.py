@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -45,7 +46,8 @@ def road_geometry(gamma: torch.Tensor, normal: torch.Tensor, batch: TripletBatch
     Args:
         gamma: ``(B, 1, H, W)`` finite predicted gamma at the batch's size.
         normal: ``(B, 3)`` finite predicted normals (normalised here).
-        batch: the held-out triplets (``K``, ``camera_height``, ``normal_ref``).
+        batch: the held-out triplets (``K``, ``camera_height``, ``normal_ref``; pixels of its
+            ``static_mask`` are not road, and the gradient keeps its step away from them).
         cfg: thresholds and RANSAC settings.
     """
     gamma = gamma.detach().float().cpu()
@@ -60,10 +62,13 @@ def road_geometry(gamma: torch.Tensor, normal: torch.Tensor, batch: TripletBatch
     D = _gradient_step(W)
     interior = np.zeros((H, W), dtype=bool)
     interior[D:-D, D:-D] = True
+    scene = batch.scene
     ratios, plane_degs, grads, counts = [], [], [], []
     for b in range(B):
+        scene_b = None if scene is None else scene[b, 0].cpu().numpy()
+        road = roi if scene_b is None else roi & scene_b
         d = depth.depth[b, 0].numpy().astype(np.float64)
-        ok = roi & depth.valid[b, 0].numpy()
+        ok = road & depth.valid[b, 0].numpy()
         K_b = K[b].numpy().astype(np.float64)
         pts = pixel_points(d, K_b)[ok]
         counts.append(int(pts.shape[0]))
@@ -86,7 +91,9 @@ def road_geometry(gamma: torch.Tensor, normal: torch.Tensor, batch: TripletBatch
         gv = np.zeros_like(g)
         gu[:, D:-D] = np.abs(g[:, 2 * D:] - g[:, :-2 * D]) / (2 * D) * K_b[0, 0]
         gv[D:-D, :] = np.abs(g[2 * D:, :] - g[:-2 * D, :]) / (2 * D) * K_b[1, 1]
-        sel = roi & interior
+        sel = road & interior
+        if scene_b is not None:  # no difference across the mask's edge
+            sel &= cv2.erode(scene_b.astype(np.uint8), np.ones((2 * D + 1, 2 * D + 1), np.uint8)).astype(bool)
         grads.append(float(np.median(np.maximum(gu, gv)[sel])) if sel.any() else math.nan)
     return RoadGeometry(
         normal_deg=_robust(normal_deg.numpy().tolist()),

@@ -26,6 +26,7 @@ def estimate_pair(
     camera_height: float,
     normal_ref: np.ndarray,
     cfg: PoseEstimationConfig = PoseEstimationConfig(),
+    static_mask: np.ndarray | None = None,
 ) -> PairEstimate:
     """Metric relative pose of frame a -> frame b from tracks, the essential matrix and the road.
 
@@ -36,6 +37,8 @@ def estimate_pair(
         camera_height: camera height above the road (m), > 0.
         normal_ref: ``(3,)`` mounting normal (up) in the camera frame.
         cfg: thresholds.
+        static_mask: ``(H, W)`` bool, True where the camera sees no scene (its bonnet, a logo:
+            :meth:`models.static_mask.StaticMask.mask`): no corner and no road there.
 
     Return:
         :class:`PairEstimate`; ``T`` maps frame-a points to frame b, ``P_b = R P_a + t`` (m).
@@ -52,9 +55,12 @@ def estimate_pair(
     h, w = ga.shape
     if min(h, w) < cfg.min_image_side:
         return failed_pair("image_too_small")
-    roi = road_roi(h, w, cfg)
+    if static_mask is not None and np.shape(static_mask) != (h, w):
+        raise ValueError(f"static_mask: expected the frames' size {(h, w)}, got {np.shape(static_mask)}")
+    scene = None if static_mask is None else ~np.asarray(static_mask, dtype=bool)
+    roi = road_roi(h, w, cfg) if scene is None else road_roi(h, w, cfg) & scene
     try:
-        tracks = track(ga, gb, roi, cfg)
+        tracks = track(ga, gb, roi, cfg, scene)
     except cv2.error:
         return failed_pair("tracking_failed")
     if tracks is None:
@@ -92,7 +98,7 @@ def estimate_pair(
     if rotation_angle_deg(R) > cfg.max_rotation_deg:
         return failed_pair("implausible_rotation", **common)
 
-    plane = pair_road_plane(K, R, t, pa[inl], pb[inl], ga, gb, n_ref, cfg)
+    plane = pair_road_plane(K, R, t, pa[inl], pb[inl], ga, gb, n_ref, cfg, scene)
     if isinstance(plane, str):
         return failed_pair(plane, **common)
     n, road_pts, plane_model, fitted = plane.normal, plane.road_points, plane.model, plane.fitted_normal
@@ -176,6 +182,7 @@ def estimate_poses(
     cfg: PoseEstimationConfig = PoseEstimationConfig(),
     progress: Callable[[int, int], None] | None = None,
     frame_gaps: Sequence[int] | None = None,
+    static_mask: np.ndarray | None = None,
 ) -> EstimatedPoses:
     """Camera-to-world poses of a clip, chained from :func:`estimate_pair` on consecutive frames.
 
@@ -188,6 +195,7 @@ def estimate_poses(
         progress: called as ``progress(done_pairs, total_pairs)`` after each pair.
         frame_gaps: ``(N - 1,)`` frames of the recording each pair spans (keyframes: 1 or more;
             default 1 each): the speed check compares steps per recorded frame.
+        static_mask: ``(H, W)`` bool, where the camera sees no scene (:func:`estimate_pair`).
 
     Return:
         :class:`EstimatedPoses` (frame 0 is the world frame; failed pairs bridged and flagged).
@@ -200,7 +208,7 @@ def estimate_poses(
         raise ValueError(f"frames: need at least 2, got {n}")
     pairs: list[PairEstimate] = []
     for k in range(n - 1):
-        pairs.append(estimate_pair(frames[k], frames[k + 1], K, camera_height, normal_ref, cfg))
+        pairs.append(estimate_pair(frames[k], frames[k + 1], K, camera_height, normal_ref, cfg, static_mask))
         if progress is not None:
             progress(k + 1, n - 1)
     pairs = _drop_consistent_tilts(pairs, normal_ref, cfg)

@@ -15,6 +15,7 @@ from adaptation.pose_estimation.two_view import angle_deg, triangulate
 from models.camera import scale_intrinsics
 from models.checks import GeometryInputError
 from models.ransac import fit_road_plane
+from models.road_region import RoadRegion
 
 __all__ = ["RoadPlane", "pair_road_plane", "road_plane"]
 
@@ -50,7 +51,8 @@ def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 def _photometric_cost(A: np.ndarray, B: np.ndarray, Ks: np.ndarray, R: np.ndarray, t: np.ndarray, m: np.ndarray,
                       r: np.ndarray, Ia: np.ndarray) -> float:
-    """Mean |I_b(H p) - I_a(p)| over pixels that land inside B (inf if fewer than half do)."""
+    """Mean |I_b(H p) - I_a(p)| over pixels that land inside B and its scene (B is NaN outside
+    it; inf if fewer than half do)."""
     y = r @ R.T - np.outer(r @ m, t)
     z = y[:, 2]
     ok = (z > 1e-6) & (-(r @ m) > 0)
@@ -60,8 +62,9 @@ def _photometric_cost(A: np.ndarray, B: np.ndarray, Ks: np.ndarray, R: np.ndarra
     ok &= (qx >= 0) & (qx < B.shape[1] - 1) & (qy >= 0) & (qy < B.shape[0] - 1)
     if ok.sum() < max(50, 0.5 * ok.size):
         return float("inf")
-    Ib = _bilinear(B[..., None], qx[ok], qy[ok])[:, 0]
-    return float(np.mean(np.abs(Ib - Ia[ok])))
+    diff = np.abs(_bilinear(B[..., None], qx[ok], qy[ok])[:, 0] - Ia[ok])
+    diff = diff[np.isfinite(diff)]
+    return float(np.mean(diff)) if diff.size >= max(50, 0.5 * ok.size) else float("inf")
 
 
 @dataclass(frozen=True)
@@ -93,9 +96,13 @@ def _without_static(level: _Level, R: np.ndarray, t: np.ndarray, m: np.ndarray) 
     return replace(level, r=level.r[keep], Ia=level.Ia[keep])
 
 
-def _levels(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, roi: np.ndarray, cfg: PoseEstimationConfig) -> list[_Level]:
-    """The pyramid levels the alignment runs on, coarsest first (levels with under 50 pixels left out)."""
-    pyr_a, pyr_b = [ga.astype(np.float32)], [gb.astype(np.float32)]
+def _levels(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, roi: np.ndarray, cfg: PoseEstimationConfig,
+            scene: np.ndarray | None = None) -> list[_Level]:
+    """The pyramid levels the alignment runs on, coarsest first (levels with under 50 pixels left
+    out); frame b is NaN outside ``scene`` (and, through the pyramid and the gradients, next to it),
+    so that no sample that lands on the camera's static mask counts."""
+    pyr_a, pyr_b = [ga.astype(np.float32)], [np.where(scene, gb, np.nan).astype(np.float32) if scene is not None
+                                             else gb.astype(np.float32)]
     for _ in range(cfg.dense_levels - 1):
         if min(pyr_a[-1].shape) < 32:
             break
@@ -157,6 +164,12 @@ def _gauss_newton(levels: list[_Level], R: np.ndarray, t: np.ndarray, m: np.ndar
             if ok.sum() < 50:
                 return None
             s3 = _bilinear(L.stackB, qx[ok], qy[ok])  # M' x 3: I_b, dI/du, dI/dv
+            finite = np.isfinite(s3).all(axis=1)  # NaN: landed on the static mask
+            if not finite.all():
+                ok[np.flatnonzero(ok)] = finite
+                s3 = s3[finite]
+                if ok.sum() < 50:
+                    return None
             Ib, yo, zo, ro = s3[:, 0], y[ok], z[ok], r[ok]
             dIdy = gain * (s3[:, 1:2] * np.stack([fx / zo, np.zeros_like(zo), -fx * yo[:, 0] / zo**2], 1)
                            + s3[:, 2:3] * np.stack([np.zeros_like(zo), fy / zo, -fy * yo[:, 1] / zo**2], 1))
@@ -187,7 +200,8 @@ def _gauss_newton(levels: list[_Level], R: np.ndarray, t: np.ndarray, m: np.ndar
 
 def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
                         inits: list[tuple[np.ndarray, float]], roi: np.ndarray, normal_ref: np.ndarray,
-                        cfg: PoseEstimationConfig) -> tuple[np.ndarray, float, str, np.ndarray] | None:
+                        cfg: PoseEstimationConfig,
+                        scene: np.ndarray | None = None) -> tuple[np.ndarray, float, str, np.ndarray] | None:
     """Refine the road plane by dense photometric alignment through its homography.
 
     Minimises ``sum_p rho(g * I_b(proj(K (R - t m^T) K^-1 p)) + b - I_a(p))`` over road-trapezoid
@@ -212,6 +226,8 @@ def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.nda
         normal_ref: ``(3,)`` unit mounting normal (up).
         roi: ``(H, W)`` bool road trapezoid.
         cfg: dense_* settings and ``max_road_depth``.
+        scene: ``(H, W)`` bool, the pixels that show the scene (the camera's static mask left
+            out; None: all): a sample of frame b outside it does not count.
 
     Return:
         ``(unit normal (3,), h, model, free_normal (3,))``: model ``"free"`` or ``"mounting"``,
@@ -219,7 +235,7 @@ def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.nda
         pixels or diverges.
     """
     t = np.ravel(t)
-    levels = _levels(ga, gb, K, roi, cfg)
+    levels = _levels(ga, gb, K, roi, cfg, scene)
     if not levels:
         return None
     m0 = _start(levels[0], R, t, inits, normal_ref)
@@ -249,9 +265,9 @@ def _refine_plane_dense(ga: np.ndarray, gb: np.ndarray, K: np.ndarray, R: np.nda
 
 def road_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb: np.ndarray, roi: np.ndarray,
                 normal_ref: np.ndarray, cfg: PoseEstimationConfig, ga: np.ndarray | None = None,
-                gb: np.ndarray | None = None) -> RoadPlane | str:
+                gb: np.ndarray | None = None, scene: np.ndarray | None = None) -> RoadPlane | str:
     """Road plane in frame a from matched pixels and a pose (any scale of t): a
-    :class:`RoadPlane`, or a failure reason."""
+    :class:`RoadPlane`, or a failure reason (``scene``: as :func:`_refine_plane_dense`)."""
     h, w = roi.shape
     ui = np.clip(np.round(pa[:, 0]).astype(int), 0, w - 1)
     vi = np.clip(np.round(pa[:, 1]).astype(int), 0, h - 1)
@@ -260,7 +276,7 @@ def road_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb: 
     n_pts = 0 if sparse is None else sparse[2]
     if cfg.dense_refine and ga is not None and gb is not None:
         inits = [] if sparse is None else [(sparse[0], sparse[1])]
-        dense = _refine_plane_dense(ga, gb, K, R, t, inits, roi, normal_ref, cfg)
+        dense = _refine_plane_dense(ga, gb, K, R, t, inits, roi, normal_ref, cfg, scene)
         if dense is not None:
             return RoadPlane(dense[0], dense[1], n_pts, dense[2], dense[3])
     if sparse is None or n_pts < cfg.min_road_points:
@@ -269,14 +285,20 @@ def road_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb: 
 
 
 def pair_road_plane(K: np.ndarray, R: np.ndarray, t: np.ndarray, pa: np.ndarray, pb: np.ndarray, ga: np.ndarray,
-                    gb: np.ndarray, normal_ref: np.ndarray, cfg: PoseEstimationConfig) -> RoadPlane | str:
+                    gb: np.ndarray, normal_ref: np.ndarray, cfg: PoseEstimationConfig,
+                    scene: np.ndarray | None = None) -> RoadPlane | str:
     """:func:`road_plane` of a frame pair in ``cfg.plane_region`` (the lane), and in the wider
     ``cfg.road_region`` when the lane gives none (too little texture there, or too few tracks):
-    a :class:`RoadPlane`, or the wide region's failure reason."""
+    a :class:`RoadPlane`, or the wide region's failure reason. Both regions are limited to
+    ``scene`` (``(H, W)`` bool, the pixels that show the scene; None: all)."""
     h, w = ga.shape
-    plane = road_plane(K, R, t, pa, pb, cfg.plane_region.mask(h, w), normal_ref, cfg, ga, gb)
+
+    def region(r: RoadRegion) -> np.ndarray:
+        return r.mask(h, w) if scene is None else r.mask(h, w) & scene
+
+    plane = road_plane(K, R, t, pa, pb, region(cfg.plane_region), normal_ref, cfg, ga, gb, scene)
     if isinstance(plane, str) and cfg.plane_region != cfg.road_region:
-        plane = road_plane(K, R, t, pa, pb, cfg.road_region.mask(h, w), normal_ref, cfg, ga, gb)
+        plane = road_plane(K, R, t, pa, pb, region(cfg.road_region), normal_ref, cfg, ga, gb, scene)
     return plane
 
 

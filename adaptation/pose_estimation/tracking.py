@@ -23,10 +23,14 @@ def road_roi(h: int, w: int, cfg: PoseEstimationConfig) -> np.ndarray:
     return cfg.road_region.mask(h, w)
 
 
-def track(ga: np.ndarray, gb: np.ndarray, roi: np.ndarray, cfg: PoseEstimationConfig) -> tuple[np.ndarray, np.ndarray] | None:
-    """Corners of ``ga`` tracked into ``gb``: ``(M, 2)`` and ``(M, 2)`` px, or None if no corner."""
+def track(ga: np.ndarray, gb: np.ndarray, roi: np.ndarray, cfg: PoseEstimationConfig,
+          scene: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """Corners of ``ga`` tracked into ``gb``: ``(M, 2)`` and ``(M, 2)`` px, or None if no corner.
+    Road corners come from ``roi``, the others from ``scene`` (``(H, W)`` bool; None: anywhere),
+    and a track must end in ``scene`` too."""
     pts = []
-    c_all = cv2.goodFeaturesToTrack(ga, cfg.max_corners, cfg.corner_quality, cfg.min_corner_distance_px, blockSize=5)
+    c_all = cv2.goodFeaturesToTrack(ga, cfg.max_corners, cfg.corner_quality, cfg.min_corner_distance_px,
+                                    mask=None if scene is None else scene.astype(np.uint8) * 255, blockSize=5)
     if c_all is not None:
         pts.append(c_all.reshape(-1, 2))
     c_road = cv2.goodFeaturesToTrack(ga, cfg.road_max_corners, cfg.road_corner_quality, cfg.min_corner_distance_px,
@@ -50,4 +54,7 @@ def track(ga: np.ndarray, gb: np.ndarray, roi: np.ndarray, cfg: PoseEstimationCo
     q = p1.reshape(-1, 2)
     inside = (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)
     good = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < cfg.fb_max_error_px) & inside
+    if scene is not None:  # a track that ends on the static mask follows the bonnet, not the road
+        qi = np.clip(np.round(q).astype(np.int64), 0, [w - 1, h - 1])
+        good &= scene[qi[:, 1], qi[:, 0]]
     return p0.reshape(-1, 2)[good].astype(np.float64), q[good].astype(np.float64)

@@ -9,6 +9,7 @@ from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from gfm_service.schemas.common import MAX_DIM, FiniteFloat, Strict
 from models.camera import PinholeCamera, mounting_normal
+from models.static_mask import MAX_POLYGONS, MAX_VERTICES, StaticMask
 
 __all__ = ["Intrinsics", "Mounting", "CameraCreate", "CameraPublic", "CAMERA_ID_PATTERN", "LIMITS", "CameraInputError",
            "inline_camera", "check_image_size", "check_mounting"]
@@ -33,6 +34,13 @@ CameraHeight = Annotated[FiniteFloat, Field(ge=LIMITS["camera_height_m"][0], le=
                                             description="metres above the road plane, [0.05, 100]")]
 GammaBound = Annotated[FiniteFloat, Field(ge=LIMITS["gamma"][0], le=LIMITS["gamma"][1])]
 NormalComponent = Annotated[FiniteFloat, Field(ge=LIMITS["normal_component"][0], le=LIMITS["normal_component"][1])]
+Fraction = Annotated[FiniteFloat, Field(ge=0.0, le=1.0)]
+Vertex = Annotated[list[Fraction], Field(min_length=2, max_length=2, description="[x, y], fractions of the width and height")]
+Polygon = Annotated[list[Vertex], Field(min_length=3, max_length=MAX_VERTICES)]
+StaticMaskPolygons = Annotated[list[Polygon], Field(
+    min_length=1, max_length=MAX_POLYGONS,
+    description="where the camera sees no scene (its bonnet, a logo): polygons of [x, y] vertices as fractions of "
+                "the image, (0, 0) top left; left out of pose estimation, the adaptation losses and the gate")]
 
 
 class Intrinsics(Strict):
@@ -186,6 +194,11 @@ class CameraCreate(Strict):
     online_adaptation_every: int = Field(
         0, ge=0, le=1_000_000, description="start a stream adaptation job every N new frames (0: off)"
     )
+    static_mask: StaticMaskPolygons | None = None
+
+    def static_mask_region(self) -> StaticMask | None:
+        """The library's form of ``static_mask`` (None without one)."""
+        return None if self.static_mask is None else StaticMask.from_lists(self.static_mask)
 
     @model_validator(mode="after")
     def _range(self) -> "CameraCreate":
@@ -215,6 +228,7 @@ class CameraPublic(BaseModel):
     gamma_min: float | None
     gamma_max: float | None
     online_adaptation_every: int
+    static_mask: list[list[list[float]]] | None
     online: OnlineStatus
     production_version: int | None
     created: float

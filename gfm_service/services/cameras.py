@@ -71,6 +71,7 @@ class CameraService:
             gamma_min=spec.gamma_min,
             gamma_max=spec.gamma_max,
             online_adaptation_every=spec.online_adaptation_every,
+            static_mask=spec.static_mask,
             online=online,
             production_version=row["version_id"],
             created=row["created"],

@@ -28,6 +28,7 @@ from gfm_service.settings import Settings
 from gfm_service.store import DataStore, loads, sha256_hex
 from gfm_service.store.db import Connection, Row
 from gfm_service.store.repositories import ClipRepository
+from models.static_mask import StaticMask
 
 __all__ = ["ClipService", "DecodedFrames", "PreparedClip", "motion_config", "check_frames", "check_headers"]
 
@@ -80,8 +81,9 @@ def check_headers(frames: list[bytes], width: int, height: int, settings: Settin
 
 
 def check_frames(frames: list[np.ndarray], poses: np.ndarray | None, width: int, height: int,
-                 settings: Settings) -> int:
-    """Size, length and motion checks shared by clips and stream jobs; returns moving triplets."""
+                 settings: Settings, static_mask: StaticMask | None = None) -> int:
+    """Size, length and motion checks shared by clips and stream jobs (motion off the camera's
+    ``static_mask``); returns moving triplets."""
     if len(frames) < settings.min_clip_frames:
         raise BadInput(f"clip: {len(frames)} frames, at least {settings.min_clip_frames} needed", code="clip_too_short")
     for i, f in enumerate(frames):
@@ -91,7 +93,8 @@ def check_frames(frames: list[np.ndarray], poses: np.ndarray | None, width: int,
                 code="intrinsics_size_mismatch",
             )
     try:
-        return len(require_motion(frames, poses, motion_config(settings), min_targets=1))  # over the keyframes
+        return len(require_motion(frames, poses, motion_config(settings), min_targets=1,  # over the keyframes
+                                  static_mask=static_mask))
     except StaticClipError as e:
         raise BadInput(str(e), code="static_clip") from e
 
@@ -124,7 +127,7 @@ class ClipService:
         if poses_json is not None:
             raw_poses = load_json(poses_json, "poses")
         poses = None if raw_poses is None else parse_poses(raw_poses, len(images))
-        moving = check_frames(images, poses, w, h, self.settings)
+        moving = check_frames(images, poses, w, h, self.settings, spec.static_mask_region())
         return PreparedClip(camera_id=camera_id, sha256=sha256_hex(data), size=len(data), width=w, height=h,
                             frames=[sha256_hex(b) for b in container.frames], moving_triplets=moving, poses=poses,
                             timestamps=None, data=tuple(container.frames))

@@ -97,7 +97,7 @@ class StreamService:
         all_posed = bool(rows) and all(r["pose"] is not None for r in rows)
         poses = np.asarray([loads(r["pose"]) for r in rows], dtype=np.float64) if all_posed else None
         w, h = spec.intrinsics.width, spec.intrinsics.height
-        moving = check_frames(frames, poses, w, h, self.settings)
+        moving = check_frames(frames, poses, w, h, self.settings, spec.static_mask_region())
         digests = [r["sha256"] for r in rows]
         return PreparedClip(camera_id=camera_id, sha256=sha256_hex("".join(digests).encode()), size=0, width=w,
                             height=h, frames=digests, moving_triplets=moving, poses=poses,

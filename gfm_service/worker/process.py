@@ -166,13 +166,14 @@ def load_inputs(settings: Settings, store: DataStore, spec: JobSpec,
     size = input_size(parent.config, settings.model_width, settings.model_height)
     K = np.array(camera.intrinsics.matrix(), dtype=np.float64)
     normal_ref = np.asarray(camera.mounting.reference_normal(), dtype=np.float64)
+    static_mask = camera.static_mask_region()
     clips = ClipService(store, cameras, settings)
     frames = [ClipFrames(frames=d.frames, K=K, camera_height=camera.camera_height, normal_ref=normal_ref,
-                         poses=d.poses, name=f"clip {cid}")
+                         poses=d.poses, name=f"clip {cid}", static_mask=static_mask)
               for cid, d in ((cid, clips.load(cid)) for cid in spec.clip_ids)]
     source = TripletSource(frames, size, source_config(settings, spec.pose_mode), progress=pose_progress)
     reference = reference_triplets(registry, clips, spec.base_version, spec.camera_id, settings.gate_reference_jobs,
-                                   settings.gate_max_triplets, K, camera.camera_height, normal_ref, size)
+                                   settings.gate_max_triplets, K, camera.camera_height, normal_ref, size, static_mask)
     ancestors = adapted_ancestors(registry, spec.base_version, spec.camera_id,
                                   math.ceil(1 / settings.adapt_min_step_weight))  # more cannot lower the weight
     return JobInputs(parent=parent, source=source, root=root, start=start, reference=reference,

@@ -23,6 +23,7 @@ from gfm_service.schemas.models import HeldoutRef
 from gfm_service.services.clips import ClipService
 from gfm_service.services.registry import ModelRegistry
 from gfm_service.worker.lineage import lineage
+from models.static_mask import StaticMask
 
 __all__ = ["reference_triplets"]
 
@@ -35,7 +36,7 @@ their job ran."""
 
 
 def _triplet_clip(frames: list[np.ndarray], ref: HeldoutRef, K: np.ndarray, camera_height: float,
-                  normal_ref: np.ndarray) -> ClipFrames:
+                  normal_ref: np.ndarray, static_mask: StaticMask | None) -> ClipFrames:
     """One recorded triplet as a 3-frame clip with given camera-to-world poses (the target at the
     origin), so that the one batch builder makes its batch: ``inv(P_s) @ P_t`` is the stored pose."""
     rel = np.asarray(ref.poses, dtype=np.float64)  # (2, 4, 4) target -> [prev, next]
@@ -43,18 +44,18 @@ def _triplet_clip(frames: list[np.ndarray], ref: HeldoutRef, K: np.ndarray, came
         raise ValueError(f"recorded poses: need finite 2x4x4 transforms, got shape {rel.shape}")
     poses = np.stack([np.linalg.inv(rel[0]), np.eye(4), np.linalg.inv(rel[1])])  # LinAlgError: a ValueError
     return ClipFrames(frames=frames, K=K, camera_height=camera_height, normal_ref=normal_ref, poses=poses,
-                      name=f"clip {ref.clip_id} frame {ref.frame}")
+                      name=f"clip {ref.clip_id} frame {ref.frame}", static_mask=static_mask)
 
 
 def reference_triplets(registry: ModelRegistry, clips: ClipService, parent_version: int, camera_id: str, jobs: int,
                        max_triplets: int, K: np.ndarray, camera_height: float, normal_ref: np.ndarray,
-                       size: tuple[int, int]) -> TripletBatch | None:
+                       size: tuple[int, int], static_mask: StaticMask | None = None) -> TripletBatch | None:
     """Up to ``max_triplets`` recorded held-out triplets of the ``jobs`` newest versions in
     ``parent_version``'s lineage (itself first) that belong to ``camera_id`` (or to no camera), at
     model ``size``; None when there are none. The walk ends at a deleted ancestor.
 
-    The camera's current ``K`` (px, at its clips' size), ``camera_height`` (m) and ``normal_ref``
-    apply: they are the camera's, as for the job's own triplets.
+    The camera's current ``K`` (px, at its clips' size), ``camera_height`` (m), ``normal_ref``
+    and ``static_mask`` apply: they are the camera's, as for the job's own triplets.
     """
     recorded: list[list[HeldoutRef]] = []  # per version, newest first
     for version in lineage(registry, parent_version, jobs):
@@ -67,7 +68,7 @@ def reference_triplets(registry: ModelRegistry, clips: ClipService, parent_versi
         ref = recorded[job][index]
         try:
             frames = clips.frames(ref.clip_id, [ref.prev, ref.frame, ref.next])
-            minis.append(_triplet_clip(frames, ref, K, camera_height, normal_ref))
+            minis.append(_triplet_clip(frames, ref, K, camera_height, normal_ref, static_mask))
         except (ServiceError, KeyError, ValueError) as e:
             # a clip that is gone, a blob missing or damaged (BlobNotFound, BlobCorrupt), poses an
             # imported checkpoint recorded malformed: that triplet is skipped, the job goes on

@@ -366,6 +366,33 @@ def test_one_odd_frame_neither_rejects_nor_passes_alone():
     assert math.isnan(_robust([1.0, math.nan, math.nan, math.nan]))
 
 
+def test_the_road_geometry_leaves_the_cameras_static_mask_out():
+    """A bonnet in the bottom quarter of every frame, which the network reads as a surface
+    rising 22 degrees off the road: it is most of the gate's road region, so the road plane fitted
+    there is the bonnet's; with the camera's static mask it is the road's."""
+    from adaptation.gate.road_geometry import road_geometry
+    from models.static_mask import StaticMask
+
+    B, H, W = 2, 96, 320
+    K = torch.tensor([[200.0, 0.0, 160.0], [0.0, 200.0, 40.0], [0.0, 0.0, 1.0]]).expand(B, 3, 3)
+    normal = torch.tensor([[0.0, -1.0, 0.0]]).expand(B, 3)
+    gamma = torch.zeros(B, 1, H, W)
+    gamma[..., 3 * H // 4:, :] = 0.4  # height over the road = 0.4 x depth: a plane tilted atan(0.4)
+    bonnet = StaticMask.from_lists([[[0, 0.75], [1, 0.75], [1, 1], [0, 1]]])
+    frames = torch.rand(B, 3, 3, H, W)
+
+    def measured(static_mask: torch.Tensor | None):  # noqa: ANN202
+        batch = TripletBatch(frames=frames, K=K.clone(), camera_height=torch.full((B,), 1.65), normal_ref=normal.clone(),
+                             poses=None, static_mask=static_mask)
+        return road_geometry(gamma, normal, batch, GateConfig())
+
+    unmasked = measured(None)
+    masked = measured(torch.from_numpy(bonnet.mask(H, W)).expand(B, 1, H, W).clone())
+    assert unmasked.plane_normal_deg > GateConfig().plane_normal_tolerance_deg
+    assert masked.plane_normal_deg < 0.1 and masked.height_ratio == pytest.approx(1.0, abs=1e-3)
+    assert masked.road_points < unmasked.road_points and masked.measured_frames == B
+
+
 def test_flatness_is_held_to_the_limit_or_to_a_parent_already_over_it(base, heldout, canary, cameras, bad_results):
     """A candidate over the absolute flatness limit is refused against a flat parent, but not for
     what a parent already over the limit does itself (it must only not be worse)."""

@@ -112,6 +112,28 @@ def test_true_geometry_scores_better_than_wrong_geometry(plane_triplet) -> None:
     assert right["photo_depth"] < 0.5 * wrong["photo_depth"]
 
 
+def test_pixels_outside_the_scene_count_in_no_term(plane_triplet) -> None:
+    """A bonnet the network reads as an object in the bottom rows: it counts without a static
+    mask, and with one (two rows wider, for SSIM's window) every term is that of the true road."""
+    target, sources, K, normal, height = plane_triplet
+    cfg = L.LossConfig(automask=False, scales=(0,))
+    sig = [torch.full((2, 1, H, W), 0.5)]
+    road = torch.zeros(2, 1, H, W)
+    bonnet = road.clone()
+    bonnet[..., H - 8:, :] = 0.08
+    scene = torch.ones(2, 1, H, W, dtype=torch.bool)
+    scene[..., H - 10:, :] = False
+
+    def terms(gamma: torch.Tensor, scene: torch.Tensor | None = None) -> dict[str, float]:
+        return L.compute_losses(target, sources, [gamma], sig, normal, K, height, normal, cfg, scene).as_dict()
+
+    unmasked, true_road = terms(bonnet), terms(road)
+    assert unmasked["photo_depth"] > 1.1 * true_road["photo_depth"] and unmasked["plane"] > true_road["plane"] + 1e-3
+    masked, true_masked = terms(bonnet, scene), terms(road, scene)
+    for name in ("photo_depth", "homography", "plane"):
+        assert masked[name] == pytest.approx(true_masked[name], rel=1e-5, abs=1e-7), name
+
+
 def test_compute_losses_gradients_reach_gamma_and_normal(plane_triplet) -> None:
     target, sources, K, normal, height = plane_triplet
     sigmoid = [s.requires_grad_(True) for s in _pyramid(torch.rand(2, 1, H, W))]

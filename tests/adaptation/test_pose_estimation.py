@@ -18,8 +18,10 @@ from adaptation.pose_estimation import (
     estimate_poses,
     road_plane_from_pose,
 )
+from adaptation.pose_estimation.tracking import gray, track
 from adaptation.synthetic import get_domain, render_clip
 from models.geometry import normal_from_pitch_roll
+from models.static_mask import StaticMask
 
 DOMAIN = "high-wide-potholes"  # textured road; 640x192 keeps the metric scale well observed
 W, H = 640, 192
@@ -127,6 +129,28 @@ class TestEstimatePair:
         K = np.array([[200.0, 0, 160], [0, 200.0, 48], [0, 0, 1]])
         est = estimate_pair(a, b, K, 1.65, np.array([0.0, -1.0, 0.0]))
         assert not est.ok and est.reason
+
+    def test_a_static_bonnet_is_left_out_with_the_cameras_static_mask(self, clip):
+        # a textured bonnet over the bottom fifth of both frames: without the mask its corners
+        # hold the median track still ("static"); with it every pair is scaled within 2 %
+        frames, n_ref = clip
+        mask = StaticMask.from_lists([[[0, 0.8], [1, 0.8], [1, 1], [0, 1]]]).mask(H, W)
+        blocks = np.random.default_rng(0).integers(0, 255, (H // 4 + 1, W // 4, 3), dtype=np.uint8)
+        bonnet = np.kron(blocks, np.ones((4, 4, 1), np.uint8))[:H, :W]
+        for k in range(N - 1):
+            a, b = frames[k].image.copy(), frames[k + 1].image.copy()
+            a[mask] = b[mask] = bonnet[mask]
+            args = (a, b, frames[k].K, frames[k].camera_height, n_ref)
+            assert estimate_pair(*args).reason == "static"
+            est = estimate_pair(*args, static_mask=mask)
+            assert est.ok, est.reason
+            assert est.scale == pytest.approx(np.linalg.norm(_gt_rel(frames, k)[:3, 3]), rel=0.02)
+            pa, pb = track(gray(a), gray(b), ~mask & PoseEstimationConfig().road_region.mask(H, W),
+                           PoseEstimationConfig(), ~mask)
+            for p in (pa, pb):  # no track starts or ends on the bonnet
+                assert not mask[np.round(p[:, 1]).astype(int), np.round(p[:, 0]).astype(int)].any()
+        with pytest.raises(ValueError, match="static_mask"):
+            estimate_pair(frames[0].image, frames[1].image, frames[0].K, 1.0, n_ref, static_mask=mask[:-1])
 
     def test_bad_arguments_raise(self, clip):
         frames, n_ref = clip

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -18,6 +20,7 @@ from adaptation.triplets import (
     split_heldout,
 )
 from models.checks import GeometryInputError
+from models.static_mask import StaticMask
 
 W, H = 128, 64
 
@@ -61,6 +64,25 @@ def test_given_poses_batches_shapes_scaled_K_and_relative_poses(clip: ClipFrames
     expected = np.linalg.inv(clip.poses[t - 1]) @ clip.poses[t]  # target t -> source t-1
     np.testing.assert_allclose(b.poses[0, 0].numpy(), expected, atol=1e-5)
     assert torch.equal(source.target_images([0, 1]), b.frames[:, 1])
+
+
+def test_the_cameras_static_mask_reaches_pose_estimation_and_every_batch(clip: ClipFrames, clip_frames) -> None:  # noqa: ANN001
+    # a textured bonnet over the bottom quarter of every frame holds every pair's median track
+    # still: no pose without the mask, poses and triplets with it, and batches that carry it
+    drive = clip_frames("high-wide-potholes", 14, 1, 640, 192)  # pose estimation needs the resolution
+    bonnet_mask = StaticMask.from_lists([[[0, 0.75], [1, 0.75], [1, 1], [0, 1]]])
+    inside = bonnet_mask.mask(192, 640)
+    texture = np.random.default_rng(0).integers(0, 255, (192, 640, 3), dtype=np.uint8)
+    frames = [np.where(inside[..., None], texture, f) for f in drive.frames]
+    bonnet = replace(drive, frames=frames, poses=None)
+    with pytest.raises(StaticClipError, match="0 training and 0 held-out"):  # the bonnet's corners never move
+        TripletSource([bonnet], (64, 32), SourceConfig(pose_mode=PoseMode.estimated))
+    source = TripletSource([replace(bonnet, static_mask=bonnet_mask)], (64, 32), SourceConfig(pose_mode=PoseMode.estimated))
+    b = source.batch([0])
+    assert b.static_mask is not None and tuple(b.static_mask.shape) == (1, 1, 32, 64)
+    np.testing.assert_array_equal(b.static_mask[0, 0].numpy(), bonnet_mask.mask(32, 64))
+    assert torch.equal(source.heldout_batch().scene, ~source.heldout_batch().static_mask)
+    assert TripletSource([clip], (64, 32), SourceConfig(pose_mode=PoseMode.given)).batch([0]).static_mask is None
 
 
 def test_given_mode_needs_poses(clip: ClipFrames) -> None:

@@ -138,14 +138,17 @@ def test_adapt_two_steps(work: Path, wide_clip: Path, capsys: pytest.CaptureFixt
     from models.checkpoint import load_checkpoint
 
     out = work / "adapted.safetensors"
+    logo = [[[0.9, 0.0], [1.0, 0.0], [1.0, 0.1], [0.9, 0.1]]]
+    (work / "mask.json").write_text(json.dumps(logo))
     assert _gfm("adapt", "--checkpoint", str(work / "base.safetensors"), "--clip", str(wide_clip),
                 "--steps", "2", "--batch-size", "1", "--step-weight", "0.5", "--out", str(out),
-                "--plot", str(work / "adapt.png")) == 0
+                "--plot", str(work / "adapt.png"), "--static-mask", str(work / "mask.json")) == 0
     assert is_adapter(out)  # the default adapt mode: an adapter file on its parent
     provenance = load_adapter(out).provenance
     adapted, parent = load_network(out, base=work / "base.safetensors"), load_checkpoint(work / "base.safetensors")
     assert provenance["parent"] == str(work / "base.safetensors")
     assert provenance["steps"] == "2" and provenance["poses"] == "given" and provenance["step_weight"] == "0.5"
+    assert json.loads(provenance["static_mask"]) == logo
     report = json.loads(out.with_suffix(".adapt.json").read_text())
     assert report["applied_steps"] == 2 and report["triplets"]["heldout_triplets"] >= 1
     assert {c["name"] for c in report["gate"]["checks"]} >= {"photometric", "normal", "plane_height", "canary_gamma"}
@@ -157,6 +160,22 @@ def test_adapt_two_steps(work: Path, wide_clip: Path, capsys: pytest.CaptureFixt
     # Never overwrite the parent.
     assert _gfm("adapt", "--checkpoint", str(work / "base.safetensors"), "--clip", str(work / "clip"),
                 "--steps", "1", "--out", str(work / "base.safetensors")) == 2
+
+
+@pytest.mark.parametrize(("content", "names"), [
+    ("[[[0, 0.8], [1, 0.8], [1, 1.5]]]", "static_mask[0][2]"),
+    ("[[[0, 0.8], [1, 0.8]", "is not JSON"),
+    (None, "cannot read"),
+])
+def test_a_bad_static_mask_is_a_usage_error(work: Path, content: str | None, names: str,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    path = work / ("no-such-mask.json" if content is None else "bad-mask.json")
+    if content is not None:
+        path.write_text(content)
+    with pytest.raises(SystemExit) as exc:
+        _gfm("adapt", "--clip", str(work / "clip"), "--steps", "1", "--out", str(work / "x.safetensors"),
+             "--static-mask", str(path))
+    assert exc.value.code == 2 and names in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -95,7 +95,9 @@ def test_the_client_lists_and_deletes_clips_and_versions_and_sweeps_what_is_left
                                                                                  synthetic_clip: SyntheticClip):
     client = server.start(blob_grace_s="0", blob_sweep_interval_s="0")
     client.put_camera("cam", **synthetic_clip.camera_body())
-    client.put_camera("other", **synthetic_clip.camera_body())
+    logo = [[[0.9, 0.0], [1.0, 0.0], [1.0, 0.1], [0.9, 0.1]]]  # the camera record carries its static mask
+    client.put_camera("other", **synthetic_clip.camera_body(), static_mask=logo)
+    assert client.get_camera("other").static_mask == logo and client.get_camera("cam").static_mask is None
     used = client.upload_clip("cam", zip_bytes(synthetic_clip.images, synthetic_clip.poses)).clip
     spare = client.upload_clip("other", zip_bytes(synthetic_clip.images[::-1], synthetic_clip.poses[::-1])).clip
     assert {c.id for c in client.list_clips()} == {used.id, spare.id}

@@ -39,12 +39,33 @@ def test_put_get_list(app_client):
     {"mounting": {"pitch_deg": 5.0, "normal": [0.0, -1.0, 0.0]}},
     {"gamma_min": 1.0, "gamma_max": 0.5},
     {"unknown_field": 1},
+    {"static_mask": []},
+    {"static_mask": [[[0.0, 0.8], [1.0, 0.8]]]},
+    {"static_mask": [[[0.0, 0.8], [1.0, 0.8], [1.0, 1.5]]]},
+    {"static_mask": [[[0.0, 0.8], [1.0, 0.8], [1.0, math.nan]]]},
+    {"static_mask": [[[0.0, 0.8, 0.1], [1.0, 0.8], [1.0, 1.0]]]},
+    {"static_mask": [[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]] * 17},
+    {"static_mask": [[[0.5, 0.5]] * 65]},
+    {"static_mask": "bonnet"},
 ])
 def test_bad_camera_is_422_and_stores_nothing(app_client, patch):
     body = json.dumps({**BODY, **patch})  # allow_nan: NaN/inf go out as JSON extensions
     r = app_client.put("/v1/cameras/bad-cam", content=body, headers={"content-type": "application/json"})
     assert_error(r, 422, "validation_error")
     assert_error(app_client.get("/v1/cameras/bad-cam"), 404, "camera_not_found")
+
+
+def test_a_static_mask_is_stored_with_the_camera(app_client):
+    bonnet = [[[0.0, 0.8], [1.0, 0.8], [1.0, 1.0], [0.0, 1.0]], [[0.9, 0.0], [1.0, 0.0], [1.0, 0.1]]]
+    r = app_client.put("/v1/cameras/masked", json={**BODY, "static_mask": bonnet})
+    assert r.status_code == 201 and r.json()["static_mask"] == bonnet
+    assert app_client.get("/v1/cameras/masked").json()["static_mask"] == bonnet
+    assert app_client.put("/v1/cameras/masked", json=BODY).json()["static_mask"] is None  # a replace drops it
+
+
+def test_a_bad_static_mask_names_the_polygon_and_vertex(app_client):
+    r = app_client.put("/v1/cameras/bad-mask", json={**BODY, "static_mask": [[[0.0, 0.8], [1.0, 0.8], [1.0, 1.5]]]})
+    assert "static_mask.0.2.1" in assert_error(r, 422, "validation_error")["message"]
 
 
 def test_bad_camera_id(app_client):

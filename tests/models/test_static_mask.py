@@ -1,0 +1,64 @@
+"""models.static_mask: polygons in fractions of the image, rasterised at any size."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from models.checks import GeometryInputError
+from models.static_mask import MAX_POLYGONS, MAX_VERTICES, StaticMask, scene_pixels
+
+BONNET = [[[0.0, 0.8], [1.0, 0.8], [1.0, 1.0], [0.0, 1.0]]]
+
+
+@pytest.mark.parametrize(("height", "width"), [(10, 20), (192, 640), (375, 1242)])
+def test_a_bottom_band_masks_the_rows_whose_centres_lie_in_it(height: int, width: int) -> None:
+    mask = StaticMask.from_lists(BONNET).mask(height, width)
+    rows = (np.arange(height) + 0.5) / height >= 0.8  # row centres as fractions of the height
+    assert mask.shape == (height, width) and mask.dtype == bool
+    np.testing.assert_array_equal(mask, np.repeat(rows[:, None], width, axis=1))
+
+
+def test_a_triangle_covers_half_the_image_at_every_size() -> None:
+    triangle = StaticMask.from_lists([[[0, 0], [1, 0], [0, 1]]])
+    for height, width in ((100, 100), (192, 640), (375, 1242)):
+        share = triangle.mask(height, width).mean()
+        assert share == pytest.approx(0.5, abs=2.0 / min(height, width))  # the diagonal's pixels
+
+
+def test_polygons_add_up_and_scene_pixels_is_the_complement() -> None:
+    two = StaticMask.from_lists([[[0, 0], [0.25, 0], [0.25, 1], [0, 1]], [[0.75, 0], [1, 0], [1, 1], [0.75, 1]]])
+    mask = two.mask(4, 8)
+    assert mask.sum(axis=1).tolist() == [4, 4, 4, 4]  # columns 0-1 and 6-7
+    np.testing.assert_array_equal(scene_pixels(two, 4, 8), ~mask)
+    assert scene_pixels(None, 4, 8) is None
+
+
+def test_the_json_form_round_trips() -> None:
+    mask = StaticMask.from_lists(BONNET)
+    assert StaticMask.from_lists(mask.to_lists()) == mask
+    assert mask.to_lists() == BONNET
+
+
+@pytest.mark.parametrize(("polygons", "names"), [
+    ([], "1 to 16 polygons"),
+    ([[[0, 0], [1, 0]]], "static_mask[0]: a polygon needs 3"),
+    ([[[0, 0], [1, 0], [1, 1.5]]], "static_mask[0][2]"),
+    ([[[0, 0], [1, 0], [-0.1, 1]]], "static_mask[0][2]"),
+    ([[[0, 0], [1, 0], [math.nan, 1]]], "static_mask[0][2]"),
+    ([[[0, 0], [1, 0], [1, 1, 1]]], "static_mask[0][2]"),
+    ([[[0, 0], [1, 0], [1, 1]]] * (MAX_POLYGONS + 1), "1 to 16 polygons"),
+    ([[[0, 0]] * (MAX_VERTICES + 1)], "3 to 64 vertices"),
+    ([[["a", 0], [1, 0], [1, 1]]], "expected [[[x, y], ...], ...] of numbers"),
+    (3, "expected [[[x, y], ...], ...] of numbers"),
+])
+def test_a_malformed_mask_is_refused_naming_the_problem(polygons: object, names: str) -> None:
+    with pytest.raises(GeometryInputError, match=names.replace("[", r"\[").replace("]", r"\]").replace(".", r"\.")):
+        StaticMask.from_lists(polygons)  # type: ignore[arg-type]
+
+
+def test_a_mask_needs_a_positive_size() -> None:
+    with pytest.raises(GeometryInputError, match="height/width"):
+        StaticMask.from_lists(BONNET).mask(0, 4)
