@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 
 from models.checks import (
     GeometryInputError,
@@ -34,8 +35,9 @@ class TripletBatch:
             estimated from it (``adaptation.pose_estimation``). None only for a batch whose
             poses a PoseNet alone provides. With a PoseNet they are its translation anchor.
         static_mask: ``(B, 1, H, W)`` bool, True where the camera sees no scene (its bonnet, a
-            logo: :class:`models.static_mask.StaticMask`), left out of every loss and of the
-            gate; None: the whole image is scene.
+            logo: :class:`models.static_mask.StaticMask`), left out, with a one-pixel margin
+            (:attr:`scene`), of the photometric, homography and plane terms and of the gate;
+            None: the whole image is scene.
 
     Raises:
         GeometryInputError: on wrong shapes, dtypes, or values (non-unit normal, height <= 0,
@@ -77,8 +79,12 @@ class TripletBatch:
 
     @property
     def scene(self) -> torch.Tensor | None:
-        """``(B, 1, H, W)`` bool, True where the frames show the scene; None without a static mask."""
-        return None if self.static_mask is None else ~self.static_mask
+        """``(B, 1, H, W)`` bool, True where the frames show the scene, at least one pixel from the
+        static mask (SSIM's 3 x 3 window holds none of it); None without a static mask."""
+        if self.static_mask is None:
+            return None
+        near = F.max_pool2d(self.static_mask.float(), kernel_size=3, stride=1, padding=1)
+        return near == 0
 
     @property
     def target(self) -> torch.Tensor:

@@ -107,7 +107,9 @@ class GfMClient:
                    gamma_max: float | None = None, online_adaptation_every: int = 0,
                    static_mask: list[list[list[float]]] | None = None) -> CameraPublic:
         body: dict[str, Any] = {"intrinsics": intrinsics, "camera_height": camera_height,
-                                "online_adaptation_every": online_adaptation_every, "static_mask": static_mask}
+                                "online_adaptation_every": online_adaptation_every}
+        if static_mask is not None:  # a server from before static masks refuses the field
+            body["static_mask"] = static_mask
         if mounting is not None:
             body["mounting"] = mounting
         if gamma_min is not None or gamma_max is not None:

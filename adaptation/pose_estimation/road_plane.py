@@ -88,11 +88,15 @@ def _without_static(level: _Level, R: np.ndarray, t: np.ndarray, m: np.ndarray) 
     Hh, Ww = level.A.shape
     warped = cv2.warpPerspective(level.B, H, (Ww, Hh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                  borderMode=cv2.BORDER_REPLICATE)
-    err_warped = cv2.blur(np.abs(warped - level.A), (5, 5))
-    err_unwarped = cv2.blur(np.abs(level.B - level.A), (5, 5))
+    diff_warped, diff_unwarped = np.abs(warped - level.A), np.abs(level.B - level.A)
+    # B is NaN on the camera's static mask: a window that holds any of it decides nothing (a NaN
+    # fed to cv2.blur, a running sum, would spread down the whole column)
+    finite = (np.isfinite(diff_warped) & np.isfinite(diff_unwarped)).astype(np.float32)
+    err_warped = cv2.blur(np.nan_to_num(diff_warped, nan=0.0), (5, 5))
+    err_unwarped = cv2.blur(np.nan_to_num(diff_unwarped, nan=0.0), (5, 5))
     p = level.r @ level.Ks.T  # the pixels themselves (r_z = 1)
     u, v = np.round(p[:, 0]).astype(np.int64), np.round(p[:, 1]).astype(np.int64)
-    keep = err_warped[v, u] < err_unwarped[v, u]
+    keep = (err_warped[v, u] < err_unwarped[v, u]) & (cv2.blur(finite, (5, 5))[v, u] == 1.0)
     return replace(level, r=level.r[keep], Ia=level.Ia[keep])
 
 

@@ -228,7 +228,7 @@ class CameraPublic(BaseModel):
     gamma_min: float | None
     gamma_max: float | None
     online_adaptation_every: int
-    static_mask: list[list[list[float]]] | None
+    static_mask: list[list[list[float]]] | None = None
     online: OnlineStatus
     production_version: int | None
     created: float

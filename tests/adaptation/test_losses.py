@@ -11,6 +11,7 @@ import torch
 import torch.nn.functional as F
 
 from adaptation import losses as L
+from adaptation.batch import TripletBatch
 from models import geometry as G
 from models.checks import GeometryInputError
 
@@ -114,15 +115,19 @@ def test_true_geometry_scores_better_than_wrong_geometry(plane_triplet) -> None:
 
 def test_pixels_outside_the_scene_count_in_no_term(plane_triplet) -> None:
     """A bonnet the network reads as an object in the bottom rows: it counts without a static
-    mask, and with one (two rows wider, for SSIM's window) every term is that of the true road."""
+    mask, and with one over exactly those rows every term is that of the true road (the batch's
+    scene keeps a pixel's margin from the mask: SSIM's window)."""
     target, sources, K, normal, height = plane_triplet
     cfg = L.LossConfig(automask=False, scales=(0,))
     sig = [torch.full((2, 1, H, W), 0.5)]
     road = torch.zeros(2, 1, H, W)
     bonnet = road.clone()
     bonnet[..., H - 8:, :] = 0.08
-    scene = torch.ones(2, 1, H, W, dtype=torch.bool)
-    scene[..., H - 10:, :] = False
+    static = torch.zeros(2, 1, H, W, dtype=torch.bool)
+    static[..., H - 8:, :] = True
+    scene = TripletBatch(frames=torch.rand(2, 3, 3, H, W), K=K, camera_height=height, normal_ref=normal,
+                         static_mask=static).scene
+    assert not scene[..., H - 9:, :].any() and scene[..., : H - 9, :].all()
 
     def terms(gamma: torch.Tensor, scene: torch.Tensor | None = None) -> dict[str, float]:
         return L.compute_losses(target, sources, [gamma], sig, normal, K, height, normal, cfg, scene).as_dict()

@@ -152,6 +152,21 @@ class TestEstimatePair:
         with pytest.raises(ValueError, match="static_mask"):
             estimate_pair(frames[0].image, frames[1].image, frames[0].K, 1.0, n_ref, static_mask=mask[:-1])
 
+    @pytest.mark.parametrize("polygon", [
+        [[0, 0], [1, 0], [1, 0.05], [0, 0.05]],  # a band across the top
+        [[0.38, 0], [0.62, 0], [0.62, 0.2], [0.38, 0.2]],  # a mirror mount above the lane
+        [[0.4, 0.6], [0.6, 0.6], [0.6, 0.7], [0.4, 0.7]],  # a logo on the road
+    ])
+    def test_a_static_mask_anywhere_keeps_the_dense_road_plane(self, clip, polygon):
+        # what the mask hides in frame b is NaN to the dense alignment: no window may spread it
+        frames, n_ref = clip
+        mask = StaticMask.from_lists([polygon]).mask(H, W)
+        for k in range(N - 1):
+            est = estimate_pair(frames[k].image, frames[k + 1].image, frames[k].K, frames[k].camera_height, n_ref,
+                                static_mask=mask)
+            assert est.ok and est.plane_model == "free", (est.reason, est.plane_model)
+            assert est.scale == pytest.approx(np.linalg.norm(_gt_rel(frames, k)[:3, 3]), rel=0.02)
+
     def test_bad_arguments_raise(self, clip):
         frames, n_ref = clip
         with pytest.raises(ValueError):

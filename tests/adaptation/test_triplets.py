@@ -81,7 +81,8 @@ def test_the_cameras_static_mask_reaches_pose_estimation_and_every_batch(clip: C
     b = source.batch([0])
     assert b.static_mask is not None and tuple(b.static_mask.shape) == (1, 1, 32, 64)
     np.testing.assert_array_equal(b.static_mask[0, 0].numpy(), bonnet_mask.mask(32, 64))
-    assert torch.equal(source.heldout_batch().scene, ~source.heldout_batch().static_mask)
+    held = source.heldout_batch()
+    assert not (held.scene & held.static_mask).any() and 0 < held.scene.sum() < (~held.static_mask).sum()
     assert TripletSource([clip], (64, 32), SourceConfig(pose_mode=PoseMode.given)).batch([0]).static_mask is None
 
 

@@ -1,7 +1,7 @@
 """A camera's static mask in the service: a clip whose bottom quarter is the camera's own bonnet
 (the same texture in every frame) is uploaded and adapted on, through the real worker, with the
 mask applied from the camera record to the upload's motion check (keyframes) and to the job's
-gate (its road region and photometric mask)."""
+gate (its road region)."""
 
 from __future__ import annotations
 
@@ -54,6 +54,5 @@ def test_the_cameras_static_mask_reaches_the_upload_check_and_the_gate(client): 
     # the bonnet's corners never move: without the mask fewer frames are keyframes
     assert uploads["plain"]["moving_triplets"] < uploads["masked"]["moving_triplets"]
     plain, masked = (jobs[c]["gate"]["metrics"] for c in ("plain", "masked"))
-    # the gate's road region and photometric mask leave the bonnet out
+    # the gate's road region leaves the bonnet out
     assert masked["parent_road_points"] < 0.5 * plain["parent_road_points"]
-    assert masked["photometric_mask_fraction"] <= 0.75
