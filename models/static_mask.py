@@ -25,7 +25,7 @@ import numpy as np
 
 from models.checks import GeometryInputError
 
-__all__ = ["MAX_POLYGONS", "MAX_VERTICES", "StaticMask", "scene_pixels"]
+__all__ = ["MAX_COVERAGE", "MAX_POLYGONS", "MAX_VERTICES", "StaticMask", "scene_pixels"]
 
 MAX_POLYGONS = 16
 """At most this many polygons per camera."""
@@ -33,21 +33,36 @@ MAX_POLYGONS = 16
 MAX_VERTICES = 64
 """At most this many vertices per polygon."""
 
+MAX_COVERAGE = 0.9
+"""At most this share of the image may be masked: a camera that sees less scene has no road to
+adapt on, and its clips would be refused as static, naming the symptom instead of the mask."""
+
+_COVERAGE_SIZE = 128  # the share is measured on a 128 x 128 raster (fractions: any size would do)
+
 @dataclass(frozen=True)
 class StaticMask:
     """Image regions that show no scene, as polygons (see the module's convention).
 
     Attributes:
         polygons: 1 to :data:`MAX_POLYGONS` polygons of 3 to :data:`MAX_VERTICES` vertices
-            ``(x, y)``, each coordinate a finite fraction in ``[0, 1]``.
+            ``(x, y)``, each coordinate a finite fraction in ``[0, 1]``, covering at most
+            :data:`MAX_COVERAGE` of the image.
 
     Raises:
-        GeometryInputError: naming the first polygon or vertex that breaks those bounds.
+        GeometryInputError: naming the first polygon or vertex that breaks those bounds, or the
+            share masked.
     """
 
     polygons: tuple[tuple[tuple[float, float], ...], ...]
 
     def __post_init__(self) -> None:
+        self._check_polygons()
+        share = float(_rasterise(self.polygons, _COVERAGE_SIZE, _COVERAGE_SIZE).mean())
+        if share > MAX_COVERAGE:
+            raise GeometryInputError(f"static_mask: covers {share:.0%} of the image; at most {MAX_COVERAGE:.0%} may "
+                                     "be masked (the camera must see the road)")
+
+    def _check_polygons(self) -> None:
         if not 1 <= len(self.polygons) <= MAX_POLYGONS:
             raise GeometryInputError(f"static_mask: 1 to {MAX_POLYGONS} polygons expected, got {len(self.polygons)}")
         for i, polygon in enumerate(self.polygons):

@@ -201,6 +201,11 @@ class CameraCreate(Strict):
         return None if self.static_mask is None else StaticMask.from_lists(self.static_mask)
 
     @model_validator(mode="after")
+    def _static_mask(self) -> "CameraCreate":
+        self.static_mask_region()  # the library's rules (GeometryInputError is a ValueError: a 422)
+        return self
+
+    @model_validator(mode="after")
     def _range(self) -> "CameraCreate":
         if (self.gamma_min is None) != (self.gamma_max is None):
             raise ValueError("give both gamma_min and gamma_max or neither")

@@ -36,6 +36,10 @@ def test_polygons_add_up_and_scene_pixels_is_the_complement() -> None:
     assert scene_pixels(None, 4, 8) is None
 
 
+def test_most_of_the_image_may_be_masked_but_not_nearly_all() -> None:
+    assert StaticMask.from_lists([[[0, 0.15], [1, 0.15], [1, 1], [0, 1]]]).mask(100, 100).mean() == pytest.approx(0.85)
+
+
 def test_the_json_form_round_trips() -> None:
     mask = StaticMask.from_lists(BONNET)
     assert StaticMask.from_lists(mask.to_lists()) == mask
@@ -53,6 +57,8 @@ def test_the_json_form_round_trips() -> None:
     ([[[0, 0]] * (MAX_VERTICES + 1)], "3 to 64 vertices"),
     ([[["a", 0], [1, 0], [1, 1]]], "expected [[[x, y], ...], ...] of numbers"),
     (3, "expected [[[x, y], ...], ...] of numbers"),
+    ([[[0, 0], [1, 0], [1, 1], [0, 1]]], "covers 100% of the image; at most 90%"),
+    ([[[0, 0.05], [1, 0.05], [1, 1], [0, 1]]], "covers 95% of the image"),
 ])
 def test_a_malformed_mask_is_refused_naming_the_problem(polygons: object, names: str) -> None:
     with pytest.raises(GeometryInputError, match=names.replace("[", r"\[").replace("]", r"\]").replace(".", r"\.")):

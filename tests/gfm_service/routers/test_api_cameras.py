@@ -47,6 +47,7 @@ def test_put_get_list(app_client):
     {"static_mask": [[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]] * 17},
     {"static_mask": [[[0.5, 0.5]] * 65]},
     {"static_mask": "bonnet"},
+    {"static_mask": [[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]]},
 ])
 def test_bad_camera_is_422_and_stores_nothing(app_client, patch):
     body = json.dumps({**BODY, **patch})  # allow_nan: NaN/inf go out as JSON extensions
@@ -63,9 +64,11 @@ def test_a_static_mask_is_stored_with_the_camera(app_client):
     assert app_client.put("/v1/cameras/masked", json=BODY).json()["static_mask"] is None  # a replace drops it
 
 
-def test_a_bad_static_mask_names_the_polygon_and_vertex(app_client):
+def test_a_bad_static_mask_names_the_polygon_and_vertex_or_the_share(app_client):
     r = app_client.put("/v1/cameras/bad-mask", json={**BODY, "static_mask": [[[0.0, 0.8], [1.0, 0.8], [1.0, 1.5]]]})
     assert "static_mask.0.2.1" in assert_error(r, 422, "validation_error")["message"]
+    r = app_client.put("/v1/cameras/bad-mask", json={**BODY, "static_mask": [[[0.0, 0.02], [1.0, 0.02], [1.0, 1.0], [0.0, 1.0]]]})
+    assert "covers 98% of the image" in assert_error(r, 422, "validation_error")["message"]
 
 
 def test_bad_camera_id(app_client):
