@@ -226,15 +226,19 @@ class PathError:
 
 
 def _path_error(
-    warps: Sequence[Warped], target: torch.Tensor, alpha: float, identity: Sequence[torch.Tensor] | None
+    warps: Sequence[Warped], target: torch.Tensor, alpha: float, identity: Sequence[torch.Tensor] | None,
+    scene: torch.Tensor | None = None,
 ) -> PathError:
-    """``min_s pe(warp_s, I_t)`` over in-image samples, auto-masked when ``identity`` is given."""
+    """``min_s pe(warp_s, I_t)`` over in-image samples, auto-masked when ``identity`` is given,
+    and limited to ``scene`` (the pixels off the camera's static mask) when it is given."""
     errors = [photometric_error(w.image, target, alpha) for w in warps]
     valids = [w.valid for w in warps]
     error = min_over_sources(errors, valids)
     valid = torch.stack(valids).any(dim=0)
     if identity is not None:
         valid = valid & automask(error, identity)
+    if scene is not None:
+        valid = valid & scene
     return PathError(error=error, valid=valid)
 
 
@@ -251,6 +255,7 @@ def _photometric_at_scale(
     camera_height: torch.Tensor,
     identity: Sequence[torch.Tensor] | None,
     cfg: LossConfig,
+    scene: torch.Tensor | None,
 ) -> PathError:
     """Depth-path errors for one decoder scale, gamma upsampled to full size.
 
@@ -260,7 +265,7 @@ def _photometric_at_scale(
     gamma = _upsample(gamma, target)
     depth = geometry.depth_from_gamma(gamma, K, normal, camera_height, max_depth=cfg.max_depth).depth
     depth_warps = [warp_depth_path(src.image, depth, K, K, src.R, src.t) for src in sources]
-    return _path_error(depth_warps, target, cfg.ssim_alpha, identity)
+    return _path_error(depth_warps, target, cfg.ssim_alpha, identity, scene)
 
 
 def depth_path_errors(
@@ -277,9 +282,8 @@ def depth_path_errors(
     (full resolution, ``(B, 1, H, W)``), without reducing them: the gate scores two networks on
     the pixels both of their masks keep (arguments as :func:`compute_losses`)."""
     identity = _identity_errors(target, sources, cfg)
-    paths = [_photometric_at_scale(gamma[s], target, sources, K, normal, camera_height, identity, cfg)
-             for s in cfg.scales]
-    return paths if scene is None else [PathError(error=p.error, valid=p.valid & scene) for p in paths]
+    return [_photometric_at_scale(gamma[s], target, sources, K, normal, camera_height, identity, cfg, scene)
+            for s in cfg.scales]
 
 
 def road_gamma_trend(gamma: torch.Tensor, K: torch.Tensor, weight: torch.Tensor, robust_scale: float = 0.01,
@@ -469,8 +473,7 @@ def compute_depth_losses(
     for s in cfg.scales:
         d = _upsample(depth[s], target)
         warps = [warp_depth_path(src.image, d, K, K, src.R, src.t) for src in sources]
-        path = _path_error(warps, target, cfg.ssim_alpha, identity)
-        paths.append(path if scene is None else PathError(error=path.error, valid=path.valid & scene))
+        paths.append(_path_error(warps, target, cfg.ssim_alpha, identity, scene))
     photo = torch.stack([masked_mean(p.error, p.valid) for p in paths]).mean()
     smooth = _multiscale_smoothness(disparity, target, cfg.scales)
     total = photo + cfg.w_smooth * smooth

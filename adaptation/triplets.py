@@ -125,12 +125,10 @@ def frame_motion(frames: Sequence[np.ndarray], static_mask: StaticMask | None = 
     """Mean absolute difference between consecutive frames, ``(N - 1,)`` in [0, 1], over the
     pixels off the camera's ``static_mask`` (all without one)."""
     small = [_grey_small(f) for f in frames]
-    if static_mask is None:
-        return np.array([float(np.abs(a - b).mean()) for a, b in zip(small[:-1], small[1:])])
-    scene = ~static_mask.mask(*_MOTION_SIZE[::-1])
-    if not scene.any():
-        return np.zeros(max(len(frames) - 1, 0))
-    return np.array([float(np.abs(a - b)[scene].mean()) for a, b in zip(small[:-1], small[1:])])
+    if static_mask is not None:  # the motion of the scene pixels alone
+        scene = ~static_mask.mask(*_MOTION_SIZE[::-1])  # never empty: StaticMask covers at most 90 %
+        small = [s[scene] for s in small]
+    return np.array([float(np.abs(a - b).mean()) for a, b in zip(small[:-1], small[1:])])
 
 
 def pose_steps(poses: np.ndarray) -> np.ndarray:

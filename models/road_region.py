@@ -75,5 +75,6 @@ LANE_ROAD_REGION = RoadRegion(top=0.55, top_width=0.3, bottom_width=0.6)
 grass and parked cars a few centimetres to decimetres off the road, which pull the plane, and so
 the metric scale, with them. On KITTI 04 with the true poses, keeping only what its LiDAR puts
 within 10 cm of the road moves the plane's mean speed ratio 0.985 -> 0.995. Chosen of three
-widths (bottom 1.0, 0.6, 0.5) on KITTI 04 and four synthetic rigs (docs/BENCHMARKS_FINDINGS.md):
-the narrowest is better on KITTI and worse on the queue, whose lead vehicle fills the lane."""
+widths (bottom 1.0, 0.6, 0.5) on KITTI 04 and the nine synthetic rigs
+(``benchmarks/pose_plane_region.py``, docs/BENCHMARKS_FINDINGS.md): the narrowest is better on
+KITTI and most rigs and worse on the queue, whose lead vehicle fills the lane."""

@@ -25,7 +25,7 @@ import numpy as np
 
 from models.checks import GeometryInputError
 
-__all__ = ["MAX_COVERAGE", "MAX_POLYGONS", "MAX_VERTICES", "StaticMask", "scene_pixels"]
+__all__ = ["MAX_COVERAGE", "MAX_POLYGONS", "MAX_VERTICES", "StaticMask"]
 
 MAX_POLYGONS = 16
 """At most this many polygons per camera."""
@@ -115,8 +115,3 @@ def _rasterise(polygons: tuple[tuple[tuple[float, float], ...], ...], height: in
             inside[rows] ^= u[None, :] < crossing[:, None]  # the edge lies right of the pixel
         out |= inside
     return out
-
-
-def scene_pixels(static_mask: StaticMask | None, height: int, width: int) -> np.ndarray | None:
-    """``(H, W)`` bool, True where the image shows the scene, or None without a mask."""
-    return None if static_mask is None else ~static_mask.mask(height, width)

@@ -55,9 +55,10 @@ def reference_batch(batches: Sequence[TripletBatch], max_triplets: int = 8) -> T
     def cat(field: str) -> torch.Tensor:
         return torch.cat([getattr(batches[j], field)[i:i + 1] for j, i in order])
 
+    def static_mask(b: TripletBatch) -> torch.Tensor:  # a batch without one: all scene
+        return b.static_mask if b.static_mask is not None else torch.zeros_like(b.frames[:, 0, :1], dtype=torch.bool)
+
     masked = any(b.static_mask is not None for b in batches)
     return TripletBatch(frames=cat("frames"), K=cat("K"), camera_height=cat("camera_height"),
                         normal_ref=cat("normal_ref"), poses=cat("poses"),
-                        static_mask=torch.cat([(batches[j].static_mask if batches[j].static_mask is not None else
-                                                torch.zeros_like(batches[j].frames[:, 0, :1], dtype=torch.bool))[i:i + 1]
-                                               for j, i in order]) if masked else None)
+                        static_mask=torch.cat([static_mask(batches[j])[i:i + 1] for j, i in order]) if masked else None)

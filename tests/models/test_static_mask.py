@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from models.checks import GeometryInputError
-from models.static_mask import MAX_POLYGONS, MAX_VERTICES, StaticMask, scene_pixels
+from models.static_mask import MAX_POLYGONS, MAX_VERTICES, StaticMask
 
 BONNET = [[[0.0, 0.8], [1.0, 0.8], [1.0, 1.0], [0.0, 1.0]]]
 
@@ -28,12 +28,10 @@ def test_a_triangle_covers_half_the_image_at_every_size() -> None:
         assert share == pytest.approx(0.5, abs=2.0 / min(height, width))  # the diagonal's pixels
 
 
-def test_polygons_add_up_and_scene_pixels_is_the_complement() -> None:
+def test_polygons_add_up() -> None:
     two = StaticMask.from_lists([[[0, 0], [0.25, 0], [0.25, 1], [0, 1]], [[0.75, 0], [1, 0], [1, 1], [0.75, 1]]])
     mask = two.mask(4, 8)
     assert mask.sum(axis=1).tolist() == [4, 4, 4, 4]  # columns 0-1 and 6-7
-    np.testing.assert_array_equal(scene_pixels(two, 4, 8), ~mask)
-    assert scene_pixels(None, 4, 8) is None
 
 
 def test_most_of_the_image_may_be_masked_but_not_nearly_all() -> None:
