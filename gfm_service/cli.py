@@ -113,6 +113,13 @@ def _static_mask(path: str) -> Any:
         raise argparse.ArgumentTypeError(f"{path!r}: {err}") from None
 
 
+def _static_mask_option(p: argparse.ArgumentParser, effect: str) -> None:
+    """``--static-mask JSON``, read by :func:`_static_mask`; ``effect`` says what it does to the command."""
+    p.add_argument("--static-mask", type=_static_mask, default=None, metavar="JSON",
+                   help="a JSON file of polygons where the camera sees no scene (its bonnet, a logo), [[[x, y], ...], "
+                        f"...] in fractions of the image, (0, 0) top left, as the API's static_mask: {effect}")
+
+
 # ----------------------------------------------------------------------------- shared helpers
 def _progress(total: int, desc: str, quiet: bool) -> Any:
     from tqdm import tqdm
@@ -337,10 +344,12 @@ def cmd_predict(args: argparse.Namespace) -> int:
     bar = _progress(n, "predict", args.quiet or n == 1)
     for i, (name, load) in enumerate(frames):
         rgb = load()
-        pred = predict(model if runner is None else runner, rgb, camera, input_size=size, up=n_ref)
+        pred = predict(model if runner is None else runner, rgb, camera, input_size=size, up=n_ref,
+                       static_mask=args.static_mask)
         frame_out = out if n == 1 else out / f"{i:06d}"
         summary = save_prediction(frame_out, rgb, pred, max_depth=args.max_depth, normal_ref=n_ref, extra={
             "image": name, "image_size": list(camera.size), "model": model_info,
+            **({} if args.static_mask is None else {"static_mask": args.static_mask.to_lists()}),
         })
         index.append({"frame": i, "image": name, "dir": frame_out.name, "points": summary["points"],
                       "valid_fraction": summary["valid_fraction"], "normal": summary["normal"]})
@@ -710,6 +719,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--width", type=_size, default=None, help="run the model at this input width (multiple of 32; default: the checkpoint's)")
     p.add_argument("--height", type=_size, default=None, help="run the model at this input height (multiple of 32; default: the checkpoint's)")
     p.add_argument("--max-depth", type=_positive, default=80.0, help="depth colour-map maximum and farthest point in points.ply, metres (default 80)")
+    _static_mask_option(p, "its pixels are not valid (no depth, height or point), as POST /v1/infer serves a camera with one")
     p.add_argument("--runtime", choices=("torch", "auto", "onnx"), default="torch",
                    help="'torch' (default); 'auto' as the service's GFM_RUNTIME default (ONNX Runtime on a CPU for the "
                         "encoders it is faster for); 'onnx': ONNX Runtime for every GfM. Maps match torch to 1e-4 in gamma")
@@ -750,10 +760,7 @@ def build_parser() -> argparse.ArgumentParser:
     _camera_options(p, "the clip's frames", required="for a folder of images or a video; on a gfm/KITTI clip they "
                                                         "override its own",
                     mounting="gives the reference normal the gate's normal check compares with")
-    p.add_argument("--static-mask", type=_static_mask, default=None, metavar="JSON",
-                   help="a JSON file of polygons where the camera sees no scene (its bonnet, a logo), [[[x, y], ...], "
-                        "...] in fractions of the image, (0, 0) top left, as the API's static_mask: no pose, loss or "
-                        "gate check looks there")
+    _static_mask_option(p, "no pose, loss or gate check looks there")
     p.add_argument("--out", required=True, metavar="C2", help="adapted checkpoint to write (and C2's .adapt.json: "
                                                               "gate report, triplets, loss history)")
     p.add_argument("--adapt-mode", choices=[m.value for m in AdaptMode], default=AdaptConfig.mode.value,

@@ -17,8 +17,10 @@ network on ONNX Runtime, :mod:`models.onnx_runtime`), then per image at its outp
   :mod:`models.ransac` (normal and camera height are then the fitted ones).
 
 Invalid pixels, one rule: ``valid`` is False where the closed form has no finite positive
-depth within ``models.geometry.DEFAULT_MAX_DEPTH`` (sky, horizon, behind the camera) or the
-baseline's depth is unusable; there ``depth`` and ``height`` are **NaN**, and ``gamma`` stays
+depth within ``models.geometry.DEFAULT_MAX_DEPTH`` (sky, horizon, behind the camera), where the
+baseline's depth is unusable, or on the camera's static mask (its bonnet, a logo:
+:class:`models.static_mask.StaticMask`, rasterised at the output size; the ransac path fits no
+plane there either); there ``depth`` and ``height`` are **NaN**, and ``gamma`` stays
 the network's value. So ``height == gamma * depth`` holds bit for bit wherever ``valid`` and
 as NaN elsewhere (``np.testing.assert_array_equal`` treats NaNs at the same place as equal).
 
@@ -55,6 +57,7 @@ from models.gfm import GfM
 from models.images import check_rgb, image_tensor, resize_rgb
 from models.ransac import RANSAC_ITERATIONS, RANSAC_MAX_DEPTH, RANSAC_THRESHOLD, PlaneFit, gamma_from_depth_ransac
 from models.runtime import GfmRuntime, TorchRuntime, eval_forward
+from models.static_mask import StaticMask
 
 __all__ = ["GammaPath", "Prediction", "PredictTimings", "RansacOptions", "for_inference", "predict", "predict_batch"]
 
@@ -177,6 +180,7 @@ def predict(
     gamma_path: GammaPath | None = None,
     ransac: RansacOptions = RansacOptions(),
     up: np.ndarray | Sequence[float] = LEVEL_NORMAL,
+    static_mask: StaticMask | None = None,
 ) -> Prediction:
     """Predict the road geometry of one image.
 
@@ -194,6 +198,7 @@ def predict(
         gamma_path: default ``direct`` for a GfM, ``ransac`` for a DepthNet (its only path).
         ransac: RANSAC settings of the ransac path.
         up: reference "up" the fitted plane's normal is oriented to (ransac path).
+        static_mask: where the camera sees no scene; those pixels are not ``valid`` (None: none).
 
     Return:
         :class:`Prediction` at ``output_size``.
@@ -203,7 +208,7 @@ def predict(
             size, an unsupported model or path, an input size the runtime does not run at.
     """
     return predict_batch(model, [image], [camera], input_size=input_size, output_sizes=[output_size],
-                         gamma_path=gamma_path, ransac=ransac, up=up)[0]
+                         gamma_path=gamma_path, ransac=ransac, up=up, static_masks=[static_mask])[0]
 
 
 def predict_batch(
@@ -216,6 +221,7 @@ def predict_batch(
     gamma_path: GammaPath | None = None,
     ransac: RansacOptions = RansacOptions(),
     up: np.ndarray | Sequence[float] = LEVEL_NORMAL,
+    static_masks: Sequence[StaticMask | None] | None = None,
 ) -> list[Prediction]:
     """:func:`predict` for several images in one network forward (the service's micro-batches).
 
@@ -228,15 +234,17 @@ def predict_batch(
         images: ``N >= 1`` images ``(H0_i, W0_i, 3)`` uint8 RGB.
         cameras: their ``N`` cameras.
         output_sizes: ``N`` output sizes (None entries: the input size), or None for all.
+        static_masks: ``N`` static masks (None entries: none), or None for none at all.
         model, input_size, gamma_path, ransac, up: as for :func:`predict`.
 
     Raises:
         GeometryInputError: as :func:`predict`, or lists of different lengths or empty.
     """
     outs = [None] * len(images) if output_sizes is None else list(output_sizes)
-    if not images or len(cameras) != len(images) or len(outs) != len(images):
-        raise GeometryInputError(f"images: need N >= 1 images with as many cameras and output sizes, got "
-                                 f"{len(images)}, {len(cameras)}, {len(outs)}")
+    masks = [None] * len(images) if static_masks is None else list(static_masks)
+    if not images or not len(images) == len(cameras) == len(outs) == len(masks):
+        raise GeometryInputError(f"images: need N >= 1 images with as many cameras, output sizes and static masks, "
+                                 f"got {len(images)}, {len(cameras)}, {len(outs)}, {len(masks)}")
     for image, camera in zip(images, cameras):
         check_rgb(image)
         if image.shape[1] != camera.width or image.shape[0] != camera.height:
@@ -258,16 +266,19 @@ def predict_batch(
         t3 = time.perf_counter()
         out_size = model_size if outs[i] is None else (int(outs[i][0]), int(outs[i][1]))
         out_camera = camera.resized(*out_size)
+        scene = None if masks[i] is None else ~masks[i].mask(out_size[1], out_size[0])
         with torch.inference_mode():
             if gamma_b is None:
-                pred = _from_depth(_np(1.0 / _resize(1.0 / depth_b[i:i + 1], out_size)), out_camera, path,
-                                   model_size, ransac, up)  # depth resized as inverse depth
+                depth = _np(1.0 / _resize(1.0 / depth_b[i:i + 1], out_size))  # depth resized as inverse depth
+                pred = _from_depth(depth if scene is None else np.where(scene, depth, np.nan), out_camera, path,
+                                   model_size, ransac, up)
             else:
                 gamma = _resize(gamma_b[i:i + 1], out_size)
                 normal = normal_b[i:i + 1]
                 depth_res = depth_from_gamma(gamma, out_camera.K_tensor().to(gamma.device), normal,
                                              torch.tensor([out_camera.camera_height], device=gamma.device))
-                pred = _from_gamma(_np(gamma), _np(depth_res.depth), _np(depth_res.valid).astype(bool),
+                valid = _np(depth_res.valid).astype(bool)
+                pred = _from_gamma(_np(gamma), _np(depth_res.depth), valid if scene is None else valid & scene,
                                    normal[0].cpu().numpy().astype(np.float64), out_camera, path, model_size,
                                    ransac, up)
         predictions.append(dataclasses.replace(pred, timings=_timings(t0, t1, t2, t3)))

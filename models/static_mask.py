@@ -100,18 +100,30 @@ class StaticMask:
 
 @functools.lru_cache(maxsize=32)  # a training run asks for the same size every step
 def _rasterise(polygons: tuple[tuple[tuple[float, float], ...], ...], height: int, width: int) -> np.ndarray:
-    """Pixel centres inside any polygon, by the even-odd rule (a crossing counted on half-open rows)."""
+    """Pixel centres inside any polygon, by the even-odd rule (a crossing counted on half-open rows).
+
+    An edge toggles the pixels of a row left of where it crosses the row, so a pixel is inside a
+    polygon when an odd number of that polygon's crossings of its row lie right of its centre.
+    Each crossing flips its polygon's bit (one bit per polygon, :data:`MAX_POLYGONS` <= 32) at
+    the first pixel it leaves untoggled (``searchsorted``: the float comparison
+    ``u < crossing``); an exclusive-or accumulated from the right then holds every pixel's
+    parities: O(edges x rows + pixels), not O(edges x pixels).
+    """
     v = (np.arange(height) + 0.5) / height
     u = (np.arange(width) + 0.5) / width
-    out = np.zeros((height, width), bool)
-    for polygon in polygons:
-        inside = np.zeros((height, width), bool)
+    rows_of, columns_of, bits_of = [], [], []
+    for bit, polygon in enumerate(polygons):
         pts = np.asarray(polygon, dtype=np.float64)
         for (x0, y0), (x1, y1) in zip(pts, np.roll(pts, -1, axis=0)):
             if y0 == y1:
                 continue
-            rows = (v >= min(y0, y1)) & (v < max(y0, y1))
+            rows = np.flatnonzero((v >= min(y0, y1)) & (v < max(y0, y1)))
             crossing = x0 + (v[rows] - y0) * (x1 - x0) / (y1 - y0)  # where the edge meets each row
-            inside[rows] ^= u[None, :] < crossing[:, None]  # the edge lies right of the pixel
-        out |= inside
-    return out
+            rows_of.append(rows)
+            columns_of.append(np.searchsorted(u, crossing, side="left"))  # pixels toggled: u < crossing
+            bits_of.append(np.full(rows.size, 1 << bit, np.uint32))
+    flips = np.zeros((height, width + 1), np.uint32)  # flips[r, k]: a crossing toggling k pixels of row r
+    if rows_of:
+        np.bitwise_xor.at(flips, (np.concatenate(rows_of), np.concatenate(columns_of)), np.concatenate(bits_of))
+    parities = np.bitwise_xor.accumulate(flips[:, :0:-1], axis=1)[:, ::-1]  # the crossings right of each pixel
+    return parities != 0

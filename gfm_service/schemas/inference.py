@@ -76,6 +76,8 @@ class InferencePublic(BaseModel):
     camera_id: str | None
     normal: list[float] = Field(description="unit road normal, camera frame, pointing up")
     camera_height: float
+    static_mask_applied: bool = Field(False, description="the camera's static mask (PUT /v1/cameras/{id} static_mask) "
+                                      "was applied: its pixels are not valid and have no depth or height")
     intrinsics: Intrinsics = Field(description="intrinsics at the output size")
     width: int
     height: int

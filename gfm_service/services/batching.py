@@ -28,6 +28,7 @@ from models.adapter_runtime import AdapterRuntime, MixedBatchRuntime
 from models.camera import PinholeCamera
 from models.predict import Prediction, predict_batch
 from models.runtime import GfmRuntime
+from models.static_mask import StaticMask
 
 __all__ = ["MicroBatcher"]
 
@@ -39,6 +40,7 @@ class _Pending:
     camera: PinholeCamera
     input_size: tuple[int, int]
     output_size: tuple[int, int] | None
+    static_mask: StaticMask | None
     future: Future[Prediction] = field(default_factory=Future)
 
 
@@ -64,10 +66,10 @@ class MicroBatcher:
         threading.Thread(target=self._loop, name="gfm-micro-batcher", daemon=True).start()
 
     def predict(self, runtime: GfmRuntime, image: np.ndarray, camera: PinholeCamera, input_size: tuple[int, int],
-                output_size: tuple[int, int] | None) -> Prediction:
-        """What ``predict(runtime, image, camera, input_size=..., output_size=...)`` returns, batched
-        with whatever arrives in the same window; raises what that call would raise."""
-        item = _Pending(runtime, image, camera, input_size, output_size)
+                output_size: tuple[int, int] | None, static_mask: StaticMask | None = None) -> Prediction:
+        """What ``predict(runtime, image, camera, input_size=..., output_size=..., static_mask=...)``
+        returns, batched with whatever arrives in the same window; raises what that call would raise."""
+        item = _Pending(runtime, image, camera, input_size, output_size, static_mask)
         self._queue.put(item)
         return item.future.result()
 
@@ -99,7 +101,8 @@ class MicroBatcher:
             runtime = MixedBatchRuntime(tuple(i.runtime for i in items))  # type: ignore[arg-type]
         try:
             preds = predict_batch(runtime, [i.image for i in items], [i.camera for i in items],
-                                  input_size=items[0].input_size, output_sizes=[i.output_size for i in items])
+                                  input_size=items[0].input_size, output_sizes=[i.output_size for i in items],
+                                  static_masks=[i.static_mask for i in items])
         except Exception as e:  # noqa: BLE001 - the failing request raises it, the others still get maps
             if len(items) > 1:
                 for i in items:

@@ -3,8 +3,8 @@
 The gate decided on these frames (the job's ``provenance.heldout_frames``: centres of the
 held-out triplets, never trained on), so they are the fair before/after pictures of a
 candidate. Both models run through the library's one prediction pipeline
-(:func:`models.predict.predict`) at the serving input size, with the camera's intrinsics
-and height. Versions are immutable, so a rendering is kept (a few, least recently used).
+(:func:`models.predict.predict`) at the serving input size, with the camera's intrinsics,
+height and static mask (as ``POST /v1/infer`` serves them). Versions are immutable, so a rendering is kept (a few, least recently used).
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ class HeldoutRenderer:
             raise Conflict(f"version {version_id} was adapted before held-out frames were recorded",
                            code="no_heldout_frames")
         spec = self.cameras.spec(version.camera_id)
-        camera = spec.intrinsics.camera(spec.camera_height)
+        camera, static_mask = spec.intrinsics.camera(spec.camera_height), spec.static_mask_region()
         parent, candidate = self.cache.get(version.parent_id), self.cache.get(version_id)
         size = input_size(candidate.config, self.model_width, self.model_height)
         frames, decoded = [], {}
@@ -72,7 +72,8 @@ class HeldoutRenderer:
             if clip_id not in decoded:
                 decoded[clip_id] = self.clips.load(clip_id).frames
             rgb = decoded[clip_id][index]
-            before, after = (predict(m.runtime, rgb, camera, input_size=size) for m in (parent, candidate))
+            before, after = (predict(m.runtime, rgb, camera, input_size=size, static_mask=static_mask)
+                             for m in (parent, candidate))
             bgr = np.ascontiguousarray(resize_rgb(rgb, *size)[:, :, ::-1])  # PNGs take OpenCV's BGR
             frames.append(HeldoutFrame(clip_id=clip_id, frame=index, parent=_maps(before), candidate=_maps(after),
                                        image_png_b64=png_b64(bgr)))

@@ -13,7 +13,8 @@ Convention:
     Maps are ``(H, W)`` numpy arrays at the output size (the model's input size, or the
     image's with ``output_size=input``): gamma (dimensionless), depth (m, z-depth), height
     above the road (m), valid (bool). Where ``valid`` is False, depth and height are NaN
-    (:mod:`models.predict`), so ``height == gamma * depth`` everywhere.
+    (:mod:`models.predict`), so ``height == gamma * depth`` everywhere. A registered camera's
+    static mask (its bonnet, a logo) is not ``valid``; inline intrinsics carry none.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from gfm_service.services.model_cache import ModelCache
 from gfm_service.services.registry import ModelRegistry
 from models.config import input_size
 from models.predict import Prediction, predict
+from models.static_mask import StaticMask
 from models.visualize import DEPTH_STYLE, GAMMA_STYLE, HEIGHT_STYLE, colourise
 
 __all__ = ["InferenceEngine", "InferenceRequest", "InferenceResult", "InlineCamera", "npz_body", "public", "selected_maps"]
@@ -74,6 +76,7 @@ class InferenceResult:
     camera_id: str | None
     prediction: Prediction
     timings: Timings
+    static_mask_applied: bool = False
 
 
 class InferenceEngine:
@@ -89,14 +92,15 @@ class InferenceEngine:
         self.max_pixels = max_pixels
         self.batcher = batcher
 
-    def resolve_camera(self, req: InferenceRequest) -> tuple[Intrinsics, float]:
+    def resolve_camera(self, req: InferenceRequest) -> tuple[Intrinsics, float, StaticMask | None]:
+        """The request's intrinsics, camera height and static mask (a registered camera's; none inline)."""
         if (req.camera_id is None) == (req.inline is None):
             raise BadInput("give either camera_id or inline intrinsics + camera_height", code="camera_required")
         if req.camera_id is not None:
             spec = self.cameras.spec(req.camera_id)
-            return spec.intrinsics, spec.camera_height
+            return spec.intrinsics, spec.camera_height, spec.static_mask_region()
         assert req.inline is not None
-        return req.inline.intrinsics, req.inline.camera_height
+        return req.inline.intrinsics, req.inline.camera_height, None
 
     def pinned_version(self, req: InferenceRequest) -> int:
         """The version a request pins, if the caller may use it.
@@ -131,7 +135,7 @@ class InferenceEngine:
     def infer(self, req: InferenceRequest) -> InferenceResult:
         """Run one request. Raises :class:`BadInput`/``NotFound`` before touching the model."""
         t0 = time.perf_counter()
-        intr, h_c = self.resolve_camera(req)
+        intr, h_c, static_mask = self.resolve_camera(req)
         self.check_output_size(req, intr)  # before decoding: the bound holds whatever the image claims
         rgb = decode_image(req.image, self.max_pixels)
         h, w = rgb.shape[:2]
@@ -146,9 +150,9 @@ class InferenceEngine:
         size = input_size(loaded.config, self.model_width, self.model_height)
         out_size = camera.size if req.output_size is OutputSize.input else None
         if self.batcher is None:
-            pred = predict(loaded.runtime, rgb, camera, input_size=size, output_size=out_size)
+            pred = predict(loaded.runtime, rgb, camera, input_size=size, output_size=out_size, static_mask=static_mask)
         else:
-            pred = self.batcher.predict(loaded.runtime, rgb, camera, size, out_size)
+            pred = self.batcher.predict(loaded.runtime, rgb, camera, size, out_size, static_mask)
         t2 = time.perf_counter()
         ms = lambda a, b: round((b - a) * 1000.0, 3)  # noqa: E731
         return InferenceResult(
@@ -157,6 +161,7 @@ class InferenceEngine:
             trained=loaded.version.provenance.trained,
             camera_id=req.camera_id,
             prediction=pred,
+            static_mask_applied=static_mask is not None,
             timings=Timings(decode_ms=ms(t0, t1), preprocess_ms=pred.timings.preprocess_ms,
                             forward_ms=pred.timings.forward_ms, postprocess_ms=pred.timings.postprocess_ms,
                             total_ms=ms(t0, t2)),
@@ -180,6 +185,7 @@ def public(result: InferenceResult, outputs: frozenset[MapName], previews: bool,
         camera_id=result.camera_id,
         normal=[float(v) for v in result.prediction.normal],
         camera_height=result.prediction.camera_height,
+        static_mask_applied=result.static_mask_applied,
         intrinsics=Intrinsics.from_camera(result.prediction.camera),
         width=result.prediction.camera.width,
         height=result.prediction.camera.height,

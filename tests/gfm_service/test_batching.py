@@ -15,9 +15,11 @@ from models.config import GfMConfig
 from models.gfm import GfM
 from models.predict import Prediction, predict
 from models.runtime import TorchRuntime
+from models.static_mask import StaticMask
 
 CAMERA = PinholeCamera.from_matrix([[60.0, 0.0, 63.5], [0.0, 60.0, 31.5], [0.0, 0.0, 1.0]], 128, 64, 1.5)
 SIZE = (64, 32)
+BONNET = StaticMask.from_lists([[[0.0, 0.75], [1.0, 0.75], [1.0, 1.0], [0.0, 1.0]]])
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +37,8 @@ def test_concurrent_requests_share_forwards_and_keep_their_own_maps(runtime: Tor
 
     def request(i: int) -> None:
         barrier.wait()
-        results[i] = batcher.predict(runtime, images[i], CAMERA, SIZE, CAMERA.size if i % 2 else None)
+        results[i] = batcher.predict(runtime, images[i], CAMERA, SIZE, CAMERA.size if i % 2 else None,
+                                     BONNET if i % 3 == 0 else None)
 
     threads = [threading.Thread(target=request, args=(i,)) for i in range(len(images))]
     for t in threads:
@@ -45,8 +48,11 @@ def test_concurrent_requests_share_forwards_and_keep_their_own_maps(runtime: Tor
     assert sorted(results) == list(range(len(images)))
     assert batcher.requests == len(images) and 2 <= batcher.batches < len(images)  # batched, capped at 4
     for i, p in results.items():
-        single = predict(runtime, images[i], CAMERA, input_size=SIZE, output_size=CAMERA.size if i % 2 else None)
+        single = predict(runtime, images[i], CAMERA, input_size=SIZE, output_size=CAMERA.size if i % 2 else None,
+                         static_mask=BONNET if i % 3 == 0 else None)
         np.testing.assert_allclose(p.gamma, single.gamma, atol=1e-5)
+        assert (i % 3 != 0) == bool(p.valid[-1].any())  # each request's own mask: the bonnet rows or none
+        np.testing.assert_array_equal(np.isnan(p.depth), np.isnan(single.depth))
 
 
 def test_an_error_reaches_the_request_that_caused_it(runtime: TorchRuntime) -> None:

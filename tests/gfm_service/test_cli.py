@@ -162,6 +162,24 @@ def test_adapt_two_steps(work: Path, wide_clip: Path, capsys: pytest.CaptureFixt
                 "--steps", "1", "--out", str(work / "base.safetensors")) == 2
 
 
+def test_predict_leaves_the_static_mask_without_depth(work: Path) -> None:
+    img, mask = work / "clip" / "frames" / "000001.png", work / "bonnet.json"
+    mask.write_text("[[[0, 0.75], [1, 0.75], [1, 1], [0, 1]]]")
+    camera = ("--fx", "74.4", "--fy", "74.4", "--cx", "62.8", "--cy", "29.3", "--camera-height", "1.65",
+              "--checkpoint", str(work / "base.safetensors"))
+    assert _gfm("predict", str(img), *camera, "--out", str(work / "plain")) == 0
+    assert _gfm("predict", str(img), *camera, "--static-mask", str(mask), "--out", str(work / "masked")) == 0
+    plain, masked = np.load(work / "plain" / "valid.npy"), np.load(work / "masked" / "valid.npy")
+    bonnet = np.zeros_like(plain)
+    bonnet[(np.arange(H) + 0.5) / H >= 0.75] = True
+    assert plain[bonnet].any() and not masked[bonnet].any()
+    np.testing.assert_array_equal(masked[~bonnet], plain[~bonnet])
+    assert np.isnan(np.load(work / "masked" / "depth.npy")[bonnet]).all()
+    summaries = [json.loads((work / d / "summary.json").read_text()) for d in ("plain", "masked")]
+    assert summaries[1]["static_mask"] == [[[0, 0.75], [1, 0.75], [1, 1], [0, 1]]] and "static_mask" not in summaries[0]
+    assert summaries[1]["points"] < summaries[0]["points"]  # no point on the bonnet
+
+
 @pytest.mark.parametrize(("content", "names"), [
     ("[[[0, 0.8], [1, 0.8], [1, 1.5]]]", "static_mask[0][2]"),
     ("[[[0, 0.8], [1, 0.8]", "is not JSON"),

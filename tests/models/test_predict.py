@@ -13,6 +13,7 @@ from models.depth_net import DepthNet
 from models.geometry import pixel_rays
 from models.gfm import GfM
 from models.predict import GammaPath, RansacOptions, predict
+from models.static_mask import StaticMask
 
 W0, H0 = 200, 100  # the image; the model runs at 64x32
 # a wide lens with the horizon low in the frame: the untrained net leaves the upper rows without depth
@@ -52,6 +53,36 @@ def test_one_rule_for_invalid_pixels(model: GfM, image: np.ndarray) -> None:
     assert np.isfinite(p.depth[p.valid]).all() and (p.depth[p.valid] > 0).all()
     assert np.isfinite(p.gamma).all()
     np.testing.assert_array_equal(p.height, p.gamma * p.depth)  # NaNs in the same places count as equal
+
+
+BONNET = StaticMask.from_lists([[[0.0, 0.75], [1.0, 0.75], [1.0, 1.0], [0.0, 1.0]]])
+
+
+@pytest.mark.parametrize("output_size", [None, CAMERA.size])
+def test_a_static_mask_is_not_valid_and_changes_nothing_else(model: GfM, image: np.ndarray,
+                                                             output_size: tuple[int, int] | None) -> None:
+    plain = predict(model, image, CAMERA, output_size=output_size)
+    masked = predict(model, image, CAMERA, output_size=output_size, static_mask=BONNET)
+    bonnet = BONNET.mask(*plain.valid.shape)
+    assert bonnet.any() and (plain.valid & bonnet).any()  # the mask takes valid pixels away
+    np.testing.assert_array_equal(masked.valid, plain.valid & ~bonnet)
+    assert np.isnan(masked.depth[bonnet]).all() and np.isnan(masked.height[bonnet]).all()
+    np.testing.assert_array_equal(masked.depth[~bonnet], plain.depth[~bonnet])
+    np.testing.assert_array_equal(masked.gamma, plain.gamma)  # gamma stays the network's, as elsewhere
+    np.testing.assert_array_equal(masked.normal, plain.normal)
+    np.testing.assert_array_equal(masked.height, masked.gamma * masked.depth)
+
+
+def test_the_ransac_path_keeps_the_static_mask_out(image: np.ndarray) -> None:
+    """A depth-only model's masked pixels carry no depth, so its RANSAC plane cannot sample them."""
+    torch.manual_seed(0)
+    net = DepthNet(DepthNetConfig(encoder="lite-mono-8m", width=64, height=32)).eval()
+    plain = predict(net, image, CAMERA, ransac=RansacOptions(iterations=200))
+    masked = predict(net, image, CAMERA, ransac=RansacOptions(iterations=200), static_mask=BONNET)
+    bonnet = BONNET.mask(32, 64)
+    assert not masked.valid[bonnet].any() and plain.valid[bonnet].any()
+    assert np.isnan(masked.depth[bonnet]).all()
+    np.testing.assert_array_equal(masked.height, masked.gamma * masked.depth)
 
 
 def test_output_at_the_image_size_uses_the_given_intrinsics(model: GfM, image: np.ndarray) -> None:

@@ -38,6 +38,36 @@ def test_most_of_the_image_may_be_masked_but_not_nearly_all() -> None:
     assert StaticMask.from_lists([[[0, 0.15], [1, 0.15], [1, 1], [0, 1]]]).mask(100, 100).mean() == pytest.approx(0.85)
 
 
+def _inside_by_ray_casting(polygons: list[np.ndarray], x: float, y: float) -> bool:
+    """Even-odd rule for one point: crossings of its row (half-open in y) right of it, any polygon odd."""
+    for pts in polygons:
+        odd = False
+        for (x0, y0), (x1, y1) in zip(pts, np.roll(pts, -1, axis=0)):
+            if min(y0, y1) <= y < max(y0, y1) and x < x0 + (y - y0) * (x1 - x0) / (y1 - y0):
+                odd = not odd
+        if odd:
+            return True
+    return False
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_raster_is_the_even_odd_rule_at_every_pixel_centre(seed: int) -> None:
+    """Overlapping, self-intersecting and grid-aligned polygons (shared rows and vertices) against
+    the rule evaluated pixel by pixel."""
+    rng = np.random.default_rng(seed)
+    polygons = [rng.random((int(rng.integers(3, 12)), 2)) for _ in range(int(rng.integers(1, MAX_POLYGONS + 1)))]
+    if seed % 2:
+        polygons = [np.round(p * 6) / 6 for p in polygons]  # vertices on pixel rows and columns
+    try:
+        mask = StaticMask.from_lists([p.tolist() for p in polygons])
+    except GeometryInputError:
+        pytest.skip("this draw covers more than the limit")
+    height, width = 17, 29
+    expected = [[_inside_by_ray_casting(polygons, (c + 0.5) / width, (r + 0.5) / height) for c in range(width)]
+                for r in range(height)]
+    np.testing.assert_array_equal(mask.mask(height, width), np.array(expected))
+
+
 def test_the_json_form_round_trips() -> None:
     mask = StaticMask.from_lists(BONNET)
     assert StaticMask.from_lists(mask.to_lists()) == mask

@@ -54,6 +54,25 @@ def test_infer_npz_and_input_size_with_inline_camera(app_client, synthetic_clip)
     check_closed_forms(meta, maps)
 
 
+@pytest.mark.parametrize("output_size", ["model", "input"])
+def test_a_cameras_static_mask_is_not_valid(app_client, camera, synthetic_clip, output_size):
+    bonnet = [[[0.0, 0.75], [1.0, 0.75], [1.0, 1.0], [0.0, 1.0]]]
+    r = app_client.put("/v1/cameras/masked", json={**synthetic_clip.camera_body(), "static_mask": bonnet})
+    assert r.status_code in (200, 201), r.text
+    image = {"image": ("f.png", png(synthetic_clip.images[0]))}
+    plain = app_client.post("/v1/infer", files=image, data={"camera_id": camera, "output_size": output_size}).json()
+    body = app_client.post("/v1/infer", files=image, data={"camera_id": "masked", "output_size": output_size}).json()
+    assert plain["static_mask_applied"] is False and body["static_mask_applied"] is True
+    before, after = _maps(plain), _maps(body)
+    rows = (np.arange(body["height"]) + 0.5) / body["height"] >= 0.75
+    assert before["valid"][rows].any()  # the road under the bonnet would have had depth
+    assert not after["valid"][rows].any() and np.isnan(after["depth"][rows]).all() and np.isnan(after["height"][rows]).all()
+    np.testing.assert_array_equal(after["valid"][~rows], before["valid"][~rows])
+    np.testing.assert_array_equal(after["depth"][~rows], before["depth"][~rows])
+    np.testing.assert_array_equal(after["gamma"], before["gamma"])
+    check_closed_forms(body, after)
+
+
 def test_infer_outputs_subset_and_explicit_version(app_client, camera, synthetic_clip):
     r = app_client.post("/v1/infer", files={"image": ("f.png", png(synthetic_clip.images[1]))},
                         data={"camera_id": camera, "outputs": "gamma", "version": "1"})
