@@ -23,8 +23,9 @@ Two departures from the paper, both from METHOD.md's checked identities:
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 
 import kornia
 import torch
@@ -242,6 +243,16 @@ def _path_error(
     return PathError(error=error, valid=valid)
 
 
+def _scene_warp(warp: Callable[[torch.Tensor], Warped], image: torch.Tensor, scene: torch.Tensor | None) -> Warped:
+    """``warp(image)``, and not valid where the bilinear sample touches a source pixel off the
+    ``scene``: a source is the same camera's frame, so its static mask is the target's. The mask
+    travels as a fourth channel through the same warp (one sampling, not two)."""
+    if scene is None:
+        return warp(image)
+    both = warp(torch.cat([image, scene.to(image.dtype)], dim=1))
+    return Warped(image=both.image[:, :-1], valid=both.valid & (both.image[:, -1:] > 1.0 - 1e-4))
+
+
 def _upsample(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     return F.interpolate(x, size=like.shape[-2:], mode="bilinear", align_corners=False)
 
@@ -264,7 +275,8 @@ def _photometric_at_scale(
     """
     gamma = _upsample(gamma, target)
     depth = geometry.depth_from_gamma(gamma, K, normal, camera_height, max_depth=cfg.max_depth).depth
-    depth_warps = [warp_depth_path(src.image, depth, K, K, src.R, src.t) for src in sources]
+    depth_warps = [_scene_warp(partial(warp_depth_path, depth=depth, K_t=K, K_s=K, R=src.R, t=src.t), src.image, scene)
+                   for src in sources]
     return _path_error(depth_warps, target, cfg.ssim_alpha, identity, scene)
 
 
@@ -350,15 +362,16 @@ def _homography_loss(
     camera_height: torch.Tensor,
     mask: torch.Tensor,
     cfg: LossConfig,
+    scene: torch.Tensor | None,
 ) -> torch.Tensor:
-    """``mean(M_road * min_s pe(I_s^w, I_t))`` over in-image pixels (no auto-mask).
+    """``mean(M_road * min_s pe(I_s^w, I_t))`` over in-image pixels (no auto-mask), a sample
+    off the source's ``scene`` not counted.
 
     ``mask`` is the road mask from the detached depth and normal (:func:`road_mask`).
     """
-    warps = [
-        warp_with_homography(src.image, geometry.road_homography(K, K, src.R, src.t, normal, camera_height))
-        for src in sources
-    ]
+    homographies = [geometry.road_homography(K, K, src.R, src.t, normal, camera_height) for src in sources]
+    warps = [_scene_warp(partial(warp_with_homography, homography=h), src.image, scene)
+             for src, h in zip(sources, homographies)]
     path = _path_error(warps, target, cfg.ssim_alpha, identity=None)
     return masked_mean(mask * path.error, path.valid)
 
@@ -404,7 +417,9 @@ def compute_losses(
         cfg: weights and switches.
         scene: ``(B, 1, H, W)`` bool, the pixels that show the scene
             (:attr:`adaptation.batch.TripletBatch.scene`); the others (a bonnet, a logo) are
-            left out of the photometric, homography and plane terms. None: every pixel.
+            left out of the photometric, homography and plane terms, and so is a target pixel's
+            warp from a source whose sample touches them there (the sources are the same
+            camera's frames). None: every pixel.
 
     Returns:
         :class:`LossTerms` (``pose_anchor`` is added by the caller that owns the PoseNet).
@@ -426,7 +441,7 @@ def compute_losses(
         mask = mask * scene
     homo = torch.zeros((), dtype=total.dtype, device=total.device)
     if cfg.use_homography_loss:
-        homo = _homography_loss(target, sources, K, normal_pred, camera_height, mask, cfg)
+        homo = _homography_loss(target, sources, K, normal_pred, camera_height, mask, cfg, scene)
         total = total + cfg.w_homo * homo
     plane = torch.zeros((), dtype=total.dtype, device=total.device)
     if cfg.w_plane > 0:
@@ -472,7 +487,8 @@ def compute_depth_losses(
     paths = []
     for s in cfg.scales:
         d = _upsample(depth[s], target)
-        warps = [warp_depth_path(src.image, d, K, K, src.R, src.t) for src in sources]
+        warps = [_scene_warp(partial(warp_depth_path, depth=d, K_t=K, K_s=K, R=src.R, t=src.t), src.image, scene)
+                 for src in sources]
         paths.append(_path_error(warps, target, cfg.ssim_alpha, identity, scene))
     photo = torch.stack([masked_mean(p.error, p.valid) for p in paths]).mean()
     smooth = _multiscale_smoothness(disparity, target, cfg.scales)

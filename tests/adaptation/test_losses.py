@@ -139,6 +139,31 @@ def test_pixels_outside_the_scene_count_in_no_term(plane_triplet) -> None:
         assert masked[name] == pytest.approx(true_masked[name], rel=1e-5, abs=1e-7), name
 
 
+def test_a_warp_that_samples_a_sources_static_mask_does_not_count(plane_triplet) -> None:
+    """The true road's warps into the bottom band of a source: they sample its bonnet, so those
+    target pixels (on the scene themselves) leave that source's valid pixels; samples well above
+    the band keep theirs."""
+    target, sources, K, normal, height = plane_triplet
+    cfg = L.LossConfig(automask=False, scales=(0,))
+    static = torch.zeros(2, 1, H, W, dtype=torch.bool)
+    static[..., H - 8:, :] = True
+    scene = TripletBatch(frames=torch.rand(2, 3, 3, H, W), K=K, camera_height=height, normal_ref=normal,
+                         static_mask=static).scene  # rows H - 9 and below are off the scene
+    road = [torch.zeros(2, 1, H, W)]
+    grid = G.pixel_grid(H, W)[:, :2].expand(2, -1, -1, -1)
+    into_band = 0
+    for source in sources:
+        plain = L.depth_path_errors(target, [source], road, normal, K, height, cfg)[0].valid
+        masked = L.depth_path_errors(target, [source], road, normal, K, height, cfg, scene)[0].valid
+        v = G.transform_pixels(G.road_homography(K, K, source.R, source.t, normal, height), grid)[:, 1:2]
+        samples_band = scene & plain & (v > H - 9)  # every bilinear neighbour off the scene
+        clear = scene & plain & (v < H - 11)
+        assert masked[clear].all() and not masked[samples_band].any()
+        assert not (masked & ~scene).any()
+        into_band += int(samples_band.sum())
+    assert into_band > 0  # the test sees such pixels
+
+
 def test_compute_losses_gradients_reach_gamma_and_normal(plane_triplet) -> None:
     target, sources, K, normal, height = plane_triplet
     sigmoid = [s.requires_grad_(True) for s in _pyramid(torch.rand(2, 1, H, W))]
