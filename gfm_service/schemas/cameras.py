@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Annotated
 
-from pydantic import BaseModel, Field, ValidationError, model_validator
+from pydantic import BaseModel, Field, PrivateAttr, ValidationError, model_validator
 
 from gfm_service.schemas.common import MAX_DIM, FiniteFloat, Strict
 from models.camera import PinholeCamera, mounting_normal
@@ -195,14 +195,16 @@ class CameraCreate(Strict):
         0, ge=0, le=1_000_000, description="start a stream adaptation job every N new frames (0: off)"
     )
     static_mask: StaticMaskPolygons | None = None
+    _static_mask_region: StaticMask | None = PrivateAttr(None)
 
     def static_mask_region(self) -> StaticMask | None:
-        """The library's form of ``static_mask`` (None without one)."""
-        return None if self.static_mask is None else StaticMask.from_lists(self.static_mask)
+        """The library's form of ``static_mask`` (None without one), built once, at validation."""
+        return self._static_mask_region
 
     @model_validator(mode="after")
     def _static_mask(self) -> "CameraCreate":
-        self.static_mask_region()  # the library's rules (GeometryInputError is a ValueError: a 422)
+        # the library's rules (GeometryInputError is a ValueError: a 422); every inference reads it
+        self._static_mask_region = None if self.static_mask is None else StaticMask.from_lists(self.static_mask)
         return self
 
     @model_validator(mode="after")
