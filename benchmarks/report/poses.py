@@ -3,8 +3,27 @@ camera-height sanity check."""
 
 from __future__ import annotations
 
-from .numbers import num, number
+import math
+
+from .numbers import num, number, pm
 from .results import KITTI_NOTE
+
+
+def _seed_median(run: dict, key: str) -> float:
+    """One run's median of ``key`` over its pairs that have it (NaN where none has)."""
+    values = sorted(num(r.get(key)) for r in run.get("pairs") or [] if r.get(key) is not None)
+    if not values:
+        return math.nan
+    mid = len(values) // 2
+    return values[mid] if len(values) % 2 else (values[mid - 1] + values[mid]) / 2
+
+
+def _over_seeds(runs: list[dict]) -> str:
+    """The runs' (world seeds') median scale error and road-normal error, mean ± sd ('-' for one run)."""
+    if len(runs) < 2:
+        return "-"
+    return (f"{pm([_seed_median(r, 'scale_error') for r in runs], 3)} / "
+            f"{pm([_seed_median(r, 'normal_deg') for r in runs], 2)}")
 
 
 def poses_section(poses: dict) -> list[str]:
@@ -15,10 +34,13 @@ def poses_section(poses: dict) -> list[str]:
            "KITTI 04: all its frames). "
            "Errors are median (p90) over the pairs that pass the quality test. Road normal: against the "
            "synthetic world's exact normal, on KITTI against a RANSAC plane fitted to the frame's LiDAR road "
-           "points. Step error: the chained trajectory's relative step-length error over all pairs. "
+           "points. Step error: the chained trajectory's relative step-length error over all pairs. The pairs "
+           "of a set's world seeds are pooled; the last column is each seed's own median scale error and "
+           "road-normal error, mean ± sample sd over the seeds. "
            + KITTI_NOTE, "",
            "| set | pairs ok / all | dropped (reason) | rotation (deg) | translation direction (deg) | "
-           "scale error | road normal (deg) | step error | s per pair |", "|---" * 9 + "|"]
+           "scale error | road normal (deg) | step error | s per pair | per seed: scale error / road normal |",
+           "|---" * 10 + "|"]
 
     def mp(d: dict | None, digits: int) -> str:
         d = d or {}
@@ -30,7 +52,7 @@ def poses_section(poses: dict) -> list[str]:
         out.append(f"| {name} | {a.get('pairs_ok')} / {a.get('pairs')} | {why} | {mp(a.get('rotation_deg'), 3)} | "
                    f"{mp(a.get('translation_dir_deg'), 2)} | {mp(a.get('scale_error'), 3)} | "
                    f"{mp(a.get('normal_deg'), 2)} | {mp(a.get('step_error'), 3)} | "
-                   f"{number(num(a.get('seconds_per_pair')), 2)} |")
+                   f"{number(num(a.get('seconds_per_pair')), 2)} | {_over_seeds(s.get('runs') or [])} |")
     out.append("")
     for name, s in poses.get("sets", {}).items():
         for run in s.get("runs") or []:
