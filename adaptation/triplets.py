@@ -155,6 +155,17 @@ def keyframe_indices(frames: Sequence[np.ndarray], cfg: KeyframeConfig | None,
     return list(range(len(frames))) if cfg is None else select_keyframes(frames, cfg, static_mask)
 
 
+def _image_changes(frames: Sequence[np.ndarray], static_mask: StaticMask | None, motion: MotionConfig) -> bool:
+    """Whether the frames change (median frame change at least half the motion gate's): with
+    tracked corners that hold still, what a bonnet in view does. Half, because the bonnet takes its
+    share off the change too (a quarter of the view: 0.015 -> 0.009 on a synthetic drive)."""
+    return len(frames) >= 2 and float(np.median(frame_motion(frames, static_mask))) >= motion.min_motion / 2
+
+
+BONNET_HINT = ("the frames change but their tracked corners hold still: if the camera sees its own bonnet or a "
+               "logo, give the camera a static_mask over it")
+
+
 def require_motion(frames: Sequence[np.ndarray], poses: np.ndarray | None, cfg: MotionConfig,
                    min_targets: int = 1, keyframes: KeyframeConfig | None = KeyframeConfig(),
                    static_mask: StaticMask | None = None) -> list[int]:
@@ -163,7 +174,7 @@ def require_motion(frames: Sequence[np.ndarray], poses: np.ndarray | None, cfg: 
     clip passes at upload is the one its triplets pass in the worker (with the camera's
     ``static_mask``)."""
     keys = keyframe_indices(frames, keyframes, static_mask)
-    frames = [frames[i] for i in keys]
+    all_frames, frames = frames, [frames[i] for i in keys]
     poses = None if poses is None else np.asarray(poses)[keys]
     targets = moving_targets(frames, poses, cfg, static_mask)
     if len(targets) < min_targets:
@@ -171,6 +182,8 @@ def require_motion(frames: Sequence[np.ndarray], poses: np.ndarray | None, cfg: 
         detail = f"median frame change {float(np.median(motion)) if motion.size else 0.0:.4f} (min {cfg.min_motion})"
         if poses is not None and len(poses) >= 2:
             detail += f", median camera step {float(np.median(pose_steps(poses))):.4f} m (min {cfg.min_translation_m} m)"
+        if len(frames) < 3 and _image_changes(all_frames, static_mask, cfg):
+            detail += f"; {BONNET_HINT}"
         raise StaticClipError(
             f"frames: static clip, {len(targets)} moving triplets of {max(len(frames) - 2, 0)} "
             f"(need {min_targets}); {detail}"
@@ -317,7 +330,7 @@ def _prepare(clip: ClipFrames, cfg: SourceConfig, progress: Callable[[int, int],
     if cfg.pose_mode is PoseMode.given and clip.poses is None:
         raise GeometryInputError(f"poses: mode 'given' but clip {clip.name} has no poses (use 'estimated')")
     if len(keys) < 3:  # nothing moved (or no texture): no triplet, and no pair to estimate
-        report.update(moving=0, usable=0)
+        report.update(moving=0, usable=0, corners_still=_image_changes(clip.frames, clip.static_mask, cfg.motion))
         return _PreparedClip(frames=clip, keys=keys, poses=None, targets=[], report=report)
     if cfg.pose_mode is PoseMode.given:
         key_poses = np.asarray(clip.poses, dtype=np.float64)[keys]
@@ -332,7 +345,10 @@ def _prepare(clip: ClipFrames, cfg: SourceConfig, progress: Callable[[int, int],
         usable = set(estimated.usable_targets())
         moving = moving_targets(frames, key_poses, cfg.motion, clip.static_mask)
         targets = [t for t in moving if t in usable]
-        report.update(moving=len(moving), pose_estimation=estimated.summary())
+        summary = estimated.summary()
+        still = 2 * summary["dropped_reasons"].get("static", 0) >= max(summary["pairs"], 1)
+        changes = still and _image_changes(clip.frames, clip.static_mask, cfg.motion)
+        report.update(moving=len(moving), pose_estimation=summary, corners_still=changes)
     report["usable"] = len(targets)
     poses = np.full((n, 4, 4), np.nan)
     poses[keys] = key_poses
@@ -380,7 +396,7 @@ class TripletSource:
                     "quality test)") if cfg.heldout_fraction > 0 else "at least one moving triplet whose poses pass"
             raise StaticClipError(
                 f"clips: {len(self.train)} training and {len(self.heldout)} held-out usable triplets "
-                f"(poses {cfg.pose_mode.value}); need {need}. Per clip: {self._brief()}"
+                f"(poses {cfg.pose_mode.value}); need {need}. Per clip: {self._brief()}{self._static_hint()}"
             )
         self._cache: dict[tuple[int, int], np.ndarray] = {}
 
@@ -394,6 +410,11 @@ class TripletSource:
                 text += f", pose pairs dropped: {est['dropped_reasons']}"
             parts.append(text)
         return "; ".join(parts)
+
+    def _static_hint(self) -> str:
+        """What to do when a clip's frames change but its tracked corners hold still (no keyframes,
+        or most pose pairs dropped as ``static``): most often the camera sees its own bonnet."""
+        return f". {BONNET_HINT[0].upper()}{BONNET_HINT[1:]}" if any(c.report.get("corners_still") for c in self._clips) else ""
 
     def __len__(self) -> int:
         return len(self.train)

@@ -75,8 +75,16 @@ def test_the_cameras_static_mask_reaches_pose_estimation_and_every_batch(clip: C
     texture = np.random.default_rng(0).integers(0, 255, (192, 640, 3), dtype=np.uint8)
     frames = [np.where(inside[..., None], texture, f) for f in drive.frames]
     bonnet = replace(drive, frames=frames, poses=None)
-    with pytest.raises(StaticClipError, match="0 training and 0 held-out"):  # the bonnet's corners never move
+    with pytest.raises(StaticClipError, match="0 training and 0 held-out") as refused:  # its corners never move
         TripletSource([bonnet], (64, 32), SourceConfig(pose_mode=PoseMode.estimated))
+    assert "give the camera a static_mask" in str(refused.value)  # and the error says what to do
+    with pytest.raises(StaticClipError, match="give the camera a static_mask"):  # the upload's check says it too
+        require_motion(frames, None, MotionConfig())
+    assert require_motion(frames, None, MotionConfig(), static_mask=bonnet_mask)
+    every_frame = SourceConfig(pose_mode=PoseMode.estimated, keyframes=None)  # then the pose pairs say 'static'
+    with pytest.raises(StaticClipError, match=r"pose pairs dropped: \{'static'") as refused:
+        TripletSource([bonnet], (64, 32), every_frame)
+    assert "give the camera a static_mask" in str(refused.value)
     source = TripletSource([replace(bonnet, static_mask=bonnet_mask)], (64, 32), SourceConfig(pose_mode=PoseMode.estimated))
     b = source.batch([0])
     assert b.static_mask is not None and tuple(b.static_mask.shape) == (1, 1, 32, 64)
@@ -95,8 +103,9 @@ def test_given_mode_needs_poses(clip: ClipFrames) -> None:
 def test_static_clip_gives_a_named_error(clip: ClipFrames) -> None:
     static = ClipFrames(frames=[clip.frames[0]] * 8, K=clip.K, camera_height=clip.camera_height,
                         normal_ref=clip.normal_ref, poses=np.repeat(clip.poses[:1], 8, axis=0))
-    with pytest.raises(StaticClipError, match="0 training and 0 held-out usable triplets"):
+    with pytest.raises(StaticClipError, match="0 training and 0 held-out usable triplets") as refused:
         TripletSource([static], (64, 32), SourceConfig(pose_mode=PoseMode.given))
+    assert "static_mask" not in str(refused.value)  # frames that do not change: no bonnet hint
 
 
 def test_no_heldout_split_keeps_every_moving_target(clip: ClipFrames) -> None:
