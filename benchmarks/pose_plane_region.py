@@ -9,7 +9,8 @@ trapezoid, bottom 1.0 W; 0.6 W, the shipped ``LANE_ROAD_REGION``; 0.5 W), each f
 whole trapezoid, and in the lane without the plane's auto-mask
 (``PoseEstimationConfig.dense_static_mask`` off; the three regions have it on), and reports the
 speed ratio ``|t_est| / |t_gt|`` over the ok pairs (mean, median, sd, and the scale error
-``|ratio - 1|`` median and p90) with the dropped pairs' reasons. Sets:
+``|ratio - 1|`` median and p90) with the dropped pairs' reasons, pooled over a set's world seeds,
+per seed (``per_world_seed``) and as mean and sample sd over the seeds (``over_world_seeds``). Sets:
 KITTI odometry 04 (51 frames, full resolution), the nine synthetic rigs (world seeds 0-2, 12
 frames at 640x192; the queue: keyframes of 41 frames, world seeds 100-102, as adaptation picks
 them). The diagnosis row ``kitti_true_pose_lidar_road``: with KITTI's true poses, the plane
@@ -62,20 +63,29 @@ def _stats(ratios: list[float], reasons: Counter, pairs: int) -> dict[str, objec
                if r.size else {})}
 
 
+def _clip_ratios(clip: Clip, keys: list[int], cfg: PoseEstimationConfig) -> tuple[list[float], Counter, int]:
+    """One clip's speed ratios over its ok pairs, the dropped pairs' reasons and its pair count."""
+    n_ref = clip.normal_ref if clip.normal_ref is not None else np.array([0.0, -1.0, 0.0])
+    est = estimate_poses([clip.load_image(i) for i in keys], clip.K, clip.camera_height, n_ref, cfg,
+                         frame_gaps=np.diff(keys))
+    ratios = [p.scale / _step(clip, keys[k], keys[k + 1]) for k, p in enumerate(est.pairs) if p.ok]
+    return ratios, Counter(p.reason for p in est.pairs if not p.ok), len(est.pairs)
+
+
 def speed_ratios(clips: list[tuple[Clip, list[int]]], cfg: PoseEstimationConfig) -> dict[str, object]:
-    """The estimator's speed ratios over ``clips`` (each with the frames it estimates on)."""
-    ratios, reasons, pairs = [], Counter(), 0
-    for clip, keys in clips:
-        n_ref = clip.normal_ref if clip.normal_ref is not None else np.array([0.0, -1.0, 0.0])
-        est = estimate_poses([clip.load_image(i) for i in keys], clip.K, clip.camera_height, n_ref, cfg,
-                             frame_gaps=np.diff(keys))
-        for k, p in enumerate(est.pairs):
-            pairs += 1
-            if p.ok:
-                ratios.append(p.scale / _step(clip, keys[k], keys[k + 1]))
-            else:
-                reasons[p.reason] += 1
-    return _stats(ratios, reasons, pairs)
+    """The estimator's speed ratios over ``clips`` (each with the frames it estimates on), pooled;
+    with several clips (world seeds) also each one's and the spread of those over the seeds
+    (mean and sample sd of each figure)."""
+    per_clip = [_clip_ratios(clip, keys, cfg) for clip, keys in clips]
+    pooled = _stats([r for ratios, _, _ in per_clip for r in ratios], sum((c for _, c, _ in per_clip), Counter()),
+                    sum(n for _, _, n in per_clip))
+    if len(per_clip) < 2:
+        return pooled
+    seeds = [_stats(*one) for one in per_clip]
+    spread = {key: {"mean": float(np.mean(v)), "sd": float(np.std(v, ddof=1))}
+              for key in ("mean", "scale_error_median", "scale_error_p90")
+              if len(v := [s[key] for s in seeds if key in s]) >= 2}
+    return {**pooled, "per_world_seed": seeds, "over_world_seeds": spread}
 
 
 def _off_road(clip: Clip, i: int, tolerance_m: float = 0.10) -> np.ndarray:
