@@ -4,7 +4,8 @@ The gate decided on these frames (the job's ``provenance.heldout_frames``: centr
 held-out triplets, never trained on), so they are the fair before/after pictures of a
 candidate. Both models run through the library's one prediction pipeline
 (:func:`models.predict.predict`) at the serving input size, with the camera's intrinsics,
-height and static mask (as ``POST /v1/infer`` serves them). Versions are immutable, so a rendering is kept (a few, least recently used).
+height and static mask (as ``POST /v1/infer`` serves them). Versions are immutable, so a
+rendering is kept (a few, least recently used) for as long as the camera's record is unchanged.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ class HeldoutRenderer:
                  model_width: int | None, model_height: int | None) -> None:
         self.registry, self.cache, self.clips, self.cameras = registry, cache, clips, cameras
         self.model_width, self.model_height = model_width, model_height
-        self._kept: collections.OrderedDict[int, HeldoutPublic] = collections.OrderedDict()
+        self._kept: collections.OrderedDict[tuple[int, str], HeldoutPublic] = collections.OrderedDict()
         self._lock = threading.Lock()
 
     def render(self, version_id: int) -> HeldoutPublic:
@@ -51,10 +52,6 @@ class HeldoutRenderer:
         for a version without held-out frames: the base, an import, or one adapted before
         they were recorded)."""
         version = self.registry.get(version_id)
-        with self._lock:
-            if version_id in self._kept:
-                self._kept.move_to_end(version_id)
-                return self._kept[version_id]
         held = version.provenance.heldout_frames
         if version.source != "adaptation" or version.parent_id is None or version.camera_id is None:
             raise Conflict(f"version {version_id} is a {version.source} version; only adapted versions have "
@@ -63,6 +60,11 @@ class HeldoutRenderer:
             raise Conflict(f"version {version_id} was adapted before held-out frames were recorded",
                            code="no_heldout_frames")
         spec = self.cameras.spec(version.camera_id)
+        key = (version_id, spec.model_dump_json())  # a camera PUT since (a new mask, say) renders again
+        with self._lock:
+            if key in self._kept:
+                self._kept.move_to_end(key)
+                return self._kept[key]
         camera, static_mask = spec.intrinsics.camera(spec.camera_height), spec.static_mask_region()
         parent, candidate = self.cache.get(version.parent_id), self.cache.get(version_id)
         size = input_size(candidate.config, self.model_width, self.model_height)
@@ -80,7 +82,7 @@ class HeldoutRenderer:
         out = HeldoutPublic(version_id=version_id, parent_id=version.parent_id, camera_id=version.camera_id,
                             width=size[0], height=size[1], frames=frames)
         with self._lock:
-            self._kept[version_id] = out
+            self._kept[key] = out
             while len(self._kept) > _KEPT:
                 self._kept.popitem(last=False)
         return out

@@ -59,6 +59,24 @@ def test_parent_and_candidate_on_the_heldout_frames(app_client, camera, adapted,
     assert app_client.get(f"/v1/models/{version}/heldout").json() == out  # immutable: kept, not re-rendered
 
 
+def test_a_new_static_mask_renders_again_with_it(app_client, camera, adapted, synthetic_clip):
+    version, _ = adapted
+    before = app_client.get(f"/v1/models/{version}/heldout").json()["frames"][0]
+    body = synthetic_clip.camera_body()
+    bonnet = [[[0.0, 0.75], [1.0, 0.75], [1.0, 1.0], [0.0, 1.0]]]
+    assert app_client.put(f"/v1/cameras/{camera}", json={**body, "static_mask": bonnet}).status_code == 200
+    try:
+        after = app_client.get(f"/v1/models/{version}/heldout").json()["frames"][0]
+    finally:
+        assert app_client.put(f"/v1/cameras/{camera}", json=body).status_code == 200
+    rows = (np.arange(H) + 0.5) / H >= 0.75
+    for who in ("parent", "candidate"):
+        valid_before, valid_after = _npy(before[who]["valid"]), _npy(after[who]["valid"])
+        assert valid_before[rows].any() and not valid_after[rows].any()
+        np.testing.assert_array_equal(valid_after[~rows], valid_before[~rows])
+    assert app_client.get(f"/v1/models/{version}/heldout").json()["frames"][0] == before  # the record as it was
+
+
 def test_versions_without_heldout_frames(app_client, adapted):
     _, plain = adapted
     assert "only adapted versions" in assert_error(app_client.get("/v1/models/1/heldout"), 409, "no_heldout_frames")["message"]
