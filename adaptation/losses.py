@@ -245,12 +245,15 @@ def _path_error(
 
 def _scene_warp(warp: Callable[[torch.Tensor], Warped], image: torch.Tensor, scene: torch.Tensor | None) -> Warped:
     """``warp(image)``, and not valid where the bilinear sample touches a source pixel off the
-    ``scene``: a source is the same camera's frame, so its static mask is the target's. The mask
-    travels as a fourth channel through the same warp (one sampling, not two)."""
+    ``scene`` (the static mask and the pixel's margin around it that ``TripletBatch.scene``
+    keeps): a source is the same camera's frame, so its mask is the target's. What is off the
+    scene travels as a fourth channel through the same warp (one sampling, not two); the warp's
+    zero padding then reads as scene, so a sample a rounding error past the image's edge keeps
+    the warp's own verdict."""
     if scene is None:
         return warp(image)
-    both = warp(torch.cat([image, scene.to(image.dtype)], dim=1))
-    return Warped(image=both.image[:, :-1], valid=both.valid & (both.image[:, -1:] > 1.0 - 1e-4))
+    both = warp(torch.cat([image, (~scene).to(image.dtype)], dim=1))
+    return Warped(image=both.image[:, :-1], valid=both.valid & (both.image[:, -1:] < 1e-4))
 
 
 def _upsample(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:

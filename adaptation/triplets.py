@@ -162,8 +162,10 @@ def _image_changes(frames: Sequence[np.ndarray], static_mask: StaticMask | None,
     return len(frames) >= 2 and float(np.median(frame_motion(frames, static_mask))) >= motion.min_motion / 2
 
 
-BONNET_HINT = ("the frames change but their tracked corners hold still: if the camera sees its own bonnet or a "
-               "logo, give the camera a static_mask over it")
+def _bonnet_hint(static_mask: StaticMask | None) -> str:
+    """What to do about corners that hold still while the frames change (a bonnet in view)."""
+    todo = "give the camera a static_mask over it" if static_mask is None else "extend the camera's static_mask over it"
+    return f"the frames change but their tracked corners hold still: if the camera sees its own bonnet or a logo, {todo}"
 
 
 def require_motion(frames: Sequence[np.ndarray], poses: np.ndarray | None, cfg: MotionConfig,
@@ -183,7 +185,7 @@ def require_motion(frames: Sequence[np.ndarray], poses: np.ndarray | None, cfg: 
         if poses is not None and len(poses) >= 2:
             detail += f", median camera step {float(np.median(pose_steps(poses))):.4f} m (min {cfg.min_translation_m} m)"
         if len(frames) < 3 and _image_changes(all_frames, static_mask, cfg):
-            detail += f"; {BONNET_HINT}"
+            detail += f"; {_bonnet_hint(static_mask)}"
         raise StaticClipError(
             f"frames: static clip, {len(targets)} moving triplets of {max(len(frames) - 2, 0)} "
             f"(need {min_targets}); {detail}"
@@ -414,7 +416,11 @@ class TripletSource:
     def _static_hint(self) -> str:
         """What to do when a clip's frames change but its tracked corners hold still (no keyframes,
         or most pose pairs dropped as ``static``): most often the camera sees its own bonnet."""
-        return f". {BONNET_HINT[0].upper()}{BONNET_HINT[1:]}" if any(c.report.get("corners_still") for c in self._clips) else ""
+        still = [c for c in self._clips if c.report.get("corners_still")]
+        if not still:
+            return ""
+        hint = _bonnet_hint(still[0].frames.static_mask)
+        return f". {hint[0].upper()}{hint[1:]}"
 
     def __len__(self) -> int:
         return len(self.train)

@@ -63,7 +63,7 @@ def _stats(ratios: list[float], reasons: Counter, pairs: int) -> dict[str, objec
                if r.size else {})}
 
 
-def _clip_ratios(clip: Clip, keys: list[int], cfg: PoseEstimationConfig) -> tuple[list[float], Counter, int]:
+def _clip_ratios(clip: Clip, keys: list[int], cfg: PoseEstimationConfig) -> tuple[list[float], Counter[str], int]:
     """One clip's speed ratios over its ok pairs, the dropped pairs' reasons and its pair count."""
     n_ref = clip.normal_ref if clip.normal_ref is not None else np.array([0.0, -1.0, 0.0])
     est = estimate_poses([clip.load_image(i) for i in keys], clip.K, clip.camera_height, n_ref, cfg,

@@ -20,8 +20,9 @@ Invalid pixels, one rule: ``valid`` is False where the closed form has no finite
 depth within ``models.geometry.DEFAULT_MAX_DEPTH`` (sky, horizon, behind the camera), where the
 baseline's depth is unusable, or on the camera's static mask (its bonnet, a logo:
 :class:`models.static_mask.StaticMask`, rasterised at the output size; the ransac path fits no
-plane there either); there ``depth`` and ``height`` are **NaN**, and ``gamma`` stays
-the network's value. So ``height == gamma * depth`` holds bit for bit wherever ``valid`` and
+plane there either); there ``depth`` and ``height`` are **NaN**, and ``gamma`` stays the
+network's value on the direct path (NaN on the ransac path, whose gamma comes from the depth).
+So ``height == gamma * depth`` holds bit for bit wherever ``valid`` and
 as NaN elsewhere (``np.testing.assert_array_equal`` treats NaNs at the same place as equal).
 
 Example:
@@ -267,20 +268,26 @@ def predict_batch(
         out_size = model_size if outs[i] is None else (int(outs[i][0]), int(outs[i][1]))
         out_camera = camera.resized(*out_size)
         scene = None if masks[i] is None else ~masks[i].mask(out_size[1], out_size[0])
-        with torch.inference_mode():
-            if gamma_b is None:
-                depth = _np(1.0 / _resize(1.0 / depth_b[i:i + 1], out_size))  # depth resized as inverse depth
-                pred = _from_depth(depth if scene is None else np.where(scene, depth, np.nan), out_camera, path,
-                                   model_size, ransac, up)
-            else:
-                gamma = _resize(gamma_b[i:i + 1], out_size)
-                normal = normal_b[i:i + 1]
-                depth_res = depth_from_gamma(gamma, out_camera.K_tensor().to(gamma.device), normal,
-                                             torch.tensor([out_camera.camera_height], device=gamma.device))
-                valid = _np(depth_res.valid).astype(bool)
-                pred = _from_gamma(_np(gamma), _np(depth_res.depth), valid if scene is None else valid & scene,
-                                   normal[0].cpu().numpy().astype(np.float64), out_camera, path, model_size,
-                                   ransac, up)
+        try:
+            with torch.inference_mode():
+                if gamma_b is None:
+                    depth = _np(1.0 / _resize(1.0 / depth_b[i:i + 1], out_size))  # depth resized as inverse depth
+                    pred = _from_depth(depth if scene is None else np.where(scene, depth, np.nan), out_camera, path,
+                                       model_size, ransac, up)
+                else:
+                    gamma = _resize(gamma_b[i:i + 1], out_size)
+                    normal = normal_b[i:i + 1]
+                    depth_res = depth_from_gamma(gamma, out_camera.K_tensor().to(gamma.device), normal,
+                                                 torch.tensor([out_camera.camera_height], device=gamma.device))
+                    valid = _np(depth_res.valid).astype(bool)
+                    pred = _from_gamma(_np(gamma), _np(depth_res.depth), valid if scene is None else valid & scene,
+                                       normal[0].cpu().numpy().astype(np.float64), out_camera, path, model_size,
+                                       ransac, up)
+        except GeometryInputError as e:  # the ransac path's plane fit can find too little road
+            if scene is None:
+                raise
+            raise GeometryInputError(f"{e}; the camera's static mask leaves {1 - scene.mean():.0%} of the image "
+                                     "out of the road-plane fit") from None
         predictions.append(dataclasses.replace(pred, timings=_timings(t0, t1, t2, t3)))
     return predictions
 

@@ -111,7 +111,9 @@ def _rasterise(polygons: tuple[tuple[tuple[float, float], ...], ...], height: in
     """
     v = (np.arange(height) + 0.5) / height
     u = (np.arange(width) + 0.5) / width
-    rows_of, columns_of, bits_of = [], [], []
+    rows_of: list[np.ndarray] = []
+    columns_of: list[np.ndarray] = []
+    bits_of: list[np.ndarray] = []
     for bit, polygon in enumerate(polygons):
         pts = np.asarray(polygon, dtype=np.float64)
         for (x0, y0), (x1, y1) in zip(pts, np.roll(pts, -1, axis=0)):

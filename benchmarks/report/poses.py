@@ -4,21 +4,20 @@ camera-height sanity check."""
 from __future__ import annotations
 
 import math
+import statistics
+from typing import Any
 
 from .numbers import num, number, pm
 from .results import KITTI_NOTE
 
 
-def _seed_median(run: dict, key: str) -> float:
-    """One run's median of ``key`` over its pairs that have it (NaN where none has)."""
-    values = sorted(num(r.get(key)) for r in run.get("pairs") or [] if r.get(key) is not None)
-    if not values:
-        return math.nan
-    mid = len(values) // 2
-    return values[mid] if len(values) % 2 else (values[mid - 1] + values[mid]) / 2
+def _seed_median(run: dict[str, Any], key: str) -> float:
+    """One run's median of ``key`` over its ok pairs that have it (NaN where none has)."""
+    values = [num(r.get(key)) for r in run.get("pairs") or [] if r.get("ok") and r.get(key) is not None]
+    return statistics.median(values) if values else math.nan
 
 
-def _over_seeds(runs: list[dict]) -> str:
+def _over_seeds(runs: list[dict[str, Any]]) -> str:
     """The runs' (world seeds') median scale error and road-normal error, mean ± sd ('-' for one run)."""
     if len(runs) < 2:
         return "-"

@@ -198,13 +198,18 @@ class CameraCreate(Strict):
     _static_mask_region: StaticMask | None = PrivateAttr(None)
 
     def static_mask_region(self) -> StaticMask | None:
-        """The library's form of ``static_mask`` (None without one), built once, at validation."""
-        return self._static_mask_region
+        """The library's form of ``static_mask`` (None without one): the one built at validation,
+        rebuilt if the field has changed since (a copy with an update, an assignment)."""
+        if self.static_mask is None:
+            return None
+        region = self._static_mask_region
+        if region is None or region.to_lists() != self.static_mask:
+            region = self._static_mask_region = StaticMask.from_lists(self.static_mask)
+        return region
 
     @model_validator(mode="after")
     def _static_mask(self) -> "CameraCreate":
-        # the library's rules (GeometryInputError is a ValueError: a 422); every inference reads it
-        self._static_mask_region = None if self.static_mask is None else StaticMask.from_lists(self.static_mask)
+        self.static_mask_region()  # the library's rules (GeometryInputError is a ValueError: a 422), built once
         return self
 
     @model_validator(mode="after")

@@ -161,6 +161,9 @@ def test_a_warp_that_samples_a_sources_static_mask_does_not_count(plane_triplet)
         assert masked[clear].all() and not masked[samples_band].any()
         assert not (masked & ~scene).any()
         into_band += int(samples_band.sum())
+        everywhere = torch.ones_like(scene)  # a mask that covers nothing changes nothing, at the edges too
+        assert torch.equal(L.depth_path_errors(target, [source], road, normal, K, height, cfg, everywhere)[0].valid,
+                           plain)
     assert into_band > 0  # the test sees such pixels
 
 

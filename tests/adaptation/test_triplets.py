@@ -81,6 +81,9 @@ def test_the_cameras_static_mask_reaches_pose_estimation_and_every_batch(clip: C
     with pytest.raises(StaticClipError, match="give the camera a static_mask"):  # the upload's check says it too
         require_motion(frames, None, MotionConfig())
     assert require_motion(frames, None, MotionConfig(), static_mask=bonnet_mask)
+    logo = StaticMask.from_lists([[[0, 0], [0.1, 0], [0.1, 0.1]]])  # a mask, but not over the bonnet
+    with pytest.raises(StaticClipError, match="extend the camera's static_mask"):
+        TripletSource([replace(bonnet, static_mask=logo)], (64, 32), SourceConfig(pose_mode=PoseMode.estimated))
     every_frame = SourceConfig(pose_mode=PoseMode.estimated, keyframes=None)  # then the pose pairs say 'static'
     with pytest.raises(StaticClipError, match=r"pose pairs dropped: \{'static'") as refused:
         TripletSource([bonnet], (64, 32), every_frame)

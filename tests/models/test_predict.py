@@ -83,6 +83,9 @@ def test_the_ransac_path_keeps_the_static_mask_out(image: np.ndarray) -> None:
     assert not masked.valid[bonnet].any() and plain.valid[bonnet].any()
     assert np.isnan(masked.depth[bonnet]).all()
     np.testing.assert_array_equal(masked.height, masked.gamma * masked.depth)
+    half = StaticMask.from_lists([[[0.0, 0.5], [1.0, 0.5], [1.0, 1.0], [0.0, 1.0]]])  # the whole plane-fit region
+    with pytest.raises(GeometryInputError, match="the camera's static mask leaves 50% of the image out"):
+        predict(net, image, CAMERA, ransac=RansacOptions(iterations=200), static_mask=half)
 
 
 def test_output_at_the_image_size_uses_the_given_intrinsics(model: GfM, image: np.ndarray) -> None:

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from service_support import assert_error
-from gfm_service.schemas.cameras import Mounting
+from gfm_service.schemas.cameras import CameraCreate, Mounting
 from models.geometry import normal_from_pitch_roll
 
 BODY = {"intrinsics": {"fx": 100.0, "fy": 90.0, "cx": 63.5, "cy": 31.5, "width": 128, "height": 64},
@@ -62,6 +62,21 @@ def test_a_static_mask_is_stored_with_the_camera(app_client):
     assert r.status_code == 201 and r.json()["static_mask"] == bonnet
     assert app_client.get("/v1/cameras/masked").json()["static_mask"] == bonnet
     assert app_client.put("/v1/cameras/masked", json=BODY).json()["static_mask"] is None  # a replace drops it
+
+
+def test_the_static_mask_region_follows_the_field() -> None:
+    """Built once at validation, and never stale: a copy with another mask, an assignment, or a
+    record built without validation reads its own field."""
+    bonnet, logo = [[[0.0, 0.8], [1.0, 0.8], [1.0, 1.0], [0.0, 1.0]]], [[[0.0, 0.0], [0.1, 0.0], [0.1, 0.1]]]
+    spec = CameraCreate.model_validate({**BODY, "static_mask": bonnet})
+    assert spec.static_mask_region() is spec.static_mask_region()  # one object, not one per call
+    assert spec.static_mask_region().to_lists() == bonnet
+    assert spec.model_copy(update={"static_mask": logo}).static_mask_region().to_lists() == logo
+    assert spec.model_copy(update={"static_mask": None}).static_mask_region() is None
+    assert CameraCreate.model_construct(**{**BODY, "static_mask": logo}).static_mask_region().to_lists() == logo
+    spec.static_mask = logo
+    assert spec.static_mask_region().to_lists() == logo
+    assert "_static_mask_region" not in spec.model_dump_json()
 
 
 def test_a_bad_static_mask_names_the_polygon_and_vertex_or_the_share(app_client):
