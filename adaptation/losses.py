@@ -249,11 +249,13 @@ def _scene_warp(warp: Callable[[torch.Tensor], Warped], image: torch.Tensor, sce
     keeps): a source is the same camera's frame, so its mask is the target's. What is off the
     scene travels as a fourth channel through the same warp (one sampling, not two); the warp's
     zero padding then reads as scene, so a sample a rounding error past the image's edge keeps
-    the warp's own verdict."""
+    the warp's own verdict. A pixel whose 3 x 3 neighbours' samples touch it is out too: SSIM's
+    window reads them."""
     if scene is None:
         return warp(image)
     both = warp(torch.cat([image, (~scene).to(image.dtype)], dim=1))
-    return Warped(image=both.image[:, :-1], valid=both.valid & (both.image[:, -1:] < 1e-4))
+    touched = F.max_pool2d(both.image[:, -1:], kernel_size=3, stride=1, padding=1)
+    return Warped(image=both.image[:, :-1], valid=both.valid & (touched < 1e-4))
 
 
 def _upsample(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:

@@ -167,6 +167,29 @@ def test_a_warp_that_samples_a_sources_static_mask_does_not_count(plane_triplet)
     assert into_band > 0  # the test sees such pixels
 
 
+@pytest.mark.parametrize("automask", [True, False])
+def test_what_a_source_shows_on_its_static_mask_changes_no_term(plane_triplet, automask: bool) -> None:
+    """The sources' bonnet band holding garbage instead of road: with the mask, the photometric and
+    homography terms are those of the clean sources to the last bit (every sample touching it is
+    out, whatever it shows); without it they differ."""
+    target, sources, K, normal, height = plane_triplet
+    cfg = L.LossConfig(automask=automask, scales=(0,))
+    static = torch.zeros(2, 1, H, W, dtype=torch.bool)
+    static[..., H - 8:, :] = True
+    scene = TripletBatch(frames=torch.rand(2, 3, 3, H, W), K=K, camera_height=height, normal_ref=normal,
+                         static_mask=static).scene
+    garbage = [L.SourceView(image=torch.where(static, torch.rand_like(s.image), s.image), R=s.R, t=s.t)
+               for s in sources]
+    road, sig = [torch.zeros(2, 1, H, W)], [torch.full((2, 1, H, W), 0.5)]
+
+    def terms(views: list[L.SourceView], scene: torch.Tensor | None) -> dict[str, float]:
+        return L.compute_losses(target, views, road, sig, normal, K, height, normal, cfg, scene).as_dict()
+
+    for name in ("photo_depth", "homography"):
+        assert terms(garbage, scene)[name] == terms(sources, scene)[name], name
+        assert terms(garbage, None)[name] != terms(sources, None)[name], name
+
+
 def test_compute_losses_gradients_reach_gamma_and_normal(plane_triplet) -> None:
     target, sources, K, normal, height = plane_triplet
     sigmoid = [s.requires_grad_(True) for s in _pyramid(torch.rand(2, 1, H, W))]
