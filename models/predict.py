@@ -106,6 +106,8 @@ class Prediction:
         model_size: ``(width, height)`` the network ran at.
         plane: the RANSAC fit on the ransac path, else None.
         timings: per-stage wall time.
+        scene: ``(H, W)`` bool, the pixels off the camera's static mask (not ``valid`` on it;
+            the pictures grey gamma there too), None when no mask was given.
     """
 
     gamma: np.ndarray
@@ -118,6 +120,7 @@ class Prediction:
     model_size: tuple[int, int]
     timings: PredictTimings
     plane: PlaneFit | None = None
+    scene: np.ndarray | None = None
 
     @property
     def camera_height(self) -> float:
@@ -288,7 +291,7 @@ def predict_batch(
                 raise
             raise GeometryInputError(f"{e}; the camera's static mask leaves {1 - scene.mean():.0%} of the image "
                                      "out of the road-plane fit") from None
-        predictions.append(dataclasses.replace(pred, timings=_timings(t0, t1, t2, t3)))
+        predictions.append(dataclasses.replace(pred, scene=scene, timings=_timings(t0, t1, t2, t3)))
     return predictions
 
 

@@ -63,7 +63,7 @@ def save_prediction(out: Path, image: np.ndarray, pred: Prediction, *, max_depth
     for name in ("gamma", "depth", "height", "valid"):
         np.save(out / f"{name}.npy", getattr(pred, name))
     cv2.imwrite(str(out / "input.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    save_map_png(out / "gamma.png", pred.gamma, GAMMA_STYLE)
+    save_map_png(out / "gamma.png", pred.gamma, GAMMA_STYLE, pred.scene)  # grey on a static mask only
     save_map_png(out / "depth.png", pred.depth, replace(DEPTH_STYLE, vmax=max_depth), pred.valid)
     save_map_png(out / "height.png", pred.height, HEIGHT_STYLE, pred.valid)
     keep = pred.valid & (np.nan_to_num(pred.depth, nan=np.inf) <= max_depth)

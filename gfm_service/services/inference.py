@@ -176,7 +176,8 @@ def public(result: InferenceResult, outputs: frozenset[MapName], previews: bool,
     pv = None
     if previews:
         p = result.prediction
-        pv = Previews(gamma=png_b64(colourise(p.gamma, GAMMA_STYLE)), depth=png_b64(colourise(p.depth, DEPTH_STYLE, p.valid)),
+        pv = Previews(gamma=png_b64(colourise(p.gamma, GAMMA_STYLE, p.scene)),  # grey on a static mask only
+                      depth=png_b64(colourise(p.depth, DEPTH_STYLE, p.valid)),
                       height=png_b64(colourise(p.height, HEIGHT_STYLE, p.valid)))
     return InferencePublic(
         model_version=result.version_id,

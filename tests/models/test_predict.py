@@ -71,6 +71,8 @@ def test_a_static_mask_is_not_valid_and_changes_nothing_else(model: GfM, image: 
     np.testing.assert_array_equal(masked.gamma, plain.gamma)  # gamma stays the network's, as elsewhere
     np.testing.assert_array_equal(masked.normal, plain.normal)
     np.testing.assert_array_equal(masked.height, masked.gamma * masked.depth)
+    assert plain.scene is None and masked.scene is not None
+    np.testing.assert_array_equal(masked.scene, ~bonnet)
 
 
 def test_the_ransac_path_keeps_the_static_mask_out(image: np.ndarray) -> None:

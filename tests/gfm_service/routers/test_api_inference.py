@@ -6,12 +6,14 @@ import base64
 import io
 import json
 
+import cv2
 import numpy as np
 import pytest
 
 from service_support import H, W, assert_error, check_closed_forms, png
 from gfm_service.schemas.inference import META_HEADER
 from gfm_service.services.encoding import decode_npy_b64
+from models.visualize import INVALID_BGR
 
 
 def _maps(body: dict) -> dict[str, np.ndarray]:
@@ -60,8 +62,9 @@ def test_a_cameras_static_mask_is_not_valid(app_client, camera, synthetic_clip, 
     r = app_client.put("/v1/cameras/masked", json={**synthetic_clip.camera_body(), "static_mask": bonnet})
     assert r.status_code in (200, 201), r.text
     image = {"image": ("f.png", png(synthetic_clip.images[0]))}
-    plain = app_client.post("/v1/infer", files=image, data={"camera_id": camera, "output_size": output_size}).json()
-    body = app_client.post("/v1/infer", files=image, data={"camera_id": "masked", "output_size": output_size}).json()
+    form = {"output_size": output_size, "previews": "true"}
+    plain = app_client.post("/v1/infer", files=image, data={"camera_id": camera, **form}).json()
+    body = app_client.post("/v1/infer", files=image, data={"camera_id": "masked", **form}).json()
     assert plain["static_mask_applied"] is False and body["static_mask_applied"] is True
     before, after = _maps(plain), _maps(body)
     rows = (np.arange(body["height"]) + 0.5) / body["height"] >= 0.75
@@ -71,6 +74,10 @@ def test_a_cameras_static_mask_is_not_valid(app_client, camera, synthetic_clip, 
     np.testing.assert_array_equal(after["depth"][~rows], before["depth"][~rows])
     np.testing.assert_array_equal(after["gamma"], before["gamma"])
     check_closed_forms(body, after)
+    grey = [cv2.imdecode(np.frombuffer(base64.b64decode(b["previews"]["gamma"]), np.uint8), cv2.IMREAD_COLOR)
+            for b in (plain, body)]
+    assert (grey[1][rows] == INVALID_BGR).all() and not (grey[0][rows] == INVALID_BGR).all(axis=-1).all()
+    np.testing.assert_array_equal(grey[1][~rows], grey[0][~rows])  # the picture greys the bonnet, nothing else
 
 
 def test_infer_outputs_subset_and_explicit_version(app_client, camera, synthetic_clip):
