@@ -123,6 +123,13 @@ def test_console_end_to_end(server: LiveServer, browser: BrowserContext, synthet
     cam = api.get("/v1/cameras/cam")
     assert (cam["intrinsics"]["width"], cam["intrinsics"]["fx"]) == (W, pytest.approx(K[0, 0]))
     assert cam["normal_ref"] == pytest.approx(synthetic_clip.normal, abs=1e-6)
+    expect(page.get_by_text("Static mask")).to_be_visible()
+    body = {k: cam[k] for k in ("intrinsics", "camera_height", "mounting")}
+    logo = [[[0.0, 0.0], [0.05, 0.0], [0.05, 0.05]], [[0.95, 0.0], [1.0, 0.0], [1.0, 0.05]]]
+    assert api.http.put("/v1/cameras/cam", json={**body, "static_mask": logo}).status_code == 200
+    page.reload()
+    expect(page.get_by_text("2 polygons (no pose, loss, gate check or depth there)")).to_be_visible()
+    assert api.http.put("/v1/cameras/cam", json=body).status_code == 200  # the rest runs as registered
 
     # a few stream frames: the page shows the buffer fill and the last frame under its gamma
     for img in synthetic_clip.images[:3]:

@@ -76,6 +76,7 @@ export async function detail(ctx, id) {
         ["Camera height", metres(cam.camera_height)],
         ["Mounting", mounting],
         ["Road normal (reference)", `[${cam.normal_ref.map((v) => fmt(v, 3)).join(", ")}]`],
+        ["Static mask", staticMask(cam.static_mask)],
         ["Production version", versionLink(cam.production_version) ],
         ["Online adaptation", cam.online.every ? `every ${cam.online.effective_every} frames` +
           (cam.online.backed_off ? ` (backed off after ${cam.online.consecutive_rejections} rejections)` : "") : "off"],
@@ -87,6 +88,10 @@ export async function detail(ctx, id) {
     ctx.isAdmin ? uploadForm(ctx, cam.id) : null);
   if (frames && frames.count) await lastFrame(ctx, cam.id, frames.data[frames.count - 1], picture);
 }
+
+// the polygons where the camera sees no scene (bonnet, logos): no pose, loss, gate or depth there
+const staticMask = (polygons) => !polygons ? "none"
+  : `${polygons.length} polygon${polygons.length > 1 ? "s" : ""} (no pose, loss, gate check or depth there)`;
 
 async function lastFrame(ctx, cameraId, frame, into) {
   const image = await blob(`/v1/cameras/${encodeURIComponent(cameraId)}/frames/${frame.id}/image`, { signal: ctx.signal });
