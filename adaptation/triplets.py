@@ -332,7 +332,7 @@ def _prepare(clip: ClipFrames, cfg: SourceConfig, progress: Callable[[int, int],
     if cfg.pose_mode is PoseMode.given and clip.poses is None:
         raise GeometryInputError(f"poses: mode 'given' but clip {clip.name} has no poses (use 'estimated')")
     if len(keys) < 3:  # nothing moved (or no texture): no triplet, and no pair to estimate
-        report.update(moving=0, usable=0, corners_still=_image_changes(clip.frames, clip.static_mask, cfg.motion))
+        report.update(moving=0, usable=0)
         return _PreparedClip(frames=clip, keys=keys, poses=None, targets=[], report=report)
     if cfg.pose_mode is PoseMode.given:
         key_poses = np.asarray(clip.poses, dtype=np.float64)[keys]
@@ -347,10 +347,7 @@ def _prepare(clip: ClipFrames, cfg: SourceConfig, progress: Callable[[int, int],
         usable = set(estimated.usable_targets())
         moving = moving_targets(frames, key_poses, cfg.motion, clip.static_mask)
         targets = [t for t in moving if t in usable]
-        summary = estimated.summary()
-        still = 2 * summary["dropped_reasons"].get("static", 0) >= max(summary["pairs"], 1)
-        changes = still and _image_changes(clip.frames, clip.static_mask, cfg.motion)
-        report.update(moving=len(moving), pose_estimation=summary, corners_still=changes)
+        report.update(moving=len(moving), pose_estimation=estimated.summary())
     report["usable"] = len(targets)
     poses = np.full((n, 4, 4), np.nan)
     poses[keys] = key_poses
@@ -414,13 +411,17 @@ class TripletSource:
         return "; ".join(parts)
 
     def _static_hint(self) -> str:
-        """What to do when a clip's frames change but its tracked corners hold still (no keyframes,
-        or most pose pairs dropped as ``static``): most often the camera sees its own bonnet."""
-        still = [c for c in self._clips if c.report.get("corners_still")]
-        if not still:
-            return ""
-        hint = _bonnet_hint(still[0].frames.static_mask)
-        return f". {hint[0].upper()}{hint[1:]}"
+        """What to do when a clip's frames change but its tracked corners hold still (fewer than 3
+        keyframes, or most pose pairs dropped as ``static``): most often the camera sees its own
+        bonnet. Only a refused source asks, so only then is the frame change measured."""
+        for c in self._clips:
+            est = c.report.get("pose_estimation")
+            dropped = est["dropped_reasons"].get("static", 0) if isinstance(est, dict) else 0
+            still = len(c.keys) < 3 or (isinstance(est, dict) and 2 * dropped >= max(est["pairs"], 1))
+            if still and _image_changes(c.frames.frames, c.frames.static_mask, self.cfg.motion):
+                hint = _bonnet_hint(c.frames.static_mask)
+                return f". {hint[0].upper()}{hint[1:]}"
+        return ""
 
     def __len__(self) -> int:
         return len(self.train)

@@ -22,6 +22,7 @@ Writes benchmarks/results/lane-plane/plane_regions.json.
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import replace
 from pathlib import Path
@@ -29,6 +30,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from benchmarks_common import KITTI, RESULTS, synthetic_clip, write_json
+from report.numbers import mean_std
 
 from adaptation.data.clips import Clip, read_clip
 from adaptation.keyframes import KeyframeConfig
@@ -82,9 +84,11 @@ def speed_ratios(clips: list[tuple[Clip, list[int]]], cfg: PoseEstimationConfig)
     if len(per_clip) < 2:
         return pooled
     seeds = [_stats(*one) for one in per_clip]
-    spread = {key: {"mean": float(np.mean(v)), "sd": float(np.std(v, ddof=1))}
-              for key in ("mean", "scale_error_median", "scale_error_p90")
-              if len(v := [s[key] for s in seeds if key in s]) >= 2}
+    spread = {}
+    for key in ("mean", "scale_error_median", "scale_error_p90"):
+        mean, sd, n = mean_std([float(s.get(key, math.nan)) for s in seeds])  # the report's mean and sample sd
+        if n >= 2:
+            spread[key] = {"mean": mean, "sd": sd}
     return {**pooled, "per_world_seed": seeds, "over_world_seeds": spread}
 
 

@@ -271,37 +271,30 @@ def predict_batch(
         out_size = model_size if outs[i] is None else (int(outs[i][0]), int(outs[i][1]))
         out_camera = camera.resized(*out_size)
         scene = None if masks[i] is None else ~masks[i].mask(out_size[1], out_size[0])
-        try:
-            with torch.inference_mode():
-                if gamma_b is None:
-                    depth = _np(1.0 / _resize(1.0 / depth_b[i:i + 1], out_size))  # depth resized as inverse depth
-                    pred = _from_depth(depth if scene is None else np.where(scene, depth, np.nan), out_camera, path,
-                                       model_size, ransac, up)
-                else:
-                    gamma = _resize(gamma_b[i:i + 1], out_size)
-                    normal = normal_b[i:i + 1]
-                    depth_res = depth_from_gamma(gamma, out_camera.K_tensor().to(gamma.device), normal,
-                                                 torch.tensor([out_camera.camera_height], device=gamma.device))
-                    valid = _np(depth_res.valid).astype(bool)
-                    pred = _from_gamma(_np(gamma), _np(depth_res.depth), valid if scene is None else valid & scene,
-                                       normal[0].cpu().numpy().astype(np.float64), out_camera, path, model_size,
-                                       ransac, up)
-        except GeometryInputError as e:  # the ransac path's plane fit can find too little road
-            if scene is None:
-                raise
-            raise GeometryInputError(f"{e}; the camera's static mask leaves {1 - scene.mean():.0%} of the image "
-                                     "out of the road-plane fit") from None
+        with torch.inference_mode():
+            if gamma_b is None:
+                depth = _np(1.0 / _resize(1.0 / depth_b[i:i + 1], out_size))  # depth resized as inverse depth
+                pred = _from_depth(depth, out_camera, path, model_size, ransac, up, scene)
+            else:
+                gamma = _resize(gamma_b[i:i + 1], out_size)
+                normal = normal_b[i:i + 1]
+                depth_res = depth_from_gamma(gamma, out_camera.K_tensor().to(gamma.device), normal,
+                                             torch.tensor([out_camera.camera_height], device=gamma.device))
+                valid = _np(depth_res.valid).astype(bool)
+                pred = _from_gamma(_np(gamma), _np(depth_res.depth), valid if scene is None else valid & scene,
+                                   normal[0].cpu().numpy().astype(np.float64), out_camera, path, model_size,
+                                   ransac, up, scene)
         predictions.append(dataclasses.replace(pred, scene=scene, timings=_timings(t0, t1, t2, t3)))
     return predictions
 
 
 def _from_gamma(gamma: np.ndarray, depth: np.ndarray, valid: np.ndarray, normal: np.ndarray, camera: PinholeCamera,
                 path: GammaPath, model_size: tuple[int, int], ransac: RansacOptions,
-                up: np.ndarray | Sequence[float]) -> Prediction:
+                up: np.ndarray | Sequence[float], scene: np.ndarray | None) -> Prediction:
     """A GfM's maps at the output size: the direct path, or its own depth through RANSAC."""
     depth = np.where(valid, depth, np.nan)  # unusable where not valid
     if path is GammaPath.RANSAC:
-        return _from_depth(depth, camera, path, model_size, ransac, up)
+        return _from_depth(depth, camera, path, model_size, ransac, up, scene)
     depth = depth.astype(np.float32)
     return Prediction(
         gamma=gamma.astype(np.float32), depth=depth, height=(gamma * depth).astype(np.float32), valid=valid,
@@ -309,11 +302,20 @@ def _from_gamma(gamma: np.ndarray, depth: np.ndarray, valid: np.ndarray, normal:
     )
 
 
-def _from_depth(depth: np.ndarray, camera: PinholeCamera, path: GammaPath,
-                model_size: tuple[int, int], ransac: RansacOptions, up: np.ndarray | Sequence[float]) -> Prediction:
-    """The ransac path: gamma from the RANSAC road plane of a depth map at the output size."""
-    fit = gamma_from_depth_ransac(depth.astype(np.float64), camera.K, max_depth=ransac.max_depth,
-                                  iterations=ransac.iterations, threshold=ransac.threshold, seed=ransac.seed, up=up)
+def _from_depth(depth: np.ndarray, camera: PinholeCamera, path: GammaPath, model_size: tuple[int, int],
+                ransac: RansacOptions, up: np.ndarray | Sequence[float], scene: np.ndarray | None) -> Prediction:
+    """The ransac path: gamma from the RANSAC road plane of a depth map at the output size, with no
+    depth (so no plane sample) off ``scene``."""
+    if scene is not None:
+        depth = np.where(scene, depth, np.nan)
+    try:
+        fit = gamma_from_depth_ransac(depth.astype(np.float64), camera.K, max_depth=ransac.max_depth,
+                                      iterations=ransac.iterations, threshold=ransac.threshold, seed=ransac.seed, up=up)
+    except GeometryInputError as e:  # too little road for the plane: say what the mask took
+        if scene is None:
+            raise
+        raise GeometryInputError(f"{e}; the camera's static mask leaves {1 - scene.mean():.0%} of the image "
+                                 "out of the road-plane fit") from None
     gamma = fit.gamma.astype(np.float32)
     depth = np.where(fit.valid, depth, np.nan).astype(np.float32)
     return Prediction(

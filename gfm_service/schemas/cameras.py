@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Annotated
 
-from pydantic import BaseModel, Field, PrivateAttr, ValidationError, model_validator
+from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from gfm_service.schemas.common import MAX_DIM, FiniteFloat, Strict
 from models.camera import PinholeCamera, mounting_normal
@@ -195,21 +195,15 @@ class CameraCreate(Strict):
         0, ge=0, le=1_000_000, description="start a stream adaptation job every N new frames (0: off)"
     )
     static_mask: StaticMaskPolygons | None = None
-    _static_mask_region: StaticMask | None = PrivateAttr(None)
 
     def static_mask_region(self) -> StaticMask | None:
-        """The library's form of ``static_mask`` (None without one): the one built at validation,
-        rebuilt if the field has changed since (a copy with an update, an assignment)."""
-        if self.static_mask is None:
-            return None
-        region = self._static_mask_region
-        if region is None or region.to_lists() != self.static_mask:
-            region = self._static_mask_region = StaticMask.from_lists(self.static_mask)
-        return region
+        """The library's form of ``static_mask`` (None without one), built from the field as it is
+        now (about 20 us for a bonnet: its coverage raster is cached)."""
+        return None if self.static_mask is None else StaticMask.from_lists(self.static_mask)
 
     @model_validator(mode="after")
     def _static_mask(self) -> "CameraCreate":
-        self.static_mask_region()  # the library's rules (GeometryInputError is a ValueError: a 422), built once
+        self.static_mask_region()  # the library's rules (GeometryInputError is a ValueError: a 422)
         return self
 
     @model_validator(mode="after")

@@ -65,18 +65,16 @@ def test_a_static_mask_is_stored_with_the_camera(app_client):
 
 
 def test_the_static_mask_region_follows_the_field() -> None:
-    """Built once at validation, and never stale: a copy with another mask, an assignment, or a
-    record built without validation reads its own field."""
+    """Never stale: a copy with another mask, an assignment, or a record built without validation
+    reads its own field."""
     bonnet, logo = [[[0.0, 0.8], [1.0, 0.8], [1.0, 1.0], [0.0, 1.0]]], [[[0.0, 0.0], [0.1, 0.0], [0.1, 0.1]]]
     spec = CameraCreate.model_validate({**BODY, "static_mask": bonnet})
-    assert spec.static_mask_region() is spec.static_mask_region()  # one object, not one per call
     assert spec.static_mask_region().to_lists() == bonnet
     assert spec.model_copy(update={"static_mask": logo}).static_mask_region().to_lists() == logo
     assert spec.model_copy(update={"static_mask": None}).static_mask_region() is None
     assert CameraCreate.model_construct(**{**BODY, "static_mask": logo}).static_mask_region().to_lists() == logo
     spec.static_mask = logo
     assert spec.static_mask_region().to_lists() == logo
-    assert "_static_mask_region" not in spec.model_dump_json()
 
 
 def test_a_bad_static_mask_names_the_polygon_and_vertex_or_the_share(app_client):
