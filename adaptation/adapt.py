@@ -233,8 +233,10 @@ def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
     # what the step starts from, for a candidate that keeps only part of it
     initial = ({n: p.detach().clone() for n, p in model.named_parameters() if p.requires_grad}
                if cfg.step_weight < 1 else None)
+    # L_keep's reference: the parent as it is, frozen, beside the copy being trained
+    frozen = copy.deepcopy(parent).to(device).eval() if cfg.loss.w_keep > 0 else None
     summary = train(
-        model, source, cfg.effective_train(), self_supervised_step(model, cfg.loss, posenet),
+        model, source, cfg.effective_train(), self_supervised_step(model, cfg.loss, posenet, frozen),
         extra=posenet,
         callbacks=callbacks, should_stop=should_stop,
     )

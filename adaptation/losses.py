@@ -40,6 +40,7 @@ from models.checks import GeometryInputError, check_shape
 __all__ = [
     "LossConfig",
     "LossTerms",
+    "ParentView",
     "SourceView",
     "compute_depth_losses",
     "compute_losses",
@@ -47,6 +48,7 @@ __all__ = [
     "road_gamma_trend",
     "normal_loss",
     "smoothness_loss",
+    "unobservable_pixels",
 ]
 
 
@@ -65,6 +67,15 @@ class LossConfig:
         w_pose_anchor: weight of ``L_anchor``, the mean L1 distance (m) between the
             PoseNet-corrected translation and the batch's fixed metric poses (learned-pose
             mode only).
+        w_keep: weight of ``L_keep``, the mean ``|h_c / d - h_c / d_parent|`` on the pixels the clip
+            cannot see the depth of (:func:`unobservable_pixels`: the parent's depth moves them
+            under ``keep_parallax_px`` in every source). The photometric loss is flat in depth
+            there, so without it they drift with what the network learns elsewhere (far structure
+            pulled to 0.4 x its depth on a creeping queue). Depth, not gamma: gamma is the depth
+            seen through the normal, which the road does show, so it stays free to follow a
+            corrected normal. 0: the paper's objective.
+        keep_parallax_px: parallax (px, at the training resolution) under which a pixel's depth
+            counts as unseen by the clip.
         theta_thres_deg: hinge angle of ``L_norm`` (degrees).
         ssim_alpha: SSIM weight inside ``pe`` (the L1 weight is ``1 - ssim_alpha``).
         use_homography_loss: include ``L_homo``. On by default in every pose mode: it is
@@ -80,6 +91,8 @@ class LossConfig:
     w_smooth: float = 0.01
     w_pose_anchor: float = 0.1
     w_plane: float = 0.3
+    w_keep: float = 0.0
+    keep_parallax_px: float = 1.0
     theta_thres_deg: float = 5.0
     ssim_alpha: float = 0.85
     use_homography_loss: bool = True
@@ -89,7 +102,7 @@ class LossConfig:
     max_depth: float = geometry.DEFAULT_MAX_DEPTH
 
     def __post_init__(self) -> None:
-        for name in ("w_homo", "w_norm", "w_smooth", "w_pose_anchor"):
+        for name in ("w_homo", "w_norm", "w_smooth", "w_pose_anchor", "w_keep", "keep_parallax_px"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"LossConfig.{name}: must be a finite number >= 0, got {value}")
@@ -119,6 +132,19 @@ class SourceView:
 
 
 @dataclass(frozen=True)
+class ParentView:
+    """The parent's prediction of the batch's targets (detached): what ``L_keep`` holds the
+    pixels the clip cannot see the depth of to.
+
+    Attributes:
+        depth: ``(B, 1, H, W)`` the parent's depth (m) at the target's size. It also decides which
+            pixels those are (the candidate's own depth would let it drift out of them).
+    """
+
+    depth: torch.Tensor
+
+
+@dataclass(frozen=True)
 class LossTerms:
     """The objective and its parts.
 
@@ -129,6 +155,8 @@ class LossTerms:
         normal: ``L_norm`` (batch mean).
         plane: ``L_plane`` (0 when ``w_plane`` is 0).
         pose_anchor: ``L_anchor`` (0 without a PoseNet).
+        keep: ``L_keep`` (0 without a reference).
+        keep_fraction: fraction of the pixels ``L_keep`` holds to the reference.
         smooth: ``L_smooth`` (Monodepth2 scale weighting, mean over scales).
         valid_fraction: fraction of pixels used by the first scale's depth-path
             photometric term (in-image and not auto-masked).
@@ -142,6 +170,8 @@ class LossTerms:
     valid_fraction: float
     pose_anchor: float = 0.0
     plane: float = 0.0
+    keep: float = 0.0
+    keep_fraction: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         """All terms as floats, for logging."""
@@ -154,6 +184,8 @@ class LossTerms:
             "pose_anchor": self.pose_anchor,
             "smooth": self.smooth,
             "valid_fraction": self.valid_fraction,
+            "keep": self.keep,
+            "keep_fraction": self.keep_fraction,
         }
 
 
@@ -303,6 +335,28 @@ def depth_path_errors(
             for s in cfg.scales]
 
 
+def unobservable_pixels(depth: torch.Tensor, K: torch.Tensor, sources: Sequence[SourceView],
+                        max_parallax_px: float) -> torch.Tensor:
+    """``(B, 1, H, W)`` bool: the pixels whose ``depth`` moves their image under
+    ``max_parallax_px`` in every source (:func:`models.geometry.depth_parallax`), so that the
+    photometric loss cannot tell it from a farther one."""
+    parallax = torch.stack([geometry.depth_parallax(depth, K, src.R, src.t) for src in sources])
+    return parallax.amin(dim=0) < max_parallax_px
+
+
+def _keep_loss(depth: torch.Tensor, parent: ParentView, K: torch.Tensor, camera_height: torch.Tensor,
+               sources: Sequence[SourceView], cfg: LossConfig, scene: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``L_keep`` of the candidate's full-size ``depth`` and the pixels it holds (:attr:`LossConfig.w_keep`):
+    inverse depth in units of the camera height, ``h_c / d = gamma - n . r``, so gamma's scale
+    (log depth would weigh a pixel 50 m away 30 times one at 1.65 m)."""
+    held = unobservable_pixels(parent.depth, K, [SourceView(s.image, s.R.detach(), s.t.detach()) for s in sources],
+                               cfg.keep_parallax_px)
+    if scene is not None:
+        held = held & scene
+    height = camera_height.view(-1, 1, 1, 1)
+    return masked_mean((height / depth - height / parent.depth).abs(), held), held
+
+
 def road_gamma_trend(gamma: torch.Tensor, K: torch.Tensor, weight: torch.Tensor, robust_scale: float = 0.01,
                      iterations: int = 3) -> torch.Tensor:
     """The part of road gamma that is linear in the ray: ``a`` of ``gamma ~ a . r`` on the road.
@@ -407,6 +461,7 @@ def compute_losses(
     normal_ref: torch.Tensor,
     cfg: LossConfig,
     scene: torch.Tensor | None = None,
+    parent: ParentView | None = None,
 ) -> LossTerms:
     """The full self-supervised objective for one batch.
 
@@ -425,6 +480,8 @@ def compute_losses(
             left out of the photometric, homography and plane terms, and so is a target pixel's
             warp from a source whose sample touches them there (the sources are the same
             camera's frames). None: every pixel.
+        parent: the parent's prediction of ``target``, for ``L_keep`` (None, or ``cfg.w_keep``
+            0: no ``L_keep``).
 
     Returns:
         :class:`LossTerms` (``pose_anchor`` is added by the caller that owns the PoseNet).
@@ -452,6 +509,14 @@ def compute_losses(
     if cfg.w_plane > 0:
         plane = road_gamma_trend(gamma_full, K, mask).norm(dim=1).mean()
         total = total + cfg.w_plane * plane
+    keep = torch.zeros((), dtype=total.dtype, device=total.device)
+    keep_fraction = 0.0
+    if parent is not None and cfg.w_keep > 0:
+        # through the normal as it is (detached): L_keep moves gamma, never the normal the road shows
+        depth = geometry.depth_from_gamma(gamma_full, K, normal_pred.detach(), camera_height, max_depth=cfg.max_depth).depth
+        keep, held = _keep_loss(depth, parent, K, camera_height, sources, cfg, scene)
+        total = total + cfg.w_keep * keep
+        keep_fraction = float(held.float().mean())
     return LossTerms(
         total=total,
         photo_depth=float(photo_depth.detach()),
@@ -460,6 +525,8 @@ def compute_losses(
         smooth=float(smooth.detach()),
         valid_fraction=float(photo[0].valid.float().mean()),
         plane=float(plane.detach()),
+        keep=float(keep.detach()),
+        keep_fraction=keep_fraction,
     )
 
 

@@ -4,6 +4,7 @@
     sources = [(I_s, R, t) for s in (t-1, t+1)]           # the batch's fixed poses, or a PoseNet's
     terms   = compute_losses(I_t, sources, output, ...)   # adaptation.losses
     terms  += w_anchor * |t - t_fixed|                    # PoseNet: a correction of the fixed pose
+    (terms += w_keep * L_keep: the frozen parent's own prediction, where the clip shows no parallax)
     terms.total.backward(); optimizer.step()              # skipped if anything is non-finite
 """
 
@@ -19,6 +20,7 @@ from adaptation.batch import TripletBatch
 from adaptation.losses import (
     LossConfig,
     LossTerms,
+    ParentView,
     PathError,
     SourceView,
     compute_depth_losses,
@@ -28,10 +30,10 @@ from adaptation.losses import (
 from models.depth_net import DepthNetOutput
 from models.gfm import GfMOutput
 from models.checks import GeometryInputError
-from models.geometry import pose_vec_to_matrix
+from models.geometry import depth_from_gamma, pose_vec_to_matrix
 
-__all__ = ["StepResult", "adaptation_step", "apply_update", "compute_step_losses", "losses_of", "photometric_maps", "pose_anchor_loss",
-           "source_views", "train_mode"]
+__all__ = ["StepResult", "adaptation_step", "apply_update", "compute_step_losses", "losses_of", "parent_view", "photometric_maps",
+           "pose_anchor_loss", "source_views", "train_mode"]
 
 
 class _PoseOutput(Protocol):
@@ -95,17 +97,31 @@ def pose_anchor_loss(views: list[SourceView], batch: TripletBatch) -> torch.Tens
     return torch.stack(errors).mean()
 
 
+def parent_view(parent: torch.nn.Module, batch: TripletBatch, cfg: LossConfig) -> ParentView:
+    """The frozen ``parent``'s depth of ``batch.target`` for ``L_keep`` (from its scale-0 gamma and
+    its normal, at the target's size), without a graph. ``parent`` must be in eval mode."""
+    with torch.no_grad():
+        out = parent(batch.target)
+        gamma = torch.nn.functional.interpolate(out.gamma[0], size=batch.target.shape[-2:], mode="bilinear",
+                                                align_corners=False)
+        depth = depth_from_gamma(gamma, batch.K, out.normal, batch.camera_height, max_depth=cfg.max_depth).depth
+    return ParentView(depth=depth)
+
+
 def compute_step_losses(
-    model: torch.nn.Module, batch: TripletBatch, cfg: LossConfig, posenet: torch.nn.Module | None = None
+    model: torch.nn.Module, batch: TripletBatch, cfg: LossConfig, posenet: torch.nn.Module | None = None,
+    parent: torch.nn.Module | None = None,
 ) -> LossTerms:
     """The self-supervised objective of ``model`` on ``batch``, without any update.
 
     Keeps the autograd graph (``adaptation_step`` back-propagates it); wrap the call in
     ``torch.no_grad()`` to score held-out frames. Leaves the modules' train/eval mode alone.
     A depth-only baseline (output :class:`DepthNetOutput`) gets Monodepth2's objective.
-    With a PoseNet, ``cfg.w_pose_anchor`` times :func:`pose_anchor_loss` is added.
+    With a PoseNet, ``cfg.w_pose_anchor`` times :func:`pose_anchor_loss` is added; with a frozen
+    ``parent`` (eval mode) of a GfM and ``cfg.w_keep`` above 0, ``L_keep`` to its prediction.
     """
-    return losses_of(model(batch.target), batch, cfg, posenet)
+    reference = parent_view(parent, batch, cfg) if parent is not None and cfg.w_keep > 0 else None
+    return losses_of(model(batch.target), batch, cfg, posenet, reference)
 
 
 def photometric_maps(output: GfMOutput, batch: TripletBatch, cfg: LossConfig) -> list[PathError]:
@@ -116,7 +132,8 @@ def photometric_maps(output: GfMOutput, batch: TripletBatch, cfg: LossConfig) ->
 
 
 def losses_of(
-    output: GfMOutput | DepthNetOutput, batch: TripletBatch, cfg: LossConfig, posenet: torch.nn.Module | None = None
+    output: GfMOutput | DepthNetOutput, batch: TripletBatch, cfg: LossConfig, posenet: torch.nn.Module | None = None,
+    parent: ParentView | None = None,
 ) -> LossTerms:
     """:func:`compute_step_losses` of a network's ``output`` on ``batch.target``, already computed
     (the gate scores the same forward it reads the road geometry from)."""
@@ -143,6 +160,7 @@ def losses_of(
             normal_ref=batch.normal_ref,
             cfg=cfg,
             scene=batch.scene,
+            parent=parent,
         )
     anchor = pose_anchor_loss(views, batch) if posenet is not None else None
     if anchor is None:
@@ -167,6 +185,7 @@ def adaptation_step(
     posenet: torch.nn.Module | None = None,
     max_grad_norm: float | None = None,
     freeze_batchnorm: bool = True,
+    parent: torch.nn.Module | None = None,
 ) -> StepResult:
     """One self-supervised update of ``model`` (and of ``posenet`` if it is in ``optimizer``).
 
@@ -185,6 +204,7 @@ def adaptation_step(
             right for a model from a trained checkpoint (adaptation batches are a few
             triplets of one camera, too few to re-estimate them), wrong for a freshly
             initialised one. A PoseNet's BatchNorm always trains: it is trained in this run.
+        parent: the frozen network ``model`` started from (eval mode), for ``L_keep``.
 
     Returns:
         :class:`StepResult`.
@@ -192,7 +212,7 @@ def adaptation_step(
     train_mode(model, freeze_batchnorm)
     if posenet is not None:
         train_mode(posenet, freeze_batchnorm=False)  # trained in this run: its statistics too
-    terms = compute_step_losses(model, batch, cfg, posenet)
+    terms = compute_step_losses(model, batch, cfg, posenet, parent)
     return apply_update(terms.total, optimizer, max_grad_norm, terms.as_dict())
 
 

@@ -237,15 +237,15 @@ def supervised_depth_step(model: torch.nn.Module, augment: Augment = base_traini
 
 
 def self_supervised_step(model: torch.nn.Module, loss_cfg: LossConfig,
-                         posenet: torch.nn.Module | None = None) -> StepFn:
+                         posenet: torch.nn.Module | None = None, parent: torch.nn.Module | None = None) -> StepFn:
     """The shared self-supervised `adaptation_step`, on the source's triplets (moved to the
-    model's device)."""
+    model's device); ``parent``: the frozen network it started from, for ``L_keep``."""
     device = next(model.parameters()).device
 
     def step(data: TripletSource, indices: list[int], optimizer: torch.optim.Optimizer,
              generator: torch.Generator, cfg: TrainConfig) -> StepResult:
         return adaptation_step(model, data.batch(indices).to(device), optimizer, loss_cfg, posenet=posenet,
-                               max_grad_norm=cfg.max_grad_norm, freeze_batchnorm=cfg.freeze_batchnorm)
+                               max_grad_norm=cfg.max_grad_norm, freeze_batchnorm=cfg.freeze_batchnorm, parent=parent)
 
     return step
 

@@ -34,7 +34,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
-from benchmarks_common import KITTI, RESULTS, summarise, synthetic_clip, write_json
+from benchmarks_common import KITTI, RESULTS, overrides, summarise, synthetic_clip, write_json
 
 from adaptation.adapt import AdaptConfig, AdaptMode, adapt
 from adaptation.data.clips import Clip, read_clip
@@ -58,11 +58,6 @@ def clips_for(target: str, seed: int, size: tuple[int, int], data: Path, adapt_f
         return kitti.frames(0, 41), kitti.frames(41, 51), EvalConfig(eigen_crop=True)
     return (synthetic_clip(data, target, adapt_frames, 100 + seed, 640, 192),
             synthetic_clip(data, target, 8, 999, 640, 192), EvalConfig())
-
-
-def overrides(items: list[str]) -> dict[str, float]:
-    """``["w_plane=10", ...]`` -> ``{"w_plane": 10.0}`` (numeric fields only)."""
-    return {k: float(v) for k, v in (item.split("=", 1) for item in items)}
 
 
 def verdict(before: dict, after: dict) -> str:
@@ -116,6 +111,7 @@ def run_gfm(checkpoint: Path, target: str, mode: str, seed: int, args: argparse.
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, "version_bytes": version_bytes,
         "loss_curve": [h["total"] for h in outcome.summary.history],
         "photo_curve": [h["photo_depth"] for h in outcome.summary.history],
+        "keep_fraction": sum(h.get("keep_fraction", 0.0) for h in outcome.summary.history) / max(len(outcome.summary.history), 1),
     }
 
 

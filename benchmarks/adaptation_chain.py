@@ -37,12 +37,13 @@ import time
 from pathlib import Path
 
 import torch
-from benchmarks_common import RESULTS, summarise, synthetic_clip, write_json
+from benchmarks_common import RESULTS, overrides, summarise, synthetic_clip, write_json
 
 from adaptation.adapt import LINEAGE_MIN_STEP_WEIGHT, AdaptConfig, AdapterStart, adapt, lineage_step_weight
 from adaptation.batch import TripletBatch
 from adaptation.evaluation.evaluate import EvalConfig, evaluate_model
 from adaptation.gate import GateConfig, reference_batch
+from adaptation.losses import LossConfig
 from adaptation.training import TrainConfig
 from adaptation.triplets import ClipFrames, PoseMode, SourceConfig, StaticClipError, TripletSource
 from models.adapters import Adapter
@@ -56,10 +57,10 @@ def _score(model: torch.nn.Module, clip) -> dict:  # noqa: ANN001
 
 
 def _job(parent: torch.nn.Module, start: AdapterStart | None, clips: list[ClipFrames], size: tuple[int, int],
-         steps: int, seed: int, gate: GateConfig, reference: TripletBatch | None = None,
+         steps: int, seed: int, gate: GateConfig, loss: LossConfig, reference: TripletBatch | None = None,
          step_weight: float = 1.0):  # noqa: ANN202
     source = TripletSource(clips, size, SourceConfig(pose_mode=PoseMode.estimated))
-    cfg = AdaptConfig(train=TrainConfig(steps=steps, seed=seed, checkpoint_every=10**9), gate=gate,
+    cfg = AdaptConfig(train=TrainConfig(steps=steps, seed=seed, checkpoint_every=10**9), loss=loss, gate=gate,
                       step_weight=step_weight)
     return adapt(parent, source, cfg, start=start, reference=reference), source
 
@@ -81,6 +82,7 @@ def main() -> None:
     p.add_argument("--min-step-weight", type=float, default=LINEAGE_MIN_STEP_WEIGHT, metavar="W",
                    help="after n accepted jobs a candidate keeps max(1 / (n + 1), W) of its job's step "
                         "(adaptation.adapt.lineage_step_weight; default: the service's; 1: the whole step)")
+    p.add_argument("--loss", nargs="*", default=[], metavar="FIELD=VALUE", help="LossConfig overrides (ablations)")
     p.add_argument("--no-one-job", action="store_true", help="skip the single job on every chunk")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--data", type=Path, default=Path("runs/bench-data"))
@@ -102,6 +104,7 @@ def main() -> None:
 
     base_score = _score(base, held_out)
     gate = GateConfig(reference_margin=args.reference_margin)
+    loss = LossConfig(**overrides(args.loss))
     production, start, rows, adapted_on, references = base, None, [], [], []
     print(f"base: {base_score}", flush=True)
     for j, chunk in enumerate(chunks):
@@ -114,7 +117,7 @@ def main() -> None:
             weight = lineage_step_weight(len(adapted_on), args.min_step_weight)
             row["step_weight"] = weight
             outcome, source = _job(production, start, [chunk] + [chunks[k] for k in replayed], size, args.steps,
-                                    args.seed + j, gate, reference, weight)
+                                    args.seed + j, gate, loss, reference, weight)
         except StaticClipError as e:
             row.update(refused=str(e), accepted=False, after=row["before"])
             rows.append(row)
@@ -137,18 +140,19 @@ def main() -> None:
     one_job = None
     if not args.no_one_job:
         t0 = time.perf_counter()
-        single, _ = _job(base, None, chunks, size, args.steps * args.jobs, args.seed, gate)
+        single, _ = _job(base, None, chunks, size, args.steps * args.jobs, args.seed, gate, loss)
         one_job = {"candidate": _score(single.model, held_out), "gate_reasons": list(single.gate.reasons),
                    "accepted": single.gate is not None and single.gate.passed, "seconds": time.perf_counter() - t0}
         print(f"one job on every chunk: {one_job}", flush=True)
     tag = f"-replay{args.replay}" if args.replay > 0 else ""
     tag += f"-ref{args.reference}-m{args.reference_margin:g}" if args.reference > 0 else ""
     tag += f"-msw{args.min_step_weight:g}" if args.min_step_weight < 1 else ""
+    tag += "".join(f"-{item}" for item in args.loss)
     write_json(args.out / f"{args.domain}-seed{args.seed}{tag}.json", {
         "domain": args.domain, "frames": args.frames, "jobs": args.jobs, "steps_per_job": args.steps, "replay": args.replay,
         "reference": args.reference,
         "reference_margin": args.reference_margin if math.isfinite(args.reference_margin) else None,
-        "seed": args.seed, "min_step_weight": args.min_step_weight,
+        "seed": args.seed, "min_step_weight": args.min_step_weight, "loss_overrides": args.loss,
         "base": base_score, "chain": rows, "one_job": one_job,
         "final_production": rows[-1]["after"] if rows else base_score})
 

@@ -26,6 +26,11 @@ def synthetic_clip(root: Path, domain: str, frames: int, seed: int, width: int, 
                                         seed, width, height))
 
 
+def overrides(items: list[str]) -> dict[str, float]:
+    """``["w_plane=10", ...]`` -> ``{"w_plane": 10.0}`` (numeric fields only)."""
+    return {k: float(v) for k, v in (item.split("=", 1) for item in items)}
+
+
 def summarise(report: EvaluationReport) -> dict[str, object]:
     """The headline figures: overall (80 m cap) and <= 20 m, metric depth and gamma."""
     out: dict[str, object] = {"frames": report.frames, "gt_gamma": report.gt_gamma,

@@ -43,6 +43,7 @@ __all__ = [
     "DepthResult",
     "backproject",
     "depth_from_gamma",
+    "depth_parallax",
     "gamma_from_depth",
     "height_from_gamma",
     "local_normals",
@@ -463,6 +464,43 @@ def residual_parallax_flow(
     grid = pixel_grid(gamma.shape[-2], gamma.shape[-1], device=gamma.device, dtype=gamma.dtype)
     q = grid - gamma / h_s.view(-1, 1, 1, 1) * epipole_h  # (B, 3, H, W), q_z = 1 - a
     return _dehomogenise(q) - grid[:, :2]
+
+
+def depth_parallax(depth: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """How far (px) a pixel's depth moves its image in the source: the distance between where
+    its point lands, ``proj(K (R d r + t))``, and where a point at infinity on the same ray
+    lands, ``proj(K R r)``. Under a pixel, a photometric loss barely tells that depth from any
+    farther one (a camera creeping past far buildings, the pixels near the focus of expansion).
+
+    Args:
+        depth: ``(B, 1, H, W)`` target z-depth (m), > 0.
+        K: ``(B, 3, 3)`` intrinsics of target and source (px).
+        R: ``(B, 3, 3)``, t: ``(B, 3)`` pose target -> source, ``P_s = R P_t + t`` (m).
+
+    Returns:
+        ``(B, 1, H, W)`` parallax (px); ``inf`` where the point is within 1 mm of the source
+        camera's plane or behind it (the depth then decides whether it is seen at all).
+
+    Convention:
+        A sideways translation ``t = [-b, 0, 0]`` with ``R = I`` gives ``f_x b / d`` exactly.
+
+    Example:
+        >>> K = torch.tensor([[[100.0, 0.0, 32.0], [0.0, 90.0, 12.0], [0.0, 0.0, 1.0]]])
+        >>> p = depth_parallax(torch.full((1, 1, 24, 64), 10.0), K, torch.eye(3)[None], torch.tensor([[-0.5, 0.0, 0.0]]))
+        >>> round(p.max().item(), 4)
+        5.0
+    """
+    _check_map(depth, "depth")
+    check_intrinsics(K)
+    _check_pose(R, t)
+    check_same_batch(("depth", depth), ("K", K), ("R", R))
+    check_same_dtype(("depth", depth), ("K", K), ("R", R), ("t", t))
+    rays = torch.einsum("bij,bjhw->bihw", R, pixel_rays(K, depth.shape[-2], depth.shape[-1]))  # R r
+    points = depth * rays + t.view(-1, 3, 1, 1)  # R d r + t
+    moved = project_points(points, K) - project_points(rays, K)
+    parallax = moved.norm(dim=1, keepdim=True)
+    in_front = (points[:, 2:3] > 1e-3) & (rays[:, 2:3] > 0)
+    return torch.where(in_front, parallax, torch.full_like(parallax, float("inf")))
 
 
 def project_points(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:

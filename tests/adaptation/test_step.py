@@ -183,3 +183,33 @@ def test_a_fresh_posenet_starts_at_the_fixed_poses(make_triplet_batch) -> None:
         assert float((view.t - t_fixed).abs().max()) < 0.05
         assert float((view.R - R_fixed).abs().max()) < 0.05
         assert not torch.equal(view.t, t_fixed)  # and it is a correction, not a copy
+
+
+def test_keep_holds_the_model_to_its_frozen_parent(make_triplet_batch) -> None:
+    """``L_keep`` is exactly 0 for the parent itself and positive once the model has moved, on
+    the pixels whose parent depth gives the batch's motion under a pixel of parallax; with
+    ``w_keep`` 0 the parent changes nothing, and a step pulls a moved model back towards it."""
+    import copy
+
+    from adaptation.losses import unobservable_pixels
+    from adaptation.step import parent_view
+
+    torch.manual_seed(0)
+    batch, cfg = make_triplet_batch(), LossConfig(automask=False, w_keep=1.0, keep_parallax_px=4.0)
+    parent = FakeGfM().eval()
+    model = copy.deepcopy(parent)
+    view = parent_view(parent, batch, cfg)
+    held = unobservable_pixels(view.depth, batch.K, source_views(batch), cfg.keep_parallax_px)
+    assert 0 < held.float().mean() < 1
+    same = compute_step_losses(model, batch, cfg, parent=parent)
+    assert same.keep == 0.0 and same.keep_fraction == pytest.approx(float(held.float().mean()))
+    with torch.no_grad():
+        model.conv.bias += 0.5
+    moved = compute_step_losses(model, batch, cfg, parent=parent)
+    assert moved.keep > 0
+    off = compute_step_losses(model, batch, replace(cfg, w_keep=0.0), parent=parent)
+    assert off.keep == 0.0 and torch.equal(off.total, compute_step_losses(model, batch, replace(cfg, w_keep=0.0)).total)
+    optimizer = torch.optim.SGD(model.parameters(), lr=1e-4)
+    before = float(model.conv.bias.detach())
+    adaptation_step(model, batch, optimizer, replace(cfg, w_keep=1e3), parent=parent)
+    assert abs(float((model.conv.bias - parent.conv.bias).detach())) < abs(before - float(parent.conv.bias.detach()))

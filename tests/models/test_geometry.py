@@ -256,6 +256,39 @@ def test_residual_flow_guard_singular_denominator() -> None:
     assert torch.isfinite(flow).all() and flow.abs().max() > 1e5
 
 
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_depth_parallax_is_the_distance_to_the_point_at_infinity(dtype: torch.dtype) -> None:
+    """Against the projections computed directly: where the point lands and where the point
+    at infinity on its ray lands (rotation only), for random poses and depths."""
+    s = RandomScene(3, dtype, seed=11)
+    truth, z_s = s.source_pixels(s.points())
+    rays = torch.einsum("bij,bjhw->bihw", s.R, G.pixel_rays(s.K, H, W))
+    at_infinity = G.project_points(rays, s.K)
+    parallax = G.depth_parallax(s.depth, s.K, s.R, s.t)
+    assert parallax.shape == (3, 1, H, W)
+    seen = z_s > 1e-3
+    expected = (truth - at_infinity).norm(dim=1, keepdim=True)
+    assert (parallax[seen] - expected[seen]).abs().max() < 10 * TOL[dtype]["px"]
+    assert torch.isinf(parallax[~seen]).all()
+
+
+def test_depth_parallax_closed_forms() -> None:
+    """Sideways: ``f_x b / d`` at every pixel; forward by ``t_z``: the pixel's offset from the
+    principal point times ``t_z / (d - t_z)``; no translation: 0; behind the source: inf."""
+    K, eye = intrinsics(), torch.eye(3, dtype=torch.float64)[None]
+    depth = 2.0 + 30.0 * torch.rand(1, 1, H, W, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    sideways = G.depth_parallax(depth, K, eye, torch.tensor([[-0.4, 0.0, 0.0]], dtype=torch.float64))
+    torch.testing.assert_close(sideways, FX * 0.4 / depth, rtol=1e-12, atol=1e-12)
+    forward = G.depth_parallax(depth, K, eye, torch.tensor([[0.0, 0.0, -1.5]], dtype=torch.float64))
+    grid = G.pixel_grid(H, W, dtype=torch.float64)[:, :2] - torch.tensor([CX, CY], dtype=torch.float64).view(1, 2, 1, 1)
+    torch.testing.assert_close(forward, grid.norm(dim=1, keepdim=True) * 1.5 / (depth - 1.5), rtol=1e-10, atol=1e-10)
+    rotation = axis_angle_to_rotation_matrix(torch.tensor([[0.02, -0.03, 0.01]], dtype=torch.float64))
+    assert G.depth_parallax(depth, K, rotation, torch.zeros(1, 3, dtype=torch.float64)).abs().max() < 1e-10
+    behind = G.depth_parallax(torch.full((1, 1, H, W), 1.0, dtype=torch.float64), K, eye,
+                              torch.tensor([[0.0, 0.0, -2.0]], dtype=torch.float64))
+    assert torch.isinf(behind).all()
+
+
 def test_relative_pose_pin_and_inverse() -> None:
     T_w_tgt = torch.eye(4, dtype=torch.float64)[None]
     T_w_src = torch.eye(4, dtype=torch.float64)[None].clone()
