@@ -67,13 +67,13 @@ class LossConfig:
         w_pose_anchor: weight of ``L_anchor``, the mean L1 distance (m) between the
             PoseNet-corrected translation and the batch's fixed metric poses (learned-pose
             mode only).
-        w_keep: weight of ``L_keep``, the mean ``|h_c / d - h_c / d_parent|`` on the pixels the clip
-            cannot see the depth of (:func:`unobservable_pixels`: the parent's depth moves them
-            under ``keep_parallax_px`` in every source). The photometric loss is flat in depth
-            there, so without it they drift with what the network learns elsewhere (far structure
-            pulled to 0.4 x its depth on a creeping queue). Depth, not gamma: gamma is the depth
-            seen through the normal, which the road does show, so it stays free to follow a
-            corrected normal. 0: the paper's objective.
+        w_keep: weight of ``L_keep``, the mean L1 distance between the decoder's scale-0 sigmoid
+            map (signed-log gamma) and the frozen parent's, on the pixels the clip cannot see the
+            depth of (:func:`unobservable_pixels`: the parent's depth moves them under
+            ``keep_parallax_px`` in every source). The photometric loss is flat in depth there, so
+            without it they drift with what the network learns elsewhere (far structure pulled
+            to 0.4 x its depth on a creeping queue). 0 (the default): the paper's objective;
+            what 1 gains and costs is in ``benchmarks/results/keep/``.
         keep_parallax_px: parallax (px, at the training resolution) under which a pixel's depth
             counts as unseen by the clip.
         theta_thres_deg: hinge angle of ``L_norm`` (degrees).
@@ -137,10 +137,12 @@ class ParentView:
     pixels the clip cannot see the depth of to.
 
     Attributes:
-        depth: ``(B, 1, H, W)`` the parent's depth (m) at the target's size. It also decides which
+        sigmoid: ``(B, 1, H, W)`` the parent decoder's scale-0 sigmoid map (signed-log gamma).
+        depth: ``(B, 1, H, W)`` the parent's depth (m) at the target's size: it decides which
             pixels those are (the candidate's own depth would let it drift out of them).
     """
 
+    sigmoid: torch.Tensor
     depth: torch.Tensor
 
 
@@ -344,17 +346,14 @@ def unobservable_pixels(depth: torch.Tensor, K: torch.Tensor, sources: Sequence[
     return parallax.amin(dim=0) < max_parallax_px
 
 
-def _keep_loss(depth: torch.Tensor, parent: ParentView, K: torch.Tensor, camera_height: torch.Tensor,
-               sources: Sequence[SourceView], cfg: LossConfig, scene: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-    """``L_keep`` of the candidate's full-size ``depth`` and the pixels it holds (:attr:`LossConfig.w_keep`):
-    inverse depth in units of the camera height, ``h_c / d = gamma - n . r``, so gamma's scale
-    (log depth would weigh a pixel 50 m away 30 times one at 1.65 m)."""
+def _keep_loss(sigmoid: torch.Tensor, parent: ParentView, K: torch.Tensor, sources: Sequence[SourceView],
+               cfg: LossConfig, scene: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``L_keep`` of the candidate's scale-0 ``sigmoid`` and the pixels it holds (:attr:`LossConfig.w_keep`)."""
     held = unobservable_pixels(parent.depth, K, [SourceView(s.image, s.R.detach(), s.t.detach()) for s in sources],
                                cfg.keep_parallax_px)
     if scene is not None:
         held = held & scene
-    height = camera_height.view(-1, 1, 1, 1)
-    return masked_mean((height / depth - height / parent.depth).abs(), held), held
+    return masked_mean((_upsample(sigmoid, parent.sigmoid) - parent.sigmoid).abs(), held), held
 
 
 def road_gamma_trend(gamma: torch.Tensor, K: torch.Tensor, weight: torch.Tensor, robust_scale: float = 0.01,
@@ -512,9 +511,7 @@ def compute_losses(
     keep = torch.zeros((), dtype=total.dtype, device=total.device)
     keep_fraction = 0.0
     if parent is not None and cfg.w_keep > 0:
-        # through the normal as it is (detached): L_keep moves gamma, never the normal the road shows
-        depth = geometry.depth_from_gamma(gamma_full, K, normal_pred.detach(), camera_height, max_depth=cfg.max_depth).depth
-        keep, held = _keep_loss(depth, parent, K, camera_height, sources, cfg, scene)
+        keep, held = _keep_loss(sigmoid[0], parent, K, sources, cfg, scene)
         total = total + cfg.w_keep * keep
         keep_fraction = float(held.float().mean())
     return LossTerms(

@@ -98,14 +98,14 @@ def pose_anchor_loss(views: list[SourceView], batch: TripletBatch) -> torch.Tens
 
 
 def parent_view(parent: torch.nn.Module, batch: TripletBatch, cfg: LossConfig) -> ParentView:
-    """The frozen ``parent``'s depth of ``batch.target`` for ``L_keep`` (from its scale-0 gamma and
-    its normal, at the target's size), without a graph. ``parent`` must be in eval mode."""
+    """The frozen ``parent``'s prediction of ``batch.target`` for ``L_keep``, without a graph: its
+    scale-0 sigmoid and its depth at the target's size. ``parent`` must be in eval mode."""
     with torch.no_grad():
         out = parent(batch.target)
         gamma = torch.nn.functional.interpolate(out.gamma[0], size=batch.target.shape[-2:], mode="bilinear",
                                                 align_corners=False)
         depth = depth_from_gamma(gamma, batch.K, out.normal, batch.camera_height, max_depth=cfg.max_depth).depth
-    return ParentView(depth=depth)
+    return ParentView(sigmoid=out.sigmoid[0], depth=depth)
 
 
 def compute_step_losses(

@@ -244,12 +244,12 @@ def test_road_gamma_trend_finds_the_plane_behind_a_re_expressed_gamma() -> None:
 # --------------------------------------------------------------------------- L_keep
 
 
-def test_keep_holds_to_the_parents_depth_exactly_the_pixels_without_parallax(plane_triplet) -> None:
+def test_keep_holds_to_the_parent_exactly_the_pixels_without_parallax(plane_triplet) -> None:
     """The parent puts the left half of the frame 70 m away (under a pixel of parallax in either
     source) and the right half 3 m away (parallax but for a few pixels at the focus of
-    expansion): a depth change where the parallax is over a pixel costs nothing in ``L_keep``, one
-    of 0.01 in ``h_c / d`` where it is under costs 0.01, and the gradient reaches only those
-    pixels. The other terms do not change; ``w_keep`` 0 changes nothing."""
+    expansion): a change of the prediction where the parallax is over a pixel costs nothing in
+    ``L_keep``, one of 0.1 in sigmoid space where it is under costs 0.1, and the gradient reaches
+    only those pixels. The other terms do not change; ``w_keep`` 0 changes nothing."""
     target, sources, K, normal, height = plane_triplet
     depth = torch.full((2, 1, H, W), 3.0)
     depth[..., : W // 2] = 70.0
@@ -257,59 +257,44 @@ def test_keep_holds_to_the_parents_depth_exactly_the_pixels_without_parallax(pla
     parallax = torch.minimum(*[G.depth_parallax(depth, K, s.R, s.t) for s in sources])
     assert torch.equal(held, parallax < 1.0) and held[..., : W // 2].all()
     assert held[..., W // 2:].float().mean() < 0.05
-    parent = L.ParentView(depth=depth)
+    parent = L.ParentView(sigmoid=torch.full((2, 1, H, W), 0.4), depth=depth)
     cfg = L.LossConfig(w_keep=2.0, scales=(0,), automask=False)  # no tie-breaking noise: totals compare exactly
+    gamma = [torch.zeros(2, 1, H, W)]
 
-    def terms(candidate_depth: torch.Tensor, parent: L.ParentView | None, config: L.LossConfig = cfg) -> L.LossTerms:
-        gamma = G.gamma_from_depth(candidate_depth, K, normal, height)
-        return L.compute_losses(target, sources, [gamma], [torch.full_like(gamma, 0.5)], normal, K, height, normal,
-                                config, parent=parent)
+    def terms(sigmoid: torch.Tensor, parent: L.ParentView | None, config: L.LossConfig = cfg) -> L.LossTerms:
+        return L.compute_losses(target, sources, gamma, [sigmoid], normal, K, height, normal, config, parent=parent)
 
-    seen = terms(torch.where(held, depth, 1.5 * depth), parent)
-    assert seen.keep == pytest.approx(0.0, abs=1e-5) and seen.keep_fraction == held.float().mean().item()
-    h = height.view(-1, 1, 1, 1)
-    moved_depth = torch.where(held, h / (h / depth + 0.01), depth)
-    moved, without = terms(moved_depth, parent), terms(moved_depth, None)
-    assert moved.keep == pytest.approx(0.01, rel=1e-3)
-    assert moved.total.item() == pytest.approx(without.total.item() + 2.0 * moved.keep, rel=1e-5)
+    seen = terms(torch.where(held, parent.sigmoid, parent.sigmoid + 0.3), parent)
+    assert seen.keep == 0.0 and seen.keep_fraction == held.float().mean().item()
+    sigmoid = parent.sigmoid.clone().requires_grad_(True)
+    shifted = sigmoid + torch.where(held, 0.1, 0.0)
+    moved, without = terms(shifted, parent), terms(shifted, None)
+    assert moved.keep == pytest.approx(0.1, rel=1e-5)
+    assert moved.total.item() == pytest.approx(without.total.item() + 2.0 * 0.1, rel=1e-5)
     assert (moved.photo_depth, moved.homography, moved.plane) == (without.photo_depth, without.homography, without.plane)
-    off = terms(moved_depth, parent, replace(cfg, w_keep=0.0))
+    off = terms(shifted, parent, replace(cfg, w_keep=0.0))
     assert off.keep == 0.0 and off.total.item() == without.total.item()
-    gamma = G.gamma_from_depth(moved_depth, K, normal, height).requires_grad_(True)
-    L._keep_loss(G.depth_from_gamma(gamma, K, normal, height).depth, parent, K, height, sources, cfg, None)[0].backward()
-    assert (gamma.grad[~held] == 0).all() and (gamma.grad[held] != 0).all()
+    L._keep_loss(shifted, parent, K, sources, cfg, None)[0].backward()
+    assert (sigmoid.grad[~held] == 0).all() and (sigmoid.grad[held] != 0).all()
 
 
-def test_keep_lets_gamma_follow_a_corrected_normal_and_skips_the_static_mask(plane_triplet) -> None:
-    """The parent's depth seen through a normal 3 degrees off (gamma re-expressed, depth the
-    same) costs nothing: ``L_keep`` holds the depth, not gamma. Pixels off the scene are never held."""
+def test_keep_moves_gamma_never_the_normal_and_skips_the_static_mask(plane_triplet) -> None:
+    """The normal's gradient is the same with and without ``L_keep`` (the road shows the normal,
+    the clip does not show the held pixels' depth); pixels off the scene are never held."""
     target, sources, K, normal, height = plane_triplet
-    depth = torch.full((2, 1, H, W), 70.0)
-    parent = L.ParentView(depth=depth)
-    cfg = L.LossConfig(w_keep=1.0, scales=(0,))
-    tilted = F.normalize(normal + torch.tensor([0.0, 0.0, math.radians(3.0)]), dim=-1)
-    gamma = G.gamma_from_depth(depth, K, tilted, height)
-    assert (gamma - G.gamma_from_depth(depth, K, normal, height)).abs().max() > 1e-2
-    sig = [torch.full_like(gamma, 0.5)]
-    terms = L.compute_losses(target, sources, [gamma], sig, tilted, K, height, normal, cfg, parent=parent)
-    assert terms.keep_fraction == 1.0 and terms.keep == pytest.approx(0.0, abs=1e-5)
-    scene = torch.ones(2, 1, H, W, dtype=torch.bool)
-    scene[..., : H // 4, :] = False
-    masked = L.compute_losses(target, sources, [gamma], sig, tilted, K, height, normal, cfg, scene, parent=parent)
-    assert masked.keep_fraction == pytest.approx(0.75)
-
-
-def test_keep_moves_gamma_and_never_the_normal(plane_triplet) -> None:
-    """The normal's gradient is the same with and without ``L_keep`` (the road shows the normal;
-    the clip does not show the held pixels' depth), gamma's is not."""
-    target, sources, K, normal, height = plane_triplet
-    parent = L.ParentView(depth=torch.full((2, 1, H, W), 70.0))
+    parent = L.ParentView(sigmoid=torch.full((2, 1, H, W), 0.4), depth=torch.full((2, 1, H, W), 70.0))
     cfg = L.LossConfig(w_keep=5.0, scales=(0,), automask=False)
     grads = []
     for config in (cfg, replace(cfg, w_keep=0.0)):
         n = normal.clone().requires_grad_(True)
-        gamma = G.gamma_from_depth(torch.full((2, 1, H, W), 40.0), K, normal, height).requires_grad_(True)
-        L.compute_losses(target, sources, [gamma], [torch.full_like(gamma, 0.5)], n, K, height, normal, config,
+        sigmoid = torch.full((2, 1, H, W), 0.45, requires_grad=True)
+        L.compute_losses(target, sources, [0.2 * sigmoid - 0.05], [sigmoid], n, K, height, normal, config,
                          parent=parent).total.backward()
-        grads.append((n.grad, gamma.grad))
+        grads.append((n.grad, sigmoid.grad))
     assert torch.equal(grads[0][0], grads[1][0]) and not torch.equal(grads[0][1], grads[1][1])
+    scene = torch.ones(2, 1, H, W, dtype=torch.bool)
+    scene[..., : H // 4, :] = False
+    sig = torch.full((2, 1, H, W), 0.5)
+    masked = L.compute_losses(target, sources, [0.2 * sig - 0.05], [sig], normal, K, height, normal, cfg, scene,
+                              parent=parent)
+    assert masked.keep_fraction == pytest.approx(0.75) and masked.keep == pytest.approx(0.1, rel=1e-5)
