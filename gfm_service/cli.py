@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from adaptation.losses import LossConfig
 from adaptation.training import BASE_TRAINING_LR, TrainConfig
 from adaptation.triplets import PoseMode, SourceConfig
 from models.config import input_size
@@ -70,6 +71,13 @@ def _unit_interval(text: str) -> float:
     value = _finite(text)
     if not 0 < value <= 1:
         raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    value = _finite(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
     return value
 
 
@@ -426,7 +434,6 @@ def _run_training(
     model: Any, clips: list[Any], args: argparse.Namespace, *, supervised: bool, resume: bool, provenance: dict[str, str]
 ) -> None:
     from adaptation.adapt import build_posenet
-    from adaptation.losses import LossConfig
     from adaptation.training import config_dict, self_supervised_step, supervised_depth_step, supervised_gfm_step, train
     from models.gfm import GfM
 
@@ -513,8 +520,8 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     poses = _resolved_poses(args, clips)
     source = _triplet_source(clips, input_size(parent.config), poses,
                              heldout_fraction=args.heldout_fraction, quiet=args.quiet, static_mask=args.static_mask)
-    cfg = AdaptConfig(train=_train_config(args, freeze_batchnorm=True), device=args.device,
-                      mode=AdaptMode(args.adapt_mode), step_weight=args.step_weight)
+    cfg = AdaptConfig(train=_train_config(args, freeze_batchnorm=True), loss=LossConfig(w_keep=args.keep),
+                      device=args.device, mode=AdaptMode(args.adapt_mode), step_weight=args.step_weight)
     bar = _progress(args.steps, args.command, args.quiet)
     outcome = adapt(parent, source, cfg, callbacks=[_step_callback(bar)], start=start)
     bar.close()
@@ -527,6 +534,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     provenance = {
         "command": "gfm adapt", "parent": parent_label, "clip": str(args.clip), "poses": poses,
         **_camera_provenance(args), "adapt_mode": cfg.mode.value, "step_weight": str(cfg.step_weight),
+        "w_keep": str(cfg.loss.w_keep),
         **config_dict(cfg.effective_train()), "applied_steps": str(outcome.summary.applied_steps),
         "weights_digest": weights_digest(outcome.model), "gate_passed": str(gate["passed"] if gate else None),
         **({} if args.static_mask is None else {"static_mask": json.dumps(args.static_mask.to_lists())}),
@@ -769,6 +777,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--step-weight", type=_unit_interval, default=AdaptConfig.step_weight, metavar="W",
                    help="keep W of the job's step: the candidate is parent + W (trained - parent); 1 / (n + 1) for "
                         "the n-th adaptation of a camera keeps it the running mean of its jobs (default: 1)")
+    p.add_argument("--keep", type=_non_negative, default=LossConfig.w_keep, metavar="W",
+                   help="weight of L_keep: hold the pixels the clip shows under a pixel of parallax (far structure "
+                        "seen by a creeping camera) to the parent's prediction (default 0, the paper's objective; "
+                        "what 1 gains and costs: benchmarks/results/keep/)")
     p.add_argument("--device", type=_device, default="auto",
                    help="where the training steps run: auto (a GPU when torch sees one, else the CPU), cpu, cuda, cuda:N")
     p.add_argument("--heldout-fraction", type=float, default=SourceConfig.heldout_fraction, metavar="F",

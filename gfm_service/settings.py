@@ -15,6 +15,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from adaptation.adapt import DEVICE_PATTERN, LINEAGE_MIN_STEP_WEIGHT, AdaptConfig, AdaptMode
 from adaptation.gate import GateConfig
+from adaptation.losses import LossConfig
 from adaptation.training import TrainConfig
 from adaptation.triplets import MotionConfig, SourceConfig
 from models.registry import DEFAULT_VARIANT
@@ -136,6 +137,8 @@ class Settings(BaseSettings):
     adapt_min_step_weight: float = Field(LINEAGE_MIN_STEP_WEIGHT, gt=0, le=1, description="a job whose parent descends from n of the "
                                          "camera's adaptations keeps max(1 / (n + 1), this) of its step, so that "
                                          "production is a running mean of the jobs' fits; 1: the whole step")
+    adapt_keep_weight: float = Field(LossConfig.w_keep, ge=0, description="weight of L_keep, which holds the pixels a "
+                                     "clip shows under a pixel of parallax to the parent's prediction; 0: off")
     batch_size: int = Field(TrainConfig.batch_size, ge=1)
     progress_every_s: float = Field(0.5, gt=0)
     min_motion: float = Field(MotionConfig.min_motion, ge=0, description="mean |dI| in [0,1] below: static")

@@ -222,7 +222,7 @@ def loss_figure(
     history: Sequence[Mapping[str, float]],
     keys: Sequence[str] | None = None,
     title: str = "training losses",
-    fractions: Sequence[str] = ("valid_fraction",),
+    fractions: Sequence[str] = ("valid_fraction", "keep_fraction"),
 ) -> Figure:
     """Plot loss terms against the step (log y axis where all values are positive), and
     diagnostics that are fractions, not losses, in a panel of their own below.

@@ -71,6 +71,7 @@ class Provenance(BaseModel):
     seed: int | None = None
     step_weight: float | None = Field(None, description="the share of its job's step the version keeps "
                                       "(1: all of it; less after earlier adaptations of the camera)")
+    keep_weight: float | None = Field(None, description="the weight of L_keep in its job's objective (0: off)")
     weights_digest: str | None = Field(None, description="sha256 of the float32 weights (comparable across runs)")
     triplets: dict[str, Any] | None = Field(None, description="the triplet source's report: used and dropped triplets, pose quality")
     heldout_frames: list[HeldoutRef] | None = Field(None, description="the gate's held-out frames (triplet centres)")

@@ -85,7 +85,7 @@ def adapt_config(settings: Settings, spec: JobSpec, step_weight: float) -> Adapt
     ``step_weight`` from the parent's lineage (:attr:`JobInputs.step_weight`)."""
     train = TrainConfig(steps=spec.steps, batch_size=settings.batch_size, lr=spec.learning_rate, seed=spec.seed,
                         time_budget_s=spec.time_budget_s, checkpoint_every=spec.steps + 1)
-    return AdaptConfig(train=train, loss=LossConfig(), gate=settings.gate_config(), use_canary=settings.gate_canary,
+    return AdaptConfig(train=train, loss=LossConfig(w_keep=settings.adapt_keep_weight), gate=settings.gate_config(), use_canary=settings.gate_canary,
                        device=settings.adapt_device, mode=spec.adapt_mode, adapter_lr_scale=settings.adapter_lr_scale,
                        step_weight=step_weight)
 
@@ -181,7 +181,7 @@ def load_inputs(settings: Settings, store: DataStore, spec: JobSpec,
 
 
 def provenance(job_id: int, spec: JobSpec, outcome: AdaptOutcome, source: TripletSource,
-               step_weight: float) -> Provenance:
+               step_weight: float, keep_weight: float) -> Provenance:
     """What an adapted version records about how it was made."""
     summary = outcome.summary
     last = summary.history[-1] if summary.history else {}
@@ -190,7 +190,7 @@ def provenance(job_id: int, spec: JobSpec, outcome: AdaptOutcome, source: Triple
         camera_id=spec.camera_id, clip_ids=spec.clip_ids, steps=summary.steps_done,
         applied_steps=summary.applied_steps, skipped_steps=summary.skipped_steps,
         pose_mode=spec.pose_mode.value, learning_rate=spec.learning_rate, seed=spec.seed, step_weight=step_weight,
-        weights_digest=weights_digest(outcome.model), triplets=outcome.source,
+        keep_weight=keep_weight, weights_digest=weights_digest(outcome.model), triplets=outcome.source,
         heldout_frames=[HeldoutRef(clip_id=spec.clip_ids[r.clip], frame=r.target, prev=r.prev, next=r.next,
                                    poses=source.relative_poses(r).tolist())  # the gate's fixed poses
                         for r in source.heldout],
@@ -213,7 +213,7 @@ def record_outcome(settings: Settings, store: DataStore, job_id: int, token: str
                                 promote=False, state=JobState.rejected, gate=gate,
                                 error=f"{reason}; no new version")
         return JobState.rejected
-    prov = provenance(job_id, spec, outcome, source, inputs.step_weight)
+    prov = provenance(job_id, spec, outcome, source, inputs.step_weight, settings.adapt_keep_weight)
     state = JobState.succeeded if gate.passed else JobState.rejected
     adapter = spec.adapt_mode is AdaptMode.adapter
     if adapter:

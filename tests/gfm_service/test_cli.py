@@ -141,13 +141,14 @@ def test_adapt_two_steps(work: Path, wide_clip: Path, capsys: pytest.CaptureFixt
     logo = [[[0.9, 0.0], [1.0, 0.0], [1.0, 0.1], [0.9, 0.1]]]
     (work / "mask.json").write_text(json.dumps(logo))
     assert _gfm("adapt", "--checkpoint", str(work / "base.safetensors"), "--clip", str(wide_clip),
-                "--steps", "2", "--batch-size", "1", "--step-weight", "0.5", "--out", str(out),
+                "--steps", "2", "--batch-size", "1", "--step-weight", "0.5", "--keep", "1", "--out", str(out),
                 "--plot", str(work / "adapt.png"), "--static-mask", str(work / "mask.json")) == 0
     assert is_adapter(out)  # the default adapt mode: an adapter file on its parent
     provenance = load_adapter(out).provenance
     adapted, parent = load_network(out, base=work / "base.safetensors"), load_checkpoint(work / "base.safetensors")
     assert provenance["parent"] == str(work / "base.safetensors")
     assert provenance["steps"] == "2" and provenance["poses"] == "given" and provenance["step_weight"] == "0.5"
+    assert provenance["w_keep"] == "1.0"
     assert json.loads(provenance["static_mask"]) == logo
     report = json.loads(out.with_suffix(".adapt.json").read_text())
     assert report["applied_steps"] == 2 and report["triplets"]["heldout_triplets"] >= 1
@@ -256,6 +257,9 @@ def test_user_errors_exit_2_with_one_line(work: Path, capsys: pytest.CaptureFixt
     with pytest.raises(SystemExit) as exc:
         _gfm("adapt", "--clip", "c", "--out", "o", "--step-weight", "0")
     assert exc.value.code == 2 and "--step-weight: expected a number in (0, 1]" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        _gfm("adapt", "--clip", "c", "--out", "o", "--keep", "-1")
+    assert exc.value.code == 2 and "--keep: expected a number >= 0" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -11,6 +11,7 @@ import dataclasses
 import pytest
 
 from adaptation.gate import GateConfig
+from adaptation.losses import LossConfig
 from adaptation.training import BASE_TRAINING_LR, TrainConfig
 from adaptation.triplets import MotionConfig, PoseMode, SourceConfig
 from gfm_service.cli import build_parser
@@ -54,3 +55,17 @@ def test_a_stored_job_spec_never_holds_auto():
     assert JobSpec(**spec, pose_mode="estimated").pose_mode is PoseMode.estimated
     with pytest.raises(ValidationError, match="never auto"):
         JobSpec(**spec, pose_mode="auto")
+
+
+def test_the_keep_weight_is_the_objectives_everywhere():
+    """The service's GFM_ADAPT_KEEP_WEIGHT and ``gfm adapt --keep`` start at ``LossConfig.w_keep``, and
+    the worker's job config carries the setting into the objective."""
+    from gfm_service.worker.process import adapt_config
+    from gfm_service.schemas.adaptations import JobSpec
+
+    adapt = build_parser().parse_args(["adapt", "--clip", "c", "--out", "o.safetensors", "--steps", "1"])
+    assert Settings().adapt_keep_weight == adapt.keep == LossConfig.w_keep
+    spec = JobSpec(camera_id="c", source="clips", clip_ids=[1], base_version=1, steps=1, time_budget_s=None,
+                   promote=False, learning_rate=1e-4, adapt_mode="adapter", pose_mode="estimated")
+    assert adapt_config(Settings(), spec, 1.0).loss == LossConfig()
+    assert adapt_config(Settings(adapt_keep_weight=0.5), spec, 1.0).loss == LossConfig(w_keep=0.5)

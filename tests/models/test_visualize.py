@@ -18,6 +18,9 @@ def test_fractions_get_their_own_axis(tmp_path) -> None:  # noqa: ANN001
     assert [line.get_label() for line in frac_ax.get_lines()] == ["valid_fraction"]
     assert loss_ax.get_yscale() == "log" and frac_ax.get_ylim() == (0.0, 1.0)
     assert plot_loss_curves(HISTORY, tmp_path / "loss.png").stat().st_size > 0
+    kept = loss_figure([{**h, "keep": 0.01, "keep_fraction": 0.3} for h in HISTORY])  # L_keep's share of pixels too
+    assert [line.get_label() for line in kept.axes[1].get_lines()] == ["valid_fraction", "keep_fraction"]
+    assert "keep" in {line.get_label() for line in kept.axes[0].get_lines()}
 
 
 def test_without_fractions_one_axis() -> None:

@@ -68,3 +68,15 @@ def test_the_default_is_the_librarys_whole_step_and_a_floor_halves_the_next(tmp_
         first = _job(settings, client, clip, promote=True)
         second = _job(settings, client, clip, promote=True)
         assert (first["provenance"]["step_weight"], second["provenance"]["step_weight"]) == (1.0, 0.5)
+
+
+def test_the_keep_weight_reaches_the_jobs_objective_and_its_record(tmp_path, synthetic_clip) -> None:  # noqa: ANN001
+    """GFM_ADAPT_KEEP_WEIGHT (the other per-job setting of the objective) is what the job trains
+    with: off by default, the version records 0 and no L_keep; at 1 the last step held some
+    pixels, and the version records the weight."""
+    with _service(tmp_path / "off", synthetic_clip) as (settings, client, clip):
+        off = _job(settings, client, clip, promote=False)
+        assert off["provenance"]["keep_weight"] == 0.0 and off["provenance"]["final_terms"]["keep_fraction"] == 0.0
+    with _service(tmp_path / "on", synthetic_clip, adapt_keep_weight=1.0) as (settings, client, clip):
+        on = _job(settings, client, clip, promote=False)
+        assert on["provenance"]["keep_weight"] == 1.0 and 0 < on["provenance"]["final_terms"]["keep_fraction"] < 1
