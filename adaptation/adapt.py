@@ -234,7 +234,7 @@ def adapt(parent: torch.nn.Module, source: TripletSource, cfg: AdaptConfig, *,
     initial = ({n: p.detach().clone() for n, p in model.named_parameters() if p.requires_grad}
                if cfg.step_weight < 1 else None)
     # L_keep's reference: the parent as it is, frozen, beside the copy being trained
-    frozen = copy.deepcopy(parent).to(device).eval() if cfg.loss.w_keep > 0 else None
+    frozen = copy.deepcopy(parent).to(device).eval().requires_grad_(False) if cfg.loss.w_keep > 0 else None
     summary = train(
         model, source, cfg.effective_train(), self_supervised_step(model, cfg.loss, posenet, frozen),
         extra=posenet,

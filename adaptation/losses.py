@@ -1,7 +1,7 @@
 """Self-supervised losses of Gamma-from-Mono (METHOD.md "Losses").
 
 ``L = L_photo + w_homo L_homo + w_norm L_norm + w_plane L_plane
-+ w_smooth L_smooth (+ w_anchor L_anchor with a PoseNet)`` with ``L_photo = min_s pe(Ihat_d_s, I_t)``
++ w_smooth L_smooth (+ w_anchor L_anchor with a PoseNet) (+ w_keep L_keep with a parent)`` with ``L_photo = min_s pe(Ihat_d_s, I_t)``
 (auto-masked, averaged over valid pixels and over the scales, Monodepth2 style: every
 scale's gamma is upsampled to the full resolution before warping).
 
@@ -70,10 +70,11 @@ class LossConfig:
         w_keep: weight of ``L_keep``, the mean L1 distance between the decoder's scale-0 sigmoid
             map (signed-log gamma) and the frozen parent's, on the pixels the clip cannot see the
             depth of (:func:`unobservable_pixels`: the parent's depth moves them under
-            ``keep_parallax_px`` in every source). The photometric loss is flat in depth there, so
-            without it they drift with what the network learns elsewhere (far structure pulled
-            to 0.4 x its depth on a creeping queue). 0 (the default): the paper's objective;
-            what 1 gains and costs is in ``benchmarks/results/keep/``.
+            ``keep_parallax_px`` in at least one source, whose error the minimum reprojection then
+            takes whatever the depth). The photometric loss is flat in depth there (a creeping
+            camera, the pixels around the focus of expansion), so without it they follow what the
+            network learns elsewhere. 0 (the default): the paper's objective; what 1 gains and
+            costs is in ``benchmarks/results/keep/``.
         keep_parallax_px: parallax (px, at the training resolution) under which a pixel's depth
             counts as unseen by the clip.
         theta_thres_deg: hinge angle of ``L_norm`` (degrees).
@@ -339,16 +340,19 @@ def depth_path_errors(
 
 def unobservable_pixels(depth: torch.Tensor, K: torch.Tensor, sources: Sequence[SourceView],
                         max_parallax_px: float) -> torch.Tensor:
-    """``(B, 1, H, W)`` bool: the pixels whose ``depth`` moves their image under
-    ``max_parallax_px`` in every source (:func:`models.geometry.depth_parallax`), so that the
-    photometric loss cannot tell it from a farther one."""
+    """``(B, 1, H, W)`` bool: the pixels whose ``depth`` (m, ``(B, 1, H, W)``) moves their image
+    under ``max_parallax_px`` in at least one source (:func:`models.geometry.depth_parallax`).
+    The photometric term's minimum over the sources then takes that source's error, which barely
+    changes with the depth, so the loss cannot tell it from a farther one."""
     parallax = torch.stack([geometry.depth_parallax(depth, K, src.R, src.t) for src in sources])
     return parallax.amin(dim=0) < max_parallax_px
 
 
 def _keep_loss(sigmoid: torch.Tensor, parent: ParentView, K: torch.Tensor, sources: Sequence[SourceView],
                cfg: LossConfig, scene: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-    """``L_keep`` of the candidate's scale-0 ``sigmoid`` and the pixels it holds (:attr:`LossConfig.w_keep`)."""
+    """``L_keep`` (:attr:`LossConfig.w_keep`) of the candidate's scale-0 ``sigmoid`` ``(B, 1, h, w)``:
+    the scalar mean ``|sigmoid - parent.sigmoid|`` over the held pixels, and those pixels,
+    ``(B, 1, H, W)`` bool at the parent's (the target's) size."""
     held = unobservable_pixels(parent.depth, K, [SourceView(s.image, s.R.detach(), s.t.detach()) for s in sources],
                                cfg.keep_parallax_px)
     if scene is not None:

@@ -99,13 +99,23 @@ def pose_anchor_loss(views: list[SourceView], batch: TripletBatch) -> torch.Tens
 
 def parent_view(parent: torch.nn.Module, batch: TripletBatch, cfg: LossConfig) -> ParentView:
     """The frozen ``parent``'s prediction of ``batch.target`` for ``L_keep``, without a graph: its
-    scale-0 sigmoid and its depth at the target's size. ``parent`` must be in eval mode."""
+    scale-0 sigmoid and its depth, both at the target's size.
+
+    Raises:
+        ValueError: if ``parent`` is in training mode (its BatchNorm statistics would move).
+        GeometryInputError: if ``parent`` is a depth-only model (no gamma to hold).
+    """
+    if parent.training:
+        raise ValueError("parent: L_keep needs the frozen parent in eval mode")
     with torch.no_grad():
         out = parent(batch.target)
-        gamma = torch.nn.functional.interpolate(out.gamma[0], size=batch.target.shape[-2:], mode="bilinear",
-                                                align_corners=False)
+        if isinstance(out, DepthNetOutput):
+            raise GeometryInputError("w_keep: L_keep holds a GfM's gamma; a depth-only parent has none")
+        size = batch.target.shape[-2:]
+        gamma, sigmoid = (torch.nn.functional.interpolate(x[0], size=size, mode="bilinear", align_corners=False)
+                          for x in (out.gamma, out.sigmoid))
         depth = depth_from_gamma(gamma, batch.K, out.normal, batch.camera_height, max_depth=cfg.max_depth).depth
-    return ParentView(sigmoid=out.sigmoid[0], depth=depth)
+    return ParentView(sigmoid=sigmoid, depth=depth)
 
 
 def compute_step_losses(
@@ -120,8 +130,13 @@ def compute_step_losses(
     With a PoseNet, ``cfg.w_pose_anchor`` times :func:`pose_anchor_loss` is added; with a frozen
     ``parent`` (eval mode) of a GfM and ``cfg.w_keep`` above 0, ``L_keep`` to its prediction.
     """
-    reference = parent_view(parent, batch, cfg) if parent is not None and cfg.w_keep > 0 else None
-    return losses_of(model(batch.target), batch, cfg, posenet, reference)
+    output = model(batch.target)
+    reference = None
+    if parent is not None and cfg.w_keep > 0:
+        if isinstance(output, DepthNetOutput):
+            raise GeometryInputError("w_keep: L_keep holds a GfM's gamma; a depth-only model has none")
+        reference = parent_view(parent, batch, cfg)
+    return losses_of(output, batch, cfg, posenet, reference)
 
 
 def photometric_maps(output: GfMOutput, batch: TripletBatch, cfg: LossConfig) -> list[PathError]:

@@ -534,7 +534,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     provenance = {
         "command": "gfm adapt", "parent": parent_label, "clip": str(args.clip), "poses": poses,
         **_camera_provenance(args), "adapt_mode": cfg.mode.value, "step_weight": str(cfg.step_weight),
-        "w_keep": str(cfg.loss.w_keep),
+        "keep_weight": str(cfg.loss.w_keep),
         **config_dict(cfg.effective_train()), "applied_steps": str(outcome.summary.applied_steps),
         "weights_digest": weights_digest(outcome.model), "gate_passed": str(gate["passed"] if gate else None),
         **({} if args.static_mask is None else {"static_mask": json.dumps(args.static_mask.to_lists())}),
@@ -778,9 +778,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keep W of the job's step: the candidate is parent + W (trained - parent); 1 / (n + 1) for "
                         "the n-th adaptation of a camera keeps it the running mean of its jobs (default: 1)")
     p.add_argument("--keep", type=_non_negative, default=LossConfig.w_keep, metavar="W",
-                   help="weight of L_keep: hold the pixels the clip shows under a pixel of parallax (far structure "
-                        "seen by a creeping camera) to the parent's prediction (default 0, the paper's objective; "
-                        "what 1 gains and costs: benchmarks/results/keep/)")
+                   help="weight of L_keep: hold the pixels the clip moves by under a pixel (a creeping camera, the "
+                        "view around the focus of expansion) to the parent's prediction (default 0, the paper's "
+                        "objective; what 1 gains and costs: benchmarks/results/keep/)")
     p.add_argument("--device", type=_device, default="auto",
                    help="where the training steps run: auto (a GPU when torch sees one, else the CPU), cpu, cuda, cuda:N")
     p.add_argument("--heldout-fraction", type=float, default=SourceConfig.heldout_fraction, metavar="F",

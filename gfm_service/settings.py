@@ -137,7 +137,7 @@ class Settings(BaseSettings):
     adapt_min_step_weight: float = Field(LINEAGE_MIN_STEP_WEIGHT, gt=0, le=1, description="a job whose parent descends from n of the "
                                          "camera's adaptations keeps max(1 / (n + 1), this) of its step, so that "
                                          "production is a running mean of the jobs' fits; 1: the whole step")
-    adapt_keep_weight: float = Field(LossConfig.w_keep, ge=0, description="weight of L_keep, which holds the pixels a "
+    adapt_keep_weight: float = Field(LossConfig.w_keep, ge=0, allow_inf_nan=False, description="weight of L_keep, which holds the pixels a "
                                      "clip shows under a pixel of parallax to the parent's prediction; 0: off")
     batch_size: int = Field(TrainConfig.batch_size, ge=1)
     progress_every_s: float = Field(0.5, gt=0)

@@ -218,3 +218,17 @@ def test_step_weight_returns_that_share_of_the_jobs_step_and_gates_it(clip: Clip
     for bad in (0.0, 1.5, float("nan")):
         with pytest.raises(ValueError, match="step_weight"):
             AdaptConfig(train=cfg.train, step_weight=bad)
+
+
+def test_keep_trains_against_a_frozen_copy_of_the_parent(clip: ClipFrames, parent: TinyGfM) -> None:
+    """With ``w_keep`` the loop holds part of each frame to the parent (``keep_fraction`` in every
+    step, 0 in the first step's ``keep``: the copy starts as the parent), and the parent itself
+    stays untouched and in eval mode."""
+    before = weights_digest(parent)
+    cfg = AdaptConfig(train=TrainConfig(steps=3, batch_size=1, lr=1e-2), loss=dataclasses.replace(LOSS, w_keep=1.0,
+                      keep_parallax_px=50.0), use_canary=False, mode=FULL)
+    outcome = adapt(parent, source(clip, heldout_fraction=0.3), cfg)
+    history = outcome.summary.history
+    assert history[0]["keep"] == 0.0 and history[-1]["keep"] > 0
+    assert all(0 < h["keep_fraction"] <= 1 for h in history)
+    assert weights_digest(parent) == before and not parent.training

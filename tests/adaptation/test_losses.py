@@ -278,6 +278,18 @@ def test_keep_holds_to_the_parent_exactly_the_pixels_without_parallax(plane_trip
     assert (sigmoid.grad[~held] == 0).all() and (sigmoid.grad[held] != 0).all()
 
 
+def test_keep_holds_a_pixel_that_one_source_does_not_move(plane_triplet) -> None:
+    """The minimum over sources takes a source that does not move a pixel whatever its depth, so
+    one such source is enough: with the previous frame where the target is (no motion) every
+    pixel is held, however much the next frame moves it; the next frame alone holds only those
+    around its focus of expansion."""
+    target, sources, K, normal, height = plane_triplet
+    depth = torch.full((2, 1, H, W), 3.0)
+    still = L.SourceView(image=target, R=torch.eye(3).expand(2, 3, 3), t=torch.zeros(2, 3))
+    assert L.unobservable_pixels(depth, K, [still, sources[1]], 1.0).all()
+    assert L.unobservable_pixels(depth, K, [sources[1]], 1.0).float().mean() < 0.25
+
+
 def test_keep_moves_gamma_never_the_normal_and_skips_the_static_mask(plane_triplet) -> None:
     """The normal's gradient is the same with and without ``L_keep`` (the road shows the normal,
     the clip does not show the held pixels' depth); pixels off the scene are never held."""

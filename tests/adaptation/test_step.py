@@ -213,3 +213,20 @@ def test_keep_holds_the_model_to_its_frozen_parent(make_triplet_batch) -> None:
     before = float(model.conv.bias.detach())
     adaptation_step(model, batch, optimizer, replace(cfg, w_keep=1e3), parent=parent)
     assert abs(float((model.conv.bias - parent.conv.bias).detach())) < abs(before - float(parent.conv.bias.detach()))
+
+
+def test_keep_refuses_a_training_mode_parent_and_a_depth_only_model(make_triplet_batch) -> None:
+    """A parent in training mode would move its BatchNorm statistics, and a depth-only model has
+    no gamma to hold: both are told, not run."""
+    from models.config import DepthNetConfig
+    from models.registry import build_model
+
+    batch, cfg = make_triplet_batch(), LossConfig(w_keep=1.0)
+    with pytest.raises(ValueError, match="eval mode"):
+        compute_step_losses(FakeGfM(), batch, cfg, parent=FakeGfM().train())
+    depth_only = build_model(DepthNetConfig(height=H, width=W)).eval()
+    with pytest.raises(GeometryInputError, match="depth-only"):
+        compute_step_losses(depth_only, batch, cfg, parent=FakeGfM().eval())
+    with pytest.raises(GeometryInputError, match="depth-only"):
+        compute_step_losses(FakeGfM(), batch, cfg, parent=depth_only)
+    assert compute_step_losses(depth_only, batch, replace(cfg, w_keep=0.0), parent=depth_only).keep == 0.0

@@ -148,10 +148,11 @@ def test_adapt_two_steps(work: Path, wide_clip: Path, capsys: pytest.CaptureFixt
     adapted, parent = load_network(out, base=work / "base.safetensors"), load_checkpoint(work / "base.safetensors")
     assert provenance["parent"] == str(work / "base.safetensors")
     assert provenance["steps"] == "2" and provenance["poses"] == "given" and provenance["step_weight"] == "0.5"
-    assert provenance["w_keep"] == "1.0"
+    assert provenance["keep_weight"] == "1.0"
     assert json.loads(provenance["static_mask"]) == logo
     report = json.loads(out.with_suffix(".adapt.json").read_text())
     assert report["applied_steps"] == 2 and report["triplets"]["heldout_triplets"] >= 1
+    assert all(0 < h["keep_fraction"] < 1 for h in report["history"])  # --keep 1: L_keep held part of each frame
     assert {c["name"] for c in report["gate"]["checks"]} >= {"photometric", "normal", "plane_height", "canary_gamma"}
     assert "gate (held-out triplets" in capsys.readouterr().out
     a, p = adapted.state_dict(), parent.model.state_dict()

@@ -69,3 +69,8 @@ def test_the_keep_weight_is_the_objectives_everywhere():
                    promote=False, learning_rate=1e-4, adapt_mode="adapter", pose_mode="estimated")
     assert adapt_config(Settings(), spec, 1.0).loss == LossConfig()
     assert adapt_config(Settings(adapt_keep_weight=0.5), spec, 1.0).loss == LossConfig(w_keep=0.5)
+    from pydantic import ValidationError
+
+    for bad in (-1.0, float("inf"), float("nan")):  # refused at start-up, not at a job's first step
+        with pytest.raises(ValidationError):
+            Settings(adapt_keep_weight=bad)
