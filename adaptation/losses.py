@@ -353,8 +353,7 @@ def _keep_loss(sigmoid: torch.Tensor, parent: ParentView, K: torch.Tensor, sourc
     """``L_keep`` (:attr:`LossConfig.w_keep`) of the candidate's scale-0 ``sigmoid`` ``(B, 1, h, w)``:
     the scalar mean ``|sigmoid - parent.sigmoid|`` over the held pixels, and those pixels,
     ``(B, 1, H, W)`` bool at the parent's (the target's) size."""
-    held = unobservable_pixels(parent.depth, K, [SourceView(s.image, s.R.detach(), s.t.detach()) for s in sources],
-                               cfg.keep_parallax_px)
+    held = unobservable_pixels(parent.depth, K, sources, cfg.keep_parallax_px)  # a bool mask: no gradient
     if scene is not None:
         held = held & scene
     return masked_mean((_upsample(sigmoid, parent.sigmoid) - parent.sigmoid).abs(), held), held
